@@ -11,11 +11,18 @@
 | ``arm-selected-joints-v0`` | ``x_6 += 0.1 N(0,1)`` before scoring; ``f := 0`` |
 | ``arm-bivariance-desc-v0`` | ``d += N(0, s^2 I)``, ``s`` by the sign of ``prod x``; ``f := 0`` |
 | ``arm-fitprop-desc-v0`` | ``d += N(0, s^2 I)``, ``s = -0.2 clip(f, -0.5, 0)``; ``f := 0`` |
+| ``hexapod-v0`` | ``f += 0.05 N(0,1)``, ``d += 0.05 N(0,I)``; deterministic simulation |
+| ``hexapod-deterministic-v0`` | none |
+| ``walker-v0`` | reset ``q += U(+-0.005)``, ``qd = U(+-0.005)`` |
+| ``walker-deterministic-v0`` | none |
+| ``ant-v0`` | reset ``q += U(+-0.1)``, ``qd = 0.1 N(0,1)`` |
+| ``ant-deterministic-v0`` | none |
 
 The last seven are the "UQD Benchmark" Arm tasks (arXiv 2304.12454) with the defaults of the
 authors' ``configs/config.yaml``. That benchmark scores archives without a QD offset; we keep the
 Arm's ``qd_offset = 1`` for every variant, so that the QD-Score of a zero-fitness task counts
-filled cells.
+filled cells. The physics tasks (Hexapod, Walker, Ant) run on the Brax backend; their factories
+take ``episode_length`` and ``pipeline`` options.
 """
 
 from __future__ import annotations
@@ -25,6 +32,8 @@ from uqd_envs.registry import Registry
 from uqd_envs.spec import TaskSpec
 from uqd_envs.tasks.ant import ant_bounds, make_ant
 from uqd_envs.tasks.arm import make_arm
+from uqd_envs.tasks.hexapod import hexapod_bounds, make_hexapod
+from uqd_envs.tasks.walker import make_walker, walker_bounds
 
 __all__ = ["register_builtin_tasks", "ARM_SPECS", "PHYSICS_SPECS"]
 
@@ -111,6 +120,44 @@ ARM_SPECS: tuple[TaskSpec, ...] = (
 )
 
 
+def _hexapod_spec(task_id: str, noise_model: noise.NoiseModel, description: str) -> TaskSpec:
+    return TaskSpec(
+        id=task_id,
+        genotype_size=36,
+        genotype_bounds=(0.0, 1.0),
+        init_bounds=(0.0, 1.0),
+        init_sampler="uniform",
+        descriptor_size=2,
+        descriptor_bounds=((-2.0, -2.0), (2.0, 2.0)),
+        noise=noise_model,
+        deterministic_simulation=True,
+        control_dt=0.02,
+        backends=("brax-spring",),
+        jittable=True,
+        description=description,
+        **hexapod_bounds(250),
+    )
+
+
+def _walker_spec(task_id: str, *, deterministic: bool, description: str) -> TaskSpec:
+    return TaskSpec(
+        id=task_id,
+        genotype_size=198,
+        genotype_bounds=(-5.0, 5.0),
+        init_bounds=(-5.0, 5.0),
+        init_sampler="mlp-lecun-uniform",
+        descriptor_size=2,
+        descriptor_bounds=((0.0, 0.0), (1.0, 1.0)),
+        noise=noise.NoNoise(),  # the uncertainty is the simulator's reset noise
+        deterministic_simulation=deterministic,
+        control_dt=0.008,
+        backends=("brax-spring",),
+        jittable=True,
+        description=description,
+        **walker_bounds(1000),
+    )
+
+
 def _ant_spec(task_id: str, *, deterministic: bool, description: str) -> TaskSpec:
     return TaskSpec(
         id=task_id,
@@ -131,6 +178,36 @@ def _ant_spec(task_id: str, *, deterministic: bool, description: str) -> TaskSpe
 
 
 PHYSICS_SPECS: tuple[tuple[TaskSpec, object], ...] = (
+    (
+        _hexapod_spec(
+            "hexapod-v0",
+            noise.AdditiveGaussian(fitness_std=0.05, descriptor_std=0.05),
+            "Hexapod (our MJCF), 36-gene open-loop controller, accumulated orientation error, "
+            "final xy; f, d += 0.05 N(0,1)",
+        ),
+        make_hexapod,
+    ),
+    (
+        _hexapod_spec("hexapod-deterministic-v0", noise.NoNoise(), "Hexapod without noise"),
+        make_hexapod,
+    ),
+    (
+        _walker_spec(
+            "walker-v0",
+            deterministic=False,
+            description="Brax Walker2d, MLP 17-8-6, forward velocity + healthy - control cost, "
+            "feet-contact fractions; reset noise q += U(+-0.005), qd = U(+-0.005)",
+        ),
+        make_walker,
+    ),
+    (
+        _walker_spec(
+            "walker-deterministic-v0",
+            deterministic=True,
+            description="Brax Walker2d without reset noise",
+        ),
+        make_walker,
+    ),
     (
         _ant_spec(
             "ant-v0",

@@ -5,12 +5,17 @@ steps. Every step after the first termination is masked, as QDax's scoring does:
 the sum of the per-step rewards of the steps before the episode terminated, and the state-based
 descriptor is read at the last of those steps. The environment's own ``reset(key)`` draws the
 reset noise from the individual's simulation key.
+
+:func:`load_system` and :func:`rollout_open_loop` do the same for our own MJCF models driven by
+an open-loop controller (the Hexapod), straight on a Brax pipeline without an environment class.
 """
 
 from __future__ import annotations
 
 import contextlib
+import importlib
 import io
+import os
 import warnings
 from collections.abc import Callable
 from typing import Any
@@ -20,24 +25,78 @@ import jax.numpy as jnp
 
 from uqd_envs.policies import MLPPolicy
 
-__all__ = ["make_env", "rollout", "PIPELINES"]
+__all__ = [
+    "PIPELINES",
+    "load_system",
+    "make_env",
+    "pipeline_module",
+    "rollout",
+    "rollout_open_loop",
+]
 
 PIPELINES = ("spring", "mjx", "positional", "generalized")
+
+# MJX's default solver (100 iterations, 50 line-search steps) is far too slow for batched
+# rollouts; Brax's own Ant limits it so, and our models are stable with it.
+MJX_SOLVER_LIMITS = {"opt.iterations": 1, "opt.ls_iterations": 4}
+
+
+@contextlib.contextmanager
+def _quiet():
+    with contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # brax prints optional-backend notices and a banner
+        yield
+
+
+def _check_pipeline(pipeline: str) -> None:
+    if pipeline not in PIPELINES:
+        raise ValueError(f"pipeline must be one of {PIPELINES}, got {pipeline!r}")
+
+
+def pipeline_module(pipeline: str):
+    """The ``brax.<pipeline>.pipeline`` module, with its ``init`` and ``step`` functions.
+
+    Raises:
+        ValueError: If ``pipeline`` is not one of :data:`PIPELINES`.
+    """
+    _check_pipeline(pipeline)
+    with _quiet():
+        return importlib.import_module(f"brax.{pipeline}.pipeline")
+
+
+def load_system(path: str | os.PathLike, pipeline: str):
+    """A Brax ``System`` from an MJCF file, with the MJX solver limits when ``pipeline="mjx"``.
+
+    Raises:
+        ValueError: If ``pipeline`` is not one of :data:`PIPELINES`.
+    """
+    _check_pipeline(pipeline)
+    with _quiet():
+        from brax.io import mjcf
+
+        system = mjcf.load(os.fspath(path))
+    if pipeline == "mjx":
+        system = system.tree_replace(MJX_SOLVER_LIMITS)
+    return system
 
 
 def make_env(name: str, pipeline: str, **kwargs: Any):
     """A Brax environment from the models that ship with ``brax`` (imported lazily, quietly).
 
+    With ``pipeline="mjx"`` the solver is limited to :data:`MJX_SOLVER_LIMITS`, as Brax's Ant
+    does, whatever the environment.
+
     Raises:
         ValueError: If ``pipeline`` is not one of :data:`PIPELINES`.
     """
-    if pipeline not in PIPELINES:
-        raise ValueError(f"pipeline must be one of {PIPELINES}, got {pipeline!r}")
-    with contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # brax prints optional-backend notices and a banner
+    _check_pipeline(pipeline)
+    with _quiet():
         from brax import envs
 
-        return envs.get_environment(name, backend=pipeline, **kwargs)
+        env = envs.get_environment(name, backend=pipeline, **kwargs)
+    if pipeline == "mjx":  # Brax limits the solver of some environments only (the Ant's)
+        env.sys = env.sys.tree_replace(MJX_SOLVER_LIMITS)
+    return env
 
 
 def rollout(
@@ -48,7 +107,8 @@ def rollout(
     *,
     episode_length: int,
     reward_fn: Callable[[Any], jax.Array],
-    position_fn: Callable[[Any], jax.Array],
+    descriptor_fn: Callable[[Any], jax.Array],
+    average_descriptor: bool = False,
 ) -> tuple[jax.Array, jax.Array]:
     """Episodes of a batch of policies.
 
@@ -59,8 +119,10 @@ def rollout(
         keys: ``(B,)`` typed reset keys.
         episode_length: Control steps.
         reward_fn: ``state -> ()`` the per-step reward of the task.
-        position_fn: ``state -> (d,)`` the state quantity whose last unmasked value is the
-            descriptor.
+        descriptor_fn: ``state -> (d,)`` the per-step state descriptor.
+        average_descriptor: ``False``: the descriptor is the state descriptor of the last
+            unmasked step (the reset state's if the first step terminates). ``True``: its mean
+            over the unmasked steps (zero if there are none), as for foot-contact fractions.
 
     Returns:
         ``fitness (B,)`` and ``descriptor (B, d)`` (NaN when the physics blew up; the task turns
@@ -71,15 +133,77 @@ def rollout(
         state = env.reset(key)
 
         def step(carry, _):
-            state, alive, total, position = carry
+            state, alive, total, last, summed = carry
             state = env.step(state, policy.apply(genotype, state.obs))
             alive = alive * (1.0 - state.done)
             total = total + alive * reward_fn(state)
-            position = jnp.where(alive > 0, position_fn(state), position)
-            return (state, alive, total, position), None
+            value = descriptor_fn(state)
+            last = jnp.where(alive > 0, value, last)
+            summed = summed + alive * value
+            return (state, alive, total, last, summed), alive
 
-        start = (state, jnp.float32(1.0), jnp.float32(0.0), position_fn(state))
-        (_, _, total, position), _ = jax.lax.scan(step, start, None, length=episode_length)
-        return total, position
+        first = descriptor_fn(state)
+        start = (state, jnp.float32(1.0), jnp.float32(0.0), first, jnp.zeros_like(first))
+        (_, _, total, last, summed), alive = jax.lax.scan(step, start, None, length=episode_length)
+        if average_descriptor:
+            return total, summed / jnp.maximum(alive.sum(), 1.0)
+        return total, last
 
     return jax.vmap(episode)(params, keys)
+
+
+def rollout_open_loop(
+    system,
+    pipeline: str,
+    targets: jax.Array,
+    *,
+    episode_length: int,
+    substeps: int,
+    samples_per_step: int,
+    reward_fn: Callable[[Any], jax.Array],
+    descriptor_fn: Callable[[Any], jax.Array],
+) -> tuple[jax.Array, jax.Array]:
+    """Episodes of a batch of periodic open-loop controllers from the system's initial state.
+
+    At control step ``s`` every individual sends the actuator targets
+    ``targets[i, (s * samples_per_step) % P]`` for ``substeps`` physics steps.
+
+    Args:
+        system: A Brax ``System`` (see :func:`load_system`).
+        pipeline: The Brax pipeline that steps it.
+        targets: float32 ``(B, P, A)``: one period of ``P`` samples of the ``A`` actuator
+            controls, per individual.
+        episode_length: Control steps.
+        substeps: Physics steps per control step.
+        samples_per_step: How many samples of the period one control step advances.
+        reward_fn: ``pipeline_state -> ()`` the per-step reward.
+        descriptor_fn: ``pipeline_state -> (d,)`` the quantity whose final value is the
+            descriptor.
+
+    Returns:
+        ``fitness (B,)`` (the sum of the rewards) and ``descriptor (B, d)``; NaN where the physics
+        blew up.
+    """
+    pipe = pipeline_module(pipeline)
+    period = targets.shape[1]
+    q0 = system.init_q
+    qd0 = jnp.zeros(system.qd_size())
+
+    def episode(table):
+        state = pipe.init(system, q0, qd0)
+
+        def physics(_, state, action):
+            return pipe.step(system, state, action)
+
+        def step(carry, index):
+            state, total = carry
+            action = table[(index * samples_per_step) % period]
+            state = jax.lax.fori_loop(0, substeps, lambda i, s: physics(i, s, action), state)
+            return (state, total + reward_fn(state)), None
+
+        (state, total), _ = jax.lax.scan(
+            step, (state, jnp.float32(0.0)), jnp.arange(episode_length)
+        )
+        return total, descriptor_fn(state)
+
+    return jax.vmap(episode)(targets)

@@ -72,7 +72,7 @@ def make_ant(
             keys,
             episode_length=spec.episode_length,
             reward_fn=lambda s: s.metrics["reward_survive"] + s.metrics["reward_ctrl"],
-            position_fn=lambda s: s.pipeline_state.x.pos[0, :2],
+            descriptor_fn=lambda s: s.pipeline_state.x.pos[0, :2],
         )
         return fitness, jnp.clip(position, -BOX, BOX)
 

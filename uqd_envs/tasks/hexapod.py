@@ -1,0 +1,169 @@
+"""Hexapod omni-directional (spec 0.2 and 4.2): our own MJCF model, an open-loop controller.
+
+The model (``uqd_envs/assets/hexapod.xml``) is a 5 kg box base with six three-link legs, 18 hinge
+joints held by position actuators, and contacts between the floor and the feet or the base only.
+
+**Controller** (Cully et al. 2015): 36 genes in ``[0, 1]``, 6 per leg: ``(a, phi, tau)`` of the
+hip, then ``(a, phi, tau)`` of the second joint. One joint's signal over a period of 1 s is 100
+samples: ``+a`` for the first ``floor(100 tau)`` samples and ``-a`` for the others, smoothed by a
+circular convolution with a normalised Gaussian kernel (half-width 10 samples, sigma 10/3) and
+rotated left by ``floor(100 phi)`` samples. The hip target is ``0.5 * signal * pi / 4`` (within the
++-22.5 degree hip range), the second joint's ``signal * pi / 4`` (+-45 degrees) and the third
+joint's minus the second's, which keeps the tibia vertical for our joint axes. At time ``t`` the
+targets are sample ``floor(100 t) mod 100``; a control step of 0.02 s advances two samples. Genes
+outside ``[0, 1]`` are clipped. A zero-amplitude genome stands still.
+
+**Fitness**: the accumulated orientation error ``-sum_t |wrap(psi_t - beta_t)|`` over the 250
+control steps (5 s), where ``psi_t`` is the base yaw (the z angle of the x-y'-z'' Euler
+decomposition) and ``beta_t = wrap(2 atan2(y_t, x_t))`` the heading, at the base position, of the
+circular arc from the origin tangent to the x axis. Each step costs at most ``pi``, so the fitness
+lies in ``[-pi L, 0]`` and the QD offset is ``3.6 L`` (900 for 250 steps, as the paper).
+
+**Descriptor**: the final base ``xy``, clipped to ``[-2, 2]^2``.
+
+**Noise**: the simulation is deterministic; fitness and each descriptor dimension get additive
+``0.05 N(0, 1)`` noise (the paper's setting), drawn from the individual's key by the task.
+
+Unlike the authors' code, the episode never terminates early: with a negative per-step reward,
+masking the steps after a fall would reward falling.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.resources
+import math
+
+import jax
+import jax.numpy as jnp
+
+from uqd_envs import _validation
+from uqd_envs.backends import brax as brax_backend
+from uqd_envs.spec import TaskSpec
+from uqd_envs.task import Task
+
+__all__ = [
+    "HEXAPOD_XML",
+    "NUM_GENES",
+    "PERIOD_SAMPLES",
+    "hexapod_bounds",
+    "hexapod_targets",
+    "make_hexapod",
+    "orientation_error",
+    "yaw",
+]
+
+HEXAPOD_XML = importlib.resources.files("uqd_envs") / "assets" / "hexapod.xml"
+NUM_LEGS = 6
+NUM_GENES = 36
+PERIOD_SAMPLES = 100  # samples of the controller's 1 s period
+KERNEL_HALF_WIDTH = 10
+KERNEL_SIGMA = 10.0 / 3.0
+CONTROL_DT = 0.02
+SUBSTEPS = 5  # physics steps of 0.004 s per control step
+BOX = 2.0
+ERROR_OFFSET_PER_STEP = 3.6  # > pi, so every filled cell adds a positive amount
+
+
+def hexapod_bounds(episode_length: int) -> dict:
+    """Spec fields that depend on the episode length."""
+    return {
+        "episode_length": episode_length,
+        "fitness_bounds": (-math.pi * episode_length, 0.0),
+        "qd_offset": ERROR_OFFSET_PER_STEP * episode_length,
+    }
+
+
+def _wrap(angle: jax.Array) -> jax.Array:
+    return jnp.arctan2(jnp.sin(angle), jnp.cos(angle))
+
+
+def yaw(quaternion: jax.Array) -> jax.Array:
+    """The z angle of the x-y'-z'' Euler decomposition of quaternions ``(..., 4)`` (w, x, y, z)."""
+    w, x, y, z = (quaternion[..., i] for i in range(4))
+    return jnp.arctan2(2.0 * (w * z - x * y), w * w + x * x - y * y - z * z)
+
+
+def orientation_error(position: jax.Array, quaternion: jax.Array) -> jax.Array:
+    """``|wrap(psi - beta)|`` for base positions ``(..., 2+)`` and orientations ``(..., 4)``.
+
+    ``beta = wrap(2 atan2(y, x))`` is the heading, at ``(x, y)``, of the circular arc that starts at
+    the origin tangent to the x axis.
+    """
+    heading = _wrap(2.0 * jnp.arctan2(position[..., 1], position[..., 0]))
+    return jnp.abs(_wrap(yaw(quaternion) - heading))
+
+
+def _smoothing_kernel() -> jax.Array:
+    offsets = jnp.arange(-KERNEL_HALF_WIDTH, KERNEL_HALF_WIDTH + 1, dtype=jnp.float32)
+    kernel = jnp.exp(-0.5 * (offsets / KERNEL_SIGMA) ** 2)
+    return kernel / kernel.sum()
+
+
+def hexapod_targets(params: jax.Array) -> jax.Array:
+    """One period of the 18 joint targets (radians) of each genome.
+
+    Args:
+        params: float32 ``(B, 36)``, 6 genes per leg: ``(a, phi, tau)`` of the hip, then of the
+            second joint.
+
+    Returns:
+        float32 ``(B, 100, 18)``: sample ``s`` of the period for the joints in actuator order
+        (per leg: hip, second, third).
+    """
+    genes = jnp.clip(params, 0.0, 1.0).reshape(params.shape[0], NUM_LEGS, 2, 3)
+    amplitude, phase, duty = genes[..., 0], genes[..., 1], genes[..., 2]
+    samples = jnp.arange(PERIOD_SAMPLES)
+    high = samples < jnp.floor(duty[..., None] * PERIOD_SAMPLES)
+    top_hat = jnp.where(high, amplitude[..., None], -amplitude[..., None])  # (B, 6, 2, P)
+    offsets = jnp.arange(-KERNEL_HALF_WIDTH, KERNEL_HALF_WIDTH + 1)
+    window = (samples[:, None] + offsets[None, :]) % PERIOD_SAMPLES  # (P, 21)
+    smooth = jnp.einsum("...pk,k->...p", top_hat[..., window], _smoothing_kernel())
+    shift = jnp.floor(phase * PERIOD_SAMPLES).astype(jnp.int32)
+    rotated = jnp.take_along_axis(smooth, (samples + shift[..., None]) % PERIOD_SAMPLES, axis=-1)
+    hip = 0.5 * rotated[:, :, 0] * (jnp.pi / 4)
+    lift = rotated[:, :, 1] * (jnp.pi / 4)
+    joints = jnp.stack([hip, lift, -lift], axis=2)  # (B, 6, 3, P)
+    return joints.reshape(params.shape[0], 3 * NUM_LEGS, PERIOD_SAMPLES).transpose(0, 2, 1)
+
+
+def make_hexapod(
+    spec: TaskSpec, *, episode_length: int | None = None, pipeline: str = "spring"
+) -> Task:
+    """Builds a Hexapod task.
+
+    Args:
+        spec: The registered spec.
+        episode_length: Control steps of 0.02 s (default ``spec.episode_length``, 250); the
+            fitness bounds and the QD offset follow it.
+        pipeline: Brax pipeline: ``"spring"`` (default), ``"mjx"``, ``"positional"`` or
+            ``"generalized"``.
+    """
+    options: dict[str, object] = {}
+    changes: dict[str, object] = {}
+    if episode_length is not None:
+        episode_length = _validation.as_positive_int("episode_length", episode_length)
+        options["episode_length"] = episode_length
+        changes.update(hexapod_bounds(episode_length))
+    if pipeline != "spring":
+        options["pipeline"] = pipeline
+        changes["backends"] = (f"brax-{pipeline}",)
+    spec = dataclasses.replace(spec, **changes)
+    system = brax_backend.load_system(HEXAPOD_XML, pipeline)
+    samples_per_step = round(CONTROL_DT * PERIOD_SAMPLES)
+
+    def simulate(params, keys):
+        del keys  # the simulation is deterministic; the task adds the declared noise
+        fitness, position = brax_backend.rollout_open_loop(
+            system,
+            pipeline,
+            hexapod_targets(params),
+            episode_length=spec.episode_length,
+            substeps=SUBSTEPS,
+            samples_per_step=samples_per_step,
+            reward_fn=lambda s: -orientation_error(s.x.pos[0], s.x.rot[0]),
+            descriptor_fn=lambda s: s.x.pos[0, :2],
+        )
+        return fitness, jnp.clip(position, -BOX, BOX)
+
+    return Task(spec, simulate, options=options)
