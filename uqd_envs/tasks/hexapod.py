@@ -63,6 +63,9 @@ CONTROL_DT = 0.02
 SUBSTEPS = 5  # physics steps of 0.004 s per control step
 BOX = 2.0
 ERROR_OFFSET_PER_STEP = 3.6  # > pi, so every filled cell adds a positive amount
+# Brax's positional pipeline blows up on this model (NaN within 5 s, even at 1 ms steps) and the
+# generalized pipeline's contacts let it slide tens of metres in 5 s: both are refused.
+HEXAPOD_PIPELINES = ("spring", "mjx")
 
 
 def hexapod_bounds(episode_length: int) -> dict:
@@ -136,9 +139,17 @@ def make_hexapod(
         spec: The registered spec.
         episode_length: Control steps of 0.02 s (default ``spec.episode_length``, 250); the
             fitness bounds and the QD offset follow it.
-        pipeline: Brax pipeline: ``"spring"`` (default), ``"mjx"``, ``"positional"`` or
-            ``"generalized"``.
+        pipeline: Brax pipeline: ``"spring"`` (default) or ``"mjx"``.
+
+    Raises:
+        ValueError: For another pipeline.
     """
+    if pipeline not in HEXAPOD_PIPELINES:
+        raise ValueError(
+            f"pipeline: the Hexapod supports the pipelines {HEXAPOD_PIPELINES}, got {pipeline!r} "
+            "(Brax's positional pipeline blows up on this model and the generalized pipeline "
+            "lets it slide tens of metres in 5 s)"
+        )
     options: dict[str, object] = {}
     changes: dict[str, object] = {}
     if episode_length is not None:

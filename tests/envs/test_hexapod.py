@@ -1,0 +1,194 @@
+"""The Hexapod: our MJCF model, the open-loop controller, the orientation-error fitness."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+import uqd_envs
+from uqd_envs.backends import brax as brax_backend
+from uqd_envs.tasks import hexapod
+from uqd_envs.tasks.hexapod import hexapod_targets, orientation_error, yaw
+
+
+def tripod_gait() -> np.ndarray:
+    """Legs 0, 2, 4 against 1, 3, 5; the left hips (legs 3-5) in antiphase with the right ones,
+    the lift a quarter period ahead of the swing."""
+    genes = np.zeros((6, 2, 3), np.float32)
+    for leg in range(6):
+        group = 0.5 * (leg % 2)
+        genes[leg, 0] = (1.0, (group + (0.5 if leg >= 3 else 0.0)) % 1.0, 0.5)
+        genes[leg, 1] = (1.0, (group + 0.25) % 1.0, 0.5)
+    return genes.reshape(36)
+
+
+@pytest.fixture(scope="module")
+def five_seconds():
+    """Full 5 s episodes of the deterministic Hexapod: a standing and a walking genome."""
+    task = uqd_envs.make("hexapod-deterministic-v0")
+    params = jnp.stack([jnp.zeros(36), jnp.asarray(tripod_gait())])
+    targets = hexapod_targets(params)
+    system = brax_backend.load_system(hexapod.HEXAPOD_XML, "spring")
+    final = brax_backend.rollout_open_loop(
+        system,
+        "spring",
+        targets,
+        episode_length=250,
+        substeps=hexapod.SUBSTEPS,
+        samples_per_step=2,
+        reward_fn=lambda s: jnp.float32(0.0),
+        descriptor_fn=lambda s: s.x.pos[0],
+    )[1]
+    return task.evaluate(params, jax.random.split(jax.random.key(0), 2)), np.asarray(final)
+
+
+def test_declared_spec():
+    spec = uqd_envs.get_spec("hexapod-v0")
+    assert spec.genotype_size == 36 and spec.genotype_bounds == (0.0, 1.0)
+    assert (spec.episode_length, spec.control_dt) == (250, 0.02)
+    assert spec.fitness_bounds == (-250 * math.pi, 0.0) and spec.qd_offset == 900.0
+    assert spec.descriptor_bounds == ((-2.0, -2.0), (2.0, 2.0))
+    assert spec.deterministic_simulation and spec.has_outcome_only_noise
+    assert (spec.noise.fitness_std, spec.noise.descriptor_std) == (0.05, 0.05)
+    assert uqd_envs.get_spec("hexapod-deterministic-v0").is_deterministic
+    short = uqd_envs.make("hexapod-v0", episode_length=10).spec
+    assert (short.fitness_bounds, short.qd_offset) == ((-10 * math.pi, 0.0), 36.0)
+
+
+def test_the_model_has_the_declared_structure():
+    model = mujoco.MjModel.from_xml_path(str(hexapod.HEXAPOD_XML))
+    assert (model.nq, model.nv, model.nu) == (25, 24, 18)
+    assert model.body_mass.sum() == pytest.approx(5.0 + 18 * 1.0)
+    hinge = model.jnt_type == mujoco.mjtJoint.mjJNT_HINGE
+    assert hinge.sum() == 18
+    np.testing.assert_allclose(model.actuator_ctrlrange, model.jnt_range[hinge])
+    colliding = {model.geom(i).name for i in range(model.ngeom) if model.geom_contype[i]}
+    assert colliding == {"base"} | {f"foot_{leg}" for leg in range(6)}
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    lowest = min(data.geom_xpos[model.geom(f"foot_{leg}").id, 2] - 0.025 for leg in range(6))
+    assert abs(lowest) < 1e-4  # the feet touch the floor at the initial pose
+
+
+def test_controller_signal_in_closed_form():
+    # a = 1, tau = 0.5, phi = 0 on every joint: +1 for samples 0-49, -1 for 50-99, smoothed
+    genes = np.tile(np.array([1.0, 0.0, 0.5], np.float32), 12)
+    targets = np.asarray(hexapod_targets(jnp.asarray(genes)[None]))[0]  # (100, 18)
+    assert targets.shape == (100, 18)
+    hip, lift, third = targets[:, 0], targets[:, 1], targets[:, 2]
+    offsets = np.arange(-10, 11)
+    kernel = np.exp(-0.5 * (offsets / (10 / 3)) ** 2)
+    kernel /= kernel.sum()
+    np.testing.assert_allclose(lift[25], math.pi / 4, rtol=1e-6)  # 10 samples from the edges
+    np.testing.assert_allclose(lift[75], -math.pi / 4, rtol=1e-6)
+    # at sample 0 the window holds 10 samples of -1 (90-99) and 11 of +1 (0-10)
+    np.testing.assert_allclose(lift[0], kernel[10] * math.pi / 4, rtol=1e-5)
+    np.testing.assert_allclose(hip, 0.5 * lift, rtol=1e-6)
+    np.testing.assert_array_equal(third, -lift)
+    # the phase rotates left by floor(100 phi) samples; genes are clipped to [0, 1]
+    shifted = genes.reshape(12, 3).copy()
+    shifted[:, 1] = 0.25
+    shifted[:, 0] = 3.0
+    rotated = np.asarray(hexapod_targets(jnp.asarray(shifted.reshape(36))[None]))[0]
+    np.testing.assert_allclose(rotated[:, 1], np.roll(lift, -25), rtol=1e-6)
+    # zero amplitude: all targets zero
+    assert not np.asarray(hexapod_targets(jnp.zeros((1, 36)))).any()
+
+
+def test_orientation_error_in_closed_form():
+    def about_z(angle):
+        return jnp.array([math.cos(angle / 2), 0.0, 0.0, math.sin(angle / 2)])
+
+    np.testing.assert_allclose(yaw(about_z(0.7)), 0.7, rtol=1e-6)
+    np.testing.assert_allclose(yaw(about_z(-2.5)), -2.5, rtol=1e-6)
+    # at (1, 1) the arc from the origin tangent to x heads along +y: beta = pi / 2
+    np.testing.assert_allclose(orientation_error(jnp.array([1.0, 1.0]), about_z(0.0)), math.pi / 2)
+    np.testing.assert_allclose(
+        orientation_error(jnp.array([1.0, 1.0]), about_z(math.pi / 2)), 0.0, atol=1e-6
+    )
+    # straight ahead and straight behind (beta = wrap(2 pi) = 0): facing +x is no error
+    np.testing.assert_allclose(orientation_error(jnp.array([2.0, 0.0]), about_z(0.0)), 0.0)
+    np.testing.assert_allclose(
+        orientation_error(jnp.array([-1.0, 0.0]), about_z(0.0)), 0.0, atol=1e-6
+    )
+    # errors wrap: facing -x at (2, 0) is pi off, never more
+    np.testing.assert_allclose(
+        orientation_error(jnp.array([2.0, 0.0]), about_z(math.pi)), math.pi, rtol=1e-6
+    )
+
+
+def test_fitness_of_a_short_episode_is_the_accumulated_error():
+    # step the pipeline by hand and accumulate the error with Brax's own Euler angles
+    from brax import math as brax_math
+
+    steps = 6
+    genome = jnp.asarray(tripod_gait())
+    task = uqd_envs.make("hexapod-deterministic-v0", episode_length=steps)
+    fitness, descriptor = task.evaluate(genome[None], jax.random.split(jax.random.key(0), 1))
+
+    system = brax_backend.load_system(hexapod.HEXAPOD_XML, "spring")
+    pipe = brax_backend.pipeline_module("spring")
+    table = hexapod_targets(genome[None])[0]
+    state = pipe.init(system, system.init_q, jnp.zeros(system.qd_size()))
+    physics = jax.jit(lambda s, a: pipe.step(system, s, a))
+    expected = 0.0
+    for step in range(steps):
+        for _ in range(5):
+            state = physics(state, table[(2 * step) % 100])
+        x, y = (float(v) for v in state.x.pos[0, :2])
+        psi = float(brax_math.quat_to_euler(state.x.rot[0])[2])
+        beta = math.atan2(math.sin(2 * math.atan2(y, x)), math.cos(2 * math.atan2(y, x)))
+        expected -= abs(math.atan2(math.sin(psi - beta), math.cos(psi - beta)))
+    np.testing.assert_allclose(float(fitness[0]), expected, rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(descriptor[0], state.x.pos[0, :2], atol=1e-5)
+
+
+def test_it_walks_and_a_zero_amplitude_genome_stands_still(five_seconds):
+    (fitness, descriptor), final = five_seconds
+    standing, walking = final
+    assert np.hypot(*standing[:2]) < 0.03  # within 3 cm of the origin after 5 s
+    assert 0.08 < standing[2] < 0.14  # still standing on its legs
+    assert np.hypot(*walking[:2]) > 0.5  # the tripod gait walks more than 0.5 m in 5 s
+    np.testing.assert_allclose(descriptor, np.clip(final[:, :2], -2, 2), atol=1e-5)
+    assert np.all(fitness <= 0) and np.all(fitness >= -250 * math.pi)
+
+
+def test_noise_is_additive_gaussian_around_the_deterministic_outcome():
+    steps, draws = 4, 2000
+    params = jnp.tile(jnp.asarray(tripod_gait()), (draws, 1))
+    keys = jax.random.split(jax.random.key(7), draws)
+    clean = uqd_envs.make("hexapod-deterministic-v0", episode_length=steps).evaluate(
+        params[:1], keys[:1]
+    )
+    noisy = uqd_envs.make("hexapod-v0", episode_length=steps).evaluate(params, keys)
+    fitness_noise = np.asarray(noisy[0]) - float(clean[0][0])
+    descriptor_noise = np.asarray(noisy[1]) - np.asarray(clean[1][0])
+    # 2000 draws of 0.05 N(0, 1): the std within 5% (> 3 sd), the mean within 3 standard errors
+    # (the simulation differs by float32 rounding between batch sizes: 1e-4 slack)
+    np.testing.assert_allclose(fitness_noise.std(), 0.05, rtol=0.05)
+    np.testing.assert_allclose(descriptor_noise.std(axis=0), [0.05, 0.05], rtol=0.05)
+    assert abs(fitness_noise.mean()) < 3 * 0.05 / math.sqrt(draws) + 1e-4
+    assert np.abs(descriptor_noise.mean(axis=0)).max() < 3 * 0.05 / math.sqrt(draws) + 1e-4
+
+
+def test_a_physics_blow_up_is_an_invalid_individual_only():
+    task = uqd_envs.make("hexapod-deterministic-v0", episode_length=5)
+    params = jnp.stack([jnp.asarray(tripod_gait()), jnp.full(36, 0.6), jnp.full(36, 0.3)])
+    keys = jax.random.split(jax.random.key(2), 3)
+    evaluate = jax.jit(task.evaluate_fn)  # evaluate() itself refuses NaN genes up front
+    clean = evaluate(params, keys)
+    fitness, descriptor = evaluate(params.at[1].set(jnp.nan), keys)  # NaN targets and state
+    assert float(fitness[1]) == -np.inf
+    np.testing.assert_array_equal(descriptor[1], [0.0, 0.0])  # the box centre
+    np.testing.assert_allclose(np.asarray(fitness)[::2], np.asarray(clean[0])[::2], rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(descriptor)[::2], np.asarray(clean[1])[::2], atol=1e-6)
+
+
+def test_bad_options():
+    with pytest.raises(ValueError, match="supports the pipelines"):
+        uqd_envs.make("hexapod-v0", pipeline="euler")
+    with pytest.raises(ValueError, match="episode_length must be a positive int"):
+        uqd_envs.make("hexapod-v0", episode_length=-3)
