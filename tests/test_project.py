@@ -133,3 +133,22 @@ def test_algorithm_benchmark_runs_at_smoke_scale(tmp_path):
     assert [r["algorithm"] for r in payload["algorithms"]] == ["map-elites", "deep-grid"]
     assert all(r["ms_per_generation"] > 0 for r in payload["algorithms"])
     assert (tmp_path / "bench_algorithms.md").exists()
+
+
+def test_physics_benchmark_runs_at_smoke_scale(tmp_path):
+    spec = importlib.util.spec_from_file_location(
+        "bench_physics", ROOT / "benchmarks" / "bench_physics.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        spec.loader.exec_module(module)
+        payload = module.main(
+            ["--quick", "--no-qdax", "--tasks", "hexapod-v0", "--out", str(tmp_path)]
+        )
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    (record,) = payload["results"]
+    assert (record["task"], record["pipeline"], record["batch"]) == ("hexapod-v0", "spring", 4)
+    assert record["uqd_episodes_per_s"] > 0 and record["qdax"] is None
+    assert (tmp_path / "bench_physics.json").exists() and (tmp_path / "bench_physics.md").exists()

@@ -152,3 +152,26 @@ def as_bool_mask(name: str, x: Any, shape: tuple[int, ...]) -> jax.Array:
     if actual_shape != shape:
         raise ValueError(f"{name} must have shape {shape}, got shape {actual_shape}")
     return jnp.asarray(x)
+
+
+BACKENDS = ("brax", "mujoco")
+
+
+def as_backend(backend: Any, pipeline: str, threads: Any) -> str:
+    """Checks the ``backend`` option of a physics task and the options that go with it.
+
+    Raises:
+        ValueError: For an unknown backend, a Brax ``pipeline`` with the MuJoCo backend, or
+            ``threads`` with the Brax backend, or ``threads`` that is not a positive int.
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    if backend == "mujoco" and pipeline != "spring":
+        raise ValueError(
+            f"pipeline is a Brax option; the mujoco backend takes none, got {pipeline!r}"
+        )
+    if threads is not None:
+        if backend != "mujoco":
+            raise ValueError(f"threads is a mujoco-backend option, got it with backend={backend!r}")
+        as_positive_int("threads", threads)
+    return backend

@@ -15,9 +15,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from uqd_envs import _validation
 
@@ -77,6 +79,29 @@ class MLPPolicy:
             x = x @ weights + biases
             x = jnp.tanh(x) if index == len(layers) - 1 else jax.nn.relu(x)
         return x
+
+    def batch_on_host(self, params: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+        """The batched policy of ``(B, G)`` genotypes as a numpy function (host backends).
+
+        Returns:
+            ``observations (B, n_0) -> actions (B, n_last)``, computed in float32 as on Brax.
+        """
+        params = np.asarray(params, np.float32)
+        layers, offset = [], 0
+        for (fan_in, fan_out), _ in self.shapes:
+            weights = params[:, offset : offset + fan_in * fan_out].reshape(-1, fan_in, fan_out)
+            offset += fan_in * fan_out
+            layers.append((weights, params[:, offset : offset + fan_out]))
+            offset += fan_out
+
+        def act(observations: np.ndarray) -> np.ndarray:
+            x = np.asarray(observations, np.float32)
+            for index, (weights, biases) in enumerate(layers):
+                x = np.einsum("bi,bio->bo", x, weights) + biases
+                x = np.tanh(x) if index == len(layers) - 1 else np.maximum(x, 0.0)
+            return x
+
+        return act
 
     def init(self, key: jax.Array, n: int) -> jax.Array:
         """``n`` genotypes with lecun-uniform weights and zero biases, float32 ``(n, G)``."""

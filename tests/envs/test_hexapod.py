@@ -40,7 +40,7 @@ def five_seconds():
         substeps=hexapod.SUBSTEPS,
         samples_per_step=2,
         reward_fn=lambda s: jnp.float32(0.0),
-        descriptor_fn=lambda s: s.x.pos[0],
+        descriptor_fn=lambda s: s.q[:3],
     )[1]
     return task.evaluate(params, jax.random.split(jax.random.key(0), 2)), np.asarray(final)
 
@@ -138,12 +138,12 @@ def test_fitness_of_a_short_episode_is_the_accumulated_error():
     for step in range(steps):
         for _ in range(5):
             state = physics(state, table[(2 * step) % 100])
-        x, y = (float(v) for v in state.x.pos[0, :2])
-        psi = float(brax_math.quat_to_euler(state.x.rot[0])[2])
+        x, y = (float(v) for v in state.q[:2])
+        psi = float(brax_math.quat_to_euler(state.q[3:7])[2])
         beta = math.atan2(math.sin(2 * math.atan2(y, x)), math.cos(2 * math.atan2(y, x)))
         expected -= abs(math.atan2(math.sin(psi - beta), math.cos(psi - beta)))
     np.testing.assert_allclose(float(fitness[0]), expected, rtol=1e-4, atol=1e-4)
-    np.testing.assert_allclose(descriptor[0], state.x.pos[0, :2], atol=1e-5)
+    np.testing.assert_allclose(descriptor[0], state.q[:2], atol=1e-5)
 
 
 def test_it_walks_and_a_zero_amplitude_genome_stands_still(five_seconds):

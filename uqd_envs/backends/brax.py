@@ -106,11 +106,17 @@ def rollout(
     keys: jax.Array,
     *,
     episode_length: int,
-    reward_fn: Callable[[Any], jax.Array],
+    reward_fn: Callable[[Any, Any], jax.Array],
     descriptor_fn: Callable[[Any], jax.Array],
+    done_fn: Callable[[Any], jax.Array] | None = None,
     average_descriptor: bool = False,
 ) -> tuple[jax.Array, jax.Array]:
     """Episodes of a batch of policies.
+
+    Quantities of the root body are best read from the generalized coordinates
+    ``state.pipeline_state.q``: with the ``mjx`` pipeline, Brax's link poses ``x`` are MuJoCo's
+    kinematics from before the last physics substep (MuJoCo's own convention for ``xpos`` and
+    contacts after ``mj_step``), while ``q`` is the state after it.
 
     Args:
         env: A Brax ``PipelineEnv``.
@@ -118,8 +124,9 @@ def rollout(
         params: float32 ``(B, G)``.
         keys: ``(B,)`` typed reset keys.
         episode_length: Control steps.
-        reward_fn: ``state -> ()`` the per-step reward of the task.
+        reward_fn: ``(previous state, state) -> ()`` the per-step reward of the task.
         descriptor_fn: ``state -> (d,)`` the per-step state descriptor.
+        done_fn: ``state -> ()`` 1.0 where the episode terminates; default ``state.done``.
         average_descriptor: ``False``: the descriptor is the state descriptor of the last
             unmasked step (the reset state's if the first step terminates). ``True``: its mean
             over the unmasked steps (zero if there are none), as for foot-contact fractions.
@@ -133,10 +140,11 @@ def rollout(
         state = env.reset(key)
 
         def step(carry, _):
-            state, alive, total, last, summed = carry
-            state = env.step(state, policy.apply(genotype, state.obs))
-            alive = alive * (1.0 - state.done)
-            total = total + alive * reward_fn(state)
+            previous, alive, total, last, summed = carry
+            state = env.step(previous, policy.apply(genotype, previous.obs))
+            done = state.done if done_fn is None else done_fn(state)
+            alive = alive * (1.0 - done)
+            total = total + alive * reward_fn(previous, state)
             value = descriptor_fn(state)
             last = jnp.where(alive > 0, value, last)
             summed = summed + alive * value

@@ -7,6 +7,13 @@ an MLP policy 27 -> 8 (ReLU) -> 8 (tanh) of 296 genes. Per step, the reward is t
 uncertainty is Brax's reset noise, drawn from the individual's key: ``q += U(+-0.1)`` on all 15
 position coordinates and ``qd = 0.1 N(0, 1)`` on all 14 velocities. The deterministic variant
 resets without noise.
+
+With ``backend="mujoco"`` the same model (Brax's compiled ``ant.xml``, with the integration
+settings of Brax's MJX pipeline: 0.01 s steps, 5 per control step) runs on MuJoCo C
+(:mod:`uqd_envs.backends.mujoco`); the reset noise is then drawn on the host by
+``numpy.random.default_rng(seed)``, the seed being the individual's key
+(:func:`~uqd_envs.backends.mujoco.seeds_from_keys`), exactly as the Gymnasium environment
+``UncertainAnt-v0`` draws it after ``reset(seed=seed)``.
 """
 
 from __future__ import annotations
@@ -15,6 +22,7 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from uqd_envs import _validation
 from uqd_envs.backends import brax as brax_backend
@@ -22,10 +30,63 @@ from uqd_envs.policies import MLPPolicy
 from uqd_envs.spec import TaskSpec
 from uqd_envs.task import Task
 
-__all__ = ["ANT_POLICY", "make_ant", "ant_bounds"]
+__all__ = ["ANT_POLICY", "AntModel", "ant_bounds", "make_ant"]
 
 ANT_POLICY = MLPPolicy((27, 8, 8))
 BOX = 30.0
+RESET_NOISE_SCALE = 0.1
+HEALTHY_Z = (0.2, 1.0)
+CTRL_COST = 0.5
+
+
+def _unhealthy(z):
+    """The torso height ``z`` (its free-joint coordinate) leaves ``(0.2, 1.0)``."""
+    return (z < HEALTHY_Z[0]) | (z > HEALTHY_Z[1])
+
+
+class AntModel:
+    """The Ant on MuJoCo C: Brax's compiled model and the task's per-step quantities (numpy).
+
+    Shared by the MuJoCo backend and the Gymnasium environment, so that both simulate, observe
+    and score the Ant the same way. Row-wise functions take full-physics states ``(B, S)``.
+    """
+
+    def __init__(self) -> None:
+        from uqd_envs.backends import mujoco as mujoco_backend
+
+        env = brax_backend.make_env("ant", "mjx")
+        self.model = mujoco_backend.configure_model(env.sys.mj_model, env.sys.opt)
+        self.substeps = int(env._n_frames)
+        self.dt = self.model.opt.timestep * self.substeps
+        self.init_q = np.asarray(env.sys.init_q, np.float64)
+        self.nq, self.nv = self.model.nq, self.model.nv
+        self._q = slice(1, 1 + self.nq)
+        self._v = slice(1 + self.nq, 1 + self.nq + self.nv)
+
+    def reset_qpos_qvel(self, rng: np.random.Generator, noise_scale: float):
+        """Brax's reset: ``q = init_q + U(+-s)``, ``qd = s N(0, 1)`` (q drawn first)."""
+        low, high = -noise_scale, noise_scale
+        qpos = self.init_q + rng.uniform(low, high, self.nq)
+        qvel = noise_scale * rng.standard_normal(self.nv)
+        return qpos, qvel
+
+    def observe(self, states: np.ndarray) -> np.ndarray:
+        """``(B, 27)``: ``q[2:]`` then ``qd``."""
+        return np.concatenate([states[:, self._q][:, 2:], states[:, self._v]], axis=1)
+
+    def reward(self, before, after, actions) -> np.ndarray:
+        """Survival 1 minus ``0.5 * sum(a^2)``."""
+        del before, after
+        return 1.0 - CTRL_COST * np.sum(np.square(actions), axis=1)
+
+    def done(self, states: np.ndarray) -> np.ndarray:
+        """The torso height leaves ``(0.2, 1.0)``."""
+        return _unhealthy(states[:, self._q][:, 2])
+
+    def position(self, states: np.ndarray, sensors=None) -> np.ndarray:
+        """The torso ``xy``, clipped to the box."""
+        del sensors
+        return np.clip(states[:, self._q][:, :2], -BOX, BOX)
 
 
 def ant_bounds(episode_length: int) -> dict:
@@ -38,7 +99,12 @@ def ant_bounds(episode_length: int) -> dict:
 
 
 def make_ant(
-    spec: TaskSpec, *, episode_length: int | None = None, pipeline: str = "spring"
+    spec: TaskSpec,
+    *,
+    episode_length: int | None = None,
+    pipeline: str = "spring",
+    backend: str = "brax",
+    threads: int | None = None,
 ) -> Task:
     """Builds an Ant task.
 
@@ -48,6 +114,8 @@ def make_ant(
             bounds and the QD offset follow it.
         pipeline: Brax pipeline: ``"spring"`` (default), ``"mjx"``, ``"positional"`` or
             ``"generalized"``.
+        backend: ``"brax"`` (default) or ``"mujoco"`` (MuJoCo C on the host).
+        threads: MuJoCo backend only: simulation threads (default: every CPU).
     """
     options: dict[str, object] = {}
     changes: dict[str, object] = {}
@@ -55,11 +123,15 @@ def make_ant(
         episode_length = _validation.as_positive_int("episode_length", episode_length)
         options["episode_length"] = episode_length
         changes.update(ant_bounds(episode_length))
+    noise_scale = 0.0 if spec.deterministic_simulation else RESET_NOISE_SCALE
+    if _validation.as_backend(backend, pipeline, threads) == "mujoco":
+        options.update(backend="mujoco", threads=threads)
+        spec = dataclasses.replace(spec, backends=("mujoco",), jittable=False, **changes)
+        return _make_mujoco_ant(spec, noise_scale, threads, options)
     if pipeline != "spring":
         options["pipeline"] = pipeline
         changes["backends"] = (f"brax-{pipeline}",)
     spec = dataclasses.replace(spec, **changes)
-    noise_scale = 0.0 if spec.deterministic_simulation else 0.1
     env = brax_backend.make_env("ant", pipeline, reset_noise_scale=noise_scale)
 
     def simulate(params, keys):
@@ -71,9 +143,36 @@ def make_ant(
             params,
             keys,
             episode_length=spec.episode_length,
-            reward_fn=lambda s: s.metrics["reward_survive"] + s.metrics["reward_ctrl"],
-            descriptor_fn=lambda s: s.pipeline_state.x.pos[0, :2],
+            reward_fn=lambda _, s: s.metrics["reward_survive"] + s.metrics["reward_ctrl"],
+            descriptor_fn=lambda s: s.pipeline_state.q[:2],  # the free joint: torso xy
+            done_fn=lambda s: _unhealthy(s.pipeline_state.q[2]).astype(jnp.float32),
         )
         return fitness, jnp.clip(position, -BOX, BOX)
+
+    return Task(spec, simulate, init_fn=ANT_POLICY.init, options=options)
+
+
+def _make_mujoco_ant(spec: TaskSpec, noise_scale: float, threads, options) -> Task:
+    from uqd_envs.backends import mujoco as mujoco_backend
+
+    ant = AntModel()
+    simulator = mujoco_backend.BatchSimulator(ant.model, threads)
+
+    def simulate(params, keys):
+        seeds = mujoco_backend.seeds_from_keys(keys) if keys is not None else [0] * len(params)
+        starts = [ant.reset_qpos_qvel(np.random.default_rng(s), noise_scale) for s in seeds]
+        states = simulator.initial_states(*(np.stack(part) for part in zip(*starts, strict=True)))
+        act = ANT_POLICY.batch_on_host(np.asarray(params))
+        result = mujoco_backend.run_episodes(
+            simulator,
+            states,
+            episode_length=spec.episode_length,
+            substeps=ant.substeps,
+            controller=lambda step, s: act(ant.observe(s)),
+            reward_fn=ant.reward,
+            done_fn=ant.done,
+            descriptor_fn=ant.position,
+        )
+        return jnp.asarray(result.fitness, jnp.float32), jnp.asarray(result.descriptor, jnp.float32)
 
     return Task(spec, simulate, init_fn=ANT_POLICY.init, options=options)

@@ -172,8 +172,9 @@ def make_hexapod(
             episode_length=spec.episode_length,
             substeps=SUBSTEPS,
             samples_per_step=samples_per_step,
-            reward_fn=lambda s: -orientation_error(s.x.pos[0], s.x.rot[0]),
-            descriptor_fn=lambda s: s.x.pos[0, :2],
+            # the free joint's coordinates: base position q[0:3] and orientation q[3:7]
+            reward_fn=lambda s: -orientation_error(s.q[:2], s.q[3:7]),
+            descriptor_fn=lambda s: s.q[:2],
         )
         return fitness, jnp.clip(position, -BOX, BOX)
 

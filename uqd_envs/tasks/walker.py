@@ -14,6 +14,11 @@ that every pipeline and the MuJoCo backend give it without collision debug data.
 The uncertainty is Brax's reset noise, drawn from the individual's key: ``q += U(+-0.005)`` on all
 9 position coordinates and ``qd = U(+-0.005)`` on all 9 velocities. The deterministic variant
 resets without noise.
+
+With ``backend="mujoco"`` the same ``walker2d.xml`` runs on MuJoCo C with the integration
+settings of Brax's MJX pipeline (0.002 s steps, 4 per control step), frame sensors on the two
+foot capsules for the contact criterion, and the reset noise drawn on the host from the
+individual's seed (see :mod:`uqd_envs.tasks.ant`).
 """
 
 from __future__ import annotations
@@ -30,12 +35,111 @@ from uqd_envs.policies import MLPPolicy
 from uqd_envs.spec import TaskSpec
 from uqd_envs.task import Task
 
-__all__ = ["FEET", "WALKER_POLICY", "foot_floor_distance", "make_walker", "walker_bounds"]
+__all__ = [
+    "FEET",
+    "WALKER_POLICY",
+    "WalkerModel",
+    "foot_floor_distance",
+    "make_walker",
+    "walker_bounds",
+]
 
 WALKER_POLICY = MLPPolicy((17, 8, 6))
 FEET = ("foot_geom", "foot_left_geom")
 RESET_NOISE_SCALE = 0.005
 OFFSET_PER_STEP = 1.413  # QDax's reward offset for walker2d_uni
+HEALTHY_Z = (0.8, 2.0)
+HEALTHY_ANGLE = (-1.0, 1.0)
+CTRL_COST = 1e-3
+
+
+TORSO_HEIGHT = 1.25  # the torso's rest height in walker2d.xml; rootz moves it from there
+
+
+def _height_pitch(q):
+    """Torso height and pitch from the generalized coordinates ``q`` (first axis: coordinates)."""
+    return TORSO_HEIGHT + q[1], q[2]
+
+
+def _unhealthy(height, pitch):
+    healthy = (height > HEALTHY_Z[0]) & (height < HEALTHY_Z[1])
+    return ~(healthy & (pitch > HEALTHY_ANGLE[0]) & (pitch < HEALTHY_ANGLE[1]))
+
+
+class WalkerModel:
+    """The Walker on MuJoCo C: Brax's model with foot sensors and the per-step quantities (numpy).
+
+    Shared by the MuJoCo backend and the Gymnasium environment. Row-wise functions take
+    full-physics states ``(B, S)``; the sensors are, per foot, the capsule centre and axis.
+    """
+
+    def __init__(self) -> None:
+        import mujoco
+
+        from uqd_envs.backends import mujoco as mujoco_backend
+
+        env = brax_backend.make_env("walker2d", "mjx")
+        spec = mujoco.MjSpec.from_file(_walker_xml())
+        for name in FEET:
+            for kind in ("framepos", "framezaxis"):
+                spec.add_sensor(
+                    name=f"{name}_{kind}",
+                    type=getattr(mujoco.mjtSensor, f"mjSENS_{kind.upper()}"),
+                    objtype=mujoco.mjtObj.mjOBJ_GEOM,
+                    objname=name,
+                )
+        self.model = mujoco_backend.configure_model(spec.compile(), env.sys.opt)
+        self.substeps = int(env._n_frames)
+        self.dt = self.model.opt.timestep * self.substeps
+        self.init_q = np.asarray(env.sys.init_q, np.float64)
+        self.nq, self.nv = self.model.nq, self.model.nv
+        self._q = slice(1, 1 + self.nq)
+        self._v = slice(1 + self.nq, 1 + self.nq + self.nv)
+        if float(self.model.body("torso").pos[2]) != TORSO_HEIGHT:
+            raise RuntimeError("brax's walker2d.xml moved the torso; update TORSO_HEIGHT")
+        geoms = [self.model.geom(name).id for name in FEET]
+        self._radius = self.model.geom_size[geoms, 0]
+        self._half_length = self.model.geom_size[geoms, 1]
+
+    def reset_qpos_qvel(self, rng: np.random.Generator, noise_scale: float):
+        """Brax's reset: ``q = init_q + U(+-s)``, ``qd = U(+-s)`` (q drawn first)."""
+        qpos = self.init_q + rng.uniform(-noise_scale, noise_scale, self.nq)
+        qvel = rng.uniform(-noise_scale, noise_scale, self.nv)
+        return qpos, qvel
+
+    def _height_pitch(self, states):
+        return _height_pitch(states[:, self._q].T)
+
+    def observe(self, states: np.ndarray) -> np.ndarray:
+        """``(B, 17)``: torso height, pitch and joint angles, then ``clip(qd, -10, 10)``."""
+        q = states[:, self._q].copy()
+        q[:, 1] = self._height_pitch(states)[0]
+        return np.concatenate([q[:, 1:], np.clip(states[:, self._v], -10.0, 10.0)], axis=1)
+
+    def reward(self, before, after, actions) -> np.ndarray:
+        """Forward velocity plus 1 minus ``1e-3 * sum(a^2)``."""
+        velocity = (after[:, self._q][:, 0] - before[:, self._q][:, 0]) / self.dt
+        return velocity + 1.0 - CTRL_COST * np.sum(np.square(actions), axis=1)
+
+    def done(self, states: np.ndarray) -> np.ndarray:
+        """The torso height leaves ``(0.8, 2.0)`` or its pitch ``(-1, 1)``."""
+        return _unhealthy(*self._height_pitch(states))
+
+    def feet_contact(self, states, sensors: np.ndarray) -> np.ndarray:
+        """``(B, 2)`` 1.0 where a foot capsule's signed distance to the floor is at most 0."""
+        del states
+        per_foot = sensors.reshape(len(sensors), len(FEET), 2, 3)
+        centre_z, axis_z = per_foot[:, :, 0, 2], per_foot[:, :, 1, 2]
+        distance = centre_z - self._half_length * np.abs(axis_z) - self._radius
+        return (distance <= 0.0).astype(np.float64)
+
+
+def _walker_xml() -> str:
+    import importlib.util
+    import os
+
+    origin = importlib.util.find_spec("brax").submodule_search_locations[0]
+    return os.path.join(origin, "envs", "assets", "walker2d.xml")
 
 
 def walker_bounds(episode_length: int) -> dict:
@@ -102,7 +206,12 @@ def foot_floor_distance(
 
 
 def make_walker(
-    spec: TaskSpec, *, episode_length: int | None = None, pipeline: str = "spring"
+    spec: TaskSpec,
+    *,
+    episode_length: int | None = None,
+    pipeline: str = "spring",
+    backend: str = "brax",
+    threads: int | None = None,
 ) -> Task:
     """Builds a Walker task.
 
@@ -112,6 +221,8 @@ def make_walker(
             follows it.
         pipeline: Brax pipeline: ``"spring"`` (default), ``"mjx"``, ``"positional"`` or
             ``"generalized"``.
+        backend: ``"brax"`` (default) or ``"mujoco"`` (MuJoCo C on the host).
+        threads: MuJoCo backend only: simulation threads (default: every CPU).
     """
     options: dict[str, object] = {}
     changes: dict[str, object] = {}
@@ -119,6 +230,10 @@ def make_walker(
         episode_length = _validation.as_positive_int("episode_length", episode_length)
         options["episode_length"] = episode_length
         changes.update(walker_bounds(episode_length))
+    if _validation.as_backend(backend, pipeline, threads) == "mujoco":
+        options.update(backend="mujoco", threads=threads)
+        spec = dataclasses.replace(spec, backends=("mujoco",), jittable=False, **changes)
+        return _make_mujoco_walker(spec, threads, options)
     if pipeline != "spring":
         options["pipeline"] = pipeline
         changes["backends"] = (f"brax-{pipeline}",)
@@ -141,6 +256,11 @@ def make_walker(
         )
         return (distance <= 0.0).astype(jnp.float32)
 
+    def reward(previous, state):
+        # the forward velocity from the rootx coordinate (see brax_backend.rollout)
+        forward = (state.pipeline_state.q[0] - previous.pipeline_state.q[0]) / env.dt
+        return forward + state.metrics["reward_healthy"] + state.metrics["reward_ctrl"]
+
     def simulate(params, keys):
         if keys is None:  # deterministic variant: the reset draws nothing that matters
             keys = jax.random.split(jax.random.key(0), params.shape[0])
@@ -150,9 +270,38 @@ def make_walker(
             params,
             keys,
             episode_length=spec.episode_length,
-            reward_fn=lambda s: s.reward,
+            reward_fn=reward,
             descriptor_fn=feet_contact,
+            done_fn=lambda s: _unhealthy(*_height_pitch(s.pipeline_state.q)).astype(jnp.float32),
             average_descriptor=True,
         )
+
+    return Task(spec, simulate, init_fn=WALKER_POLICY.init, options=options)
+
+
+def _make_mujoco_walker(spec: TaskSpec, threads, options) -> Task:
+    from uqd_envs.backends import mujoco as mujoco_backend
+
+    noise_scale = 0.0 if spec.deterministic_simulation else RESET_NOISE_SCALE
+    walker = WalkerModel()
+    simulator = mujoco_backend.BatchSimulator(walker.model, threads)
+
+    def simulate(params, keys):
+        seeds = mujoco_backend.seeds_from_keys(keys) if keys is not None else [0] * len(params)
+        starts = [walker.reset_qpos_qvel(np.random.default_rng(s), noise_scale) for s in seeds]
+        states = simulator.initial_states(*(np.stack(part) for part in zip(*starts, strict=True)))
+        act = WALKER_POLICY.batch_on_host(np.asarray(params))
+        result = mujoco_backend.run_episodes(
+            simulator,
+            states,
+            episode_length=spec.episode_length,
+            substeps=walker.substeps,
+            controller=lambda step, s: act(walker.observe(s)),
+            reward_fn=walker.reward,
+            done_fn=walker.done,
+            descriptor_fn=walker.feet_contact,
+            average_descriptor=True,
+        )
+        return jnp.asarray(result.fitness, jnp.float32), jnp.asarray(result.descriptor, jnp.float32)
 
     return Task(spec, simulate, init_fn=WALKER_POLICY.init, options=options)

@@ -1,0 +1,184 @@
+"""Physics-task throughput on the Brax backend, side by side with QDax where it is installed.
+
+Figures (whole seconds and rates, never asserted):
+
+* Episodes per second of ``task.evaluate`` (keys already split) for the Hexapod, the Walker and
+  the Ant, on each Brax pipeline the task supports, at batch 64, 256 and 1024 (``--batches``),
+  and the compile time (the first call minus a warm call).
+* QDax's ``walker2d_uni`` and ``ant_omni`` scoring functions (``create_brax_scoring_fn`` with
+  per-individual reset noise, the same MLPs, episode length and pipeline) under ``jax.jit``.
+  QDax 0.5.0 calls ``jnp.clip(a_min=..., a_max=...)`` in its position wrapper, which current jax
+  refuses; this script patches that call inside its own process only.
+
+Every episode runs its full length here: the benchmark uses random policies, which fall early,
+and our rollout, like QDax's, keeps stepping masked states to the end of the scan.
+
+Usage::
+
+    python benchmarks/bench_physics.py [--out benchmarks/results] [--episode-length 100]
+        [--batches 64 256 1024] [--pipelines spring mjx positional generalized] [--quick]
+
+Writes ``bench_physics.json`` and ``bench_physics.md`` into ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import machine, time_call, write_results
+
+import uqd_envs
+from uqd_envs.tasks.hexapod import HEXAPOD_PIPELINES
+
+TASKS = {"hexapod-v0": HEXAPOD_PIPELINES, "walker-v0": None, "ant-v0": None}
+QDAX_NAMES = {"walker-v0": "walker2d_uni", "ant-v0": "ant_omni"}
+
+
+def bench_task(task_id: str, pipeline: str, batch: int, episode_length: int, repeats: int):
+    task = uqd_envs.make(task_id, episode_length=episode_length, pipeline=pipeline)
+    params = task.init_params(jax.random.key(0), batch)
+    keys = jax.random.split(jax.random.key(1), batch)
+    timing = time_call(lambda: task.evaluate(params, keys), repeats=repeats, min_seconds=0.0)
+    return timing
+
+
+def _patch_qdax_clip() -> None:
+    """QDax 0.5.0 passes ``a_min``/``a_max`` to ``jnp.clip``; current jax wants ``min``/``max``."""
+    import types
+
+    from qdax.tasks.brax.v2.wrappers import locomotion_wrappers
+
+    def clip(x, a_min=None, a_max=None, **kwargs):
+        return jnp.clip(x, kwargs.pop("min", a_min), kwargs.pop("max", a_max), **kwargs)
+
+    shim = types.ModuleType("jnp_with_old_clip")
+    shim.__dict__.update({k: getattr(jnp, k) for k in dir(jnp) if not k.startswith("__")})
+    shim.clip = clip
+    locomotion_wrappers.jnp = shim
+
+
+def bench_qdax(task_id: str, pipeline: str, batch: int, episode_length: int, repeats: int):
+    import qdax.tasks.brax.v2 as environments
+    from qdax.core.neuroevolution.networks.networks import MLP
+    from qdax.tasks.brax.v2.env_creators import create_brax_scoring_fn
+
+    _patch_qdax_clip()
+    name = QDAX_NAMES[task_id]
+    env = environments.create(name, episode_length=episode_length, backend=pipeline)
+    policy = MLP(
+        layer_sizes=(8, env.action_size),
+        kernel_init=jax.nn.initializers.lecun_uniform(),
+        final_activation=jnp.tanh,
+    )
+    init_keys = jax.random.split(jax.random.key(0), batch)
+    params = jax.vmap(policy.init)(init_keys, jnp.zeros((batch, env.observation_size)))
+    scoring = create_brax_scoring_fn(
+        env,
+        policy,
+        environments.descriptor_extractor[name],
+        jax.random.key(2),
+        episode_length=episode_length,
+        deterministic=False,
+    )
+    scoring = jax.jit(scoring)
+    key = jax.random.key(1)
+    return time_call(lambda: scoring(params, key)[:2], repeats=repeats, min_seconds=0.0)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results")
+    parser.add_argument("--episode-length", type=int, default=100)
+    parser.add_argument("--batches", type=int, nargs="+", default=[64, 256, 1024])
+    parser.add_argument(
+        "--pipelines", nargs="+", default=["spring", "mjx", "positional", "generalized"]
+    )
+    parser.add_argument("--tasks", nargs="+", choices=list(TASKS), default=None)
+    parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--no-qdax", action="store_true", help="skip the QDax side")
+    parser.add_argument(
+        "--qdax-pipelines",
+        nargs="+",
+        default=None,
+        help="pipelines to time QDax on (default: all of --pipelines)",
+    )
+    parser.add_argument("--quick", action="store_true", help="tiny settings (smoke test)")
+    args = parser.parse_args(argv)
+    if args.quick:
+        args.episode_length, args.batches, args.repeats = 5, [4], 1
+        args.pipelines = ["spring"]
+        args.tasks = args.tasks or ["hexapod-v0", "walker-v0"]
+    args.tasks = args.tasks or list(TASKS)
+    try:
+        import qdax  # noqa: F401
+
+        have_qdax = not args.no_qdax
+    except ImportError:
+        have_qdax = False
+
+    results, rows = [], []
+    for task_id in args.tasks:
+        supported = TASKS[task_id]
+        for pipeline in args.pipelines:
+            if supported is not None and pipeline not in supported:
+                continue
+            for batch in args.batches:
+                started = time.perf_counter()
+                ours = bench_task(task_id, pipeline, batch, args.episode_length, args.repeats)
+                theirs = None
+                qdax_pipelines = args.qdax_pipelines or args.pipelines
+                if have_qdax and task_id in QDAX_NAMES and pipeline in qdax_pipelines:
+                    theirs = bench_qdax(task_id, pipeline, batch, args.episode_length, args.repeats)
+                record = {
+                    "task": task_id,
+                    "pipeline": pipeline,
+                    "batch": batch,
+                    "episode_length": args.episode_length,
+                    "uqd": ours,
+                    "uqd_episodes_per_s": batch / ours["median_s"],
+                    "uqd_compile_s": ours["first_s"] - ours["median_s"],
+                    "qdax": theirs,
+                }
+                if theirs is not None:
+                    record["qdax_episodes_per_s"] = batch / theirs["median_s"]
+                    record["speedup"] = theirs["median_s"] / ours["median_s"]
+                results.append(record)
+                rows.append(
+                    [
+                        task_id,
+                        pipeline,
+                        batch,
+                        f"{record['uqd_episodes_per_s']:.1f}",
+                        f"{record['uqd_episodes_per_s'] * args.episode_length / 1000:.1f}k",
+                        f"{record['uqd_compile_s']:.1f}",
+                        f"{record['qdax_episodes_per_s']:.1f}" if theirs else "-",
+                        f"{record['speedup']:.2f}x" if theirs else "-",
+                    ]
+                )
+                print(" | ".join(map(str, rows[-1])), f"({time.perf_counter() - started:.0f} s)")
+    payload = {"machine": machine(), "settings": vars(args) | {"out": str(args.out)}}
+    payload["results"] = results
+    headers = [
+        "task",
+        "pipeline",
+        "batch",
+        "uqd episodes/s",
+        "uqd env-steps/s",
+        "uqd compile s",
+        "QDax episodes/s",
+        "speed-up vs QDax",
+    ]
+    paths = write_results(args.out, "bench_physics", payload, headers, rows)
+    print("wrote", *paths)
+    return payload
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,207 @@
+"""The MuJoCo backend: batched host-side episodes on MuJoCo C, with no JAX compilation.
+
+The batch advances one control step at a time: :func:`mujoco.rollout.rollout` steps every
+individual's simulation ``substeps`` physics steps on a pool of threads (with the GIL released),
+and the controller (a batched numpy MLP, or the Hexapod's target table) computes the next
+controls of the whole batch between two calls. There is never a Python call per individual per
+step.
+
+Conventions shared with the Brax backend (:mod:`uqd_envs.backends.brax`): the fitness is the sum
+of the per-step rewards of the steps before the first termination, every later step is masked,
+and a state descriptor is read at (or averaged over) the unmasked steps.
+
+Solver: the models keep Brax's integration settings for the MJX pipeline (timestep, solver,
+integrator, disabled features), but MuJoCo's default iteration limits (100 solver iterations,
+50 line-search steps), so each control step reaches a converged constraint solution from a
+zero warm start; MuJoCo's automatic reset on a diverging state is disabled, so a blow-up shows
+as NaN and the task scores it as invalid.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import mujoco
+import mujoco.rollout
+import numpy as np
+
+__all__ = ["BatchSimulator", "EpisodeResult", "configure_model", "run_episodes", "seeds_from_keys"]
+
+DEFAULT_ITERATIONS = 100
+DEFAULT_LS_ITERATIONS = 50
+
+
+def configure_model(model: mujoco.MjModel, brax_opt=None) -> mujoco.MjModel:
+    """Copies Brax's MJX integration settings onto a MuJoCo model (in place) and returns it.
+
+    Args:
+        model: The compiled model.
+        brax_opt: A Brax ``System.opt`` whose ``timestep``, ``solver``, ``integrator`` and
+            ``disableflags`` are copied; ``None`` keeps the model's own.
+    """
+    if brax_opt is not None:
+        model.opt.timestep = float(brax_opt.timestep)
+        model.opt.solver = int(brax_opt.solver)
+        model.opt.integrator = int(brax_opt.integrator)
+        model.opt.disableflags = int(brax_opt.disableflags)
+    model.opt.iterations = DEFAULT_ITERATIONS
+    model.opt.ls_iterations = DEFAULT_LS_ITERATIONS
+    model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
+    return model
+
+
+def seeds_from_keys(keys) -> np.ndarray:
+    """One 64-bit numpy seed per JAX key: the key's two 32-bit words.
+
+    ``np.random.default_rng(seed)`` (the generator Gymnasium's ``reset(seed=seed)`` builds) then
+    draws everything random about that individual on the host.
+
+    Args:
+        keys: ``(B,)`` typed JAX keys (the individuals' simulation keys).
+
+    Returns:
+        ``(B,)`` Python ints in ``[0, 2^64)``.
+    """
+    import jax
+
+    data = np.asarray(jax.random.key_data(keys)).astype(np.uint64).reshape(len(keys), -1)
+    return np.array([int(row[0]) << 32 | int(row[-1]) for row in data], dtype=object)
+
+
+class BatchSimulator:
+    """Steps a batch of simulations of one model on a pool of threads.
+
+    Args:
+        model: A compiled MuJoCo model (see :func:`configure_model`).
+        threads: Worker threads; ``None`` uses every CPU. One thread steps on the calling thread.
+    """
+
+    def __init__(self, model: mujoco.MjModel, threads: int | None = None) -> None:
+        threads = os.cpu_count() or 1 if threads is None else int(threads)
+        if threads < 1:
+            raise ValueError(f"threads must be a positive int, got {threads!r}")
+        self.model = model
+        self.threads = threads
+        self._datas = [mujoco.MjData(model) for _ in range(threads)]
+        self._spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        self.state_size = mujoco.mj_stateSize(model, self._spec)
+        self.qpos = slice(1, 1 + model.nq)  # FULLPHYSICS: time, qpos, qvel, act, ...
+        self.qvel = slice(1 + model.nq, 1 + model.nq + model.nv)
+        self._pool = mujoco.rollout.Rollout(nthread=threads if threads > 1 else 0)
+
+    def close(self) -> None:
+        """Stops the worker threads."""
+        self._pool.close()
+
+    def initial_states(self, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
+        """Full physics states ``(B, state_size)`` from ``qpos (B, nq)`` and ``qvel (B, nv)``."""
+        data = mujoco.MjData(self.model)
+        states = np.empty((len(qpos), self.state_size))
+        for i, (q, v) in enumerate(zip(qpos, qvel, strict=True)):
+            mujoco.mj_resetData(self.model, data)
+            data.qpos[:], data.qvel[:] = q, v
+            mujoco.mj_getState(self.model, data, states[i], self._spec)
+        return states
+
+    def step(
+        self, states: np.ndarray, controls: np.ndarray, substeps: int
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Advances every state ``substeps`` physics steps under constant controls.
+
+        Args:
+            states: ``(B, state_size)`` full physics states.
+            controls: ``(B, nu)`` controls held for the whole control step.
+            substeps: Physics steps.
+
+        Returns:
+            The next states ``(B, state_size)`` and the sensor data ``(B, nsensordata)`` of the
+            last physics step. As MuJoCo's ``xpos`` and contacts after ``mj_step`` (and Brax's
+            link poses on the ``mjx`` pipeline), sensors are evaluated at the start of that
+            physics step, before its integration.
+        """
+        control = np.ascontiguousarray(np.repeat(controls[:, None, :], substeps, axis=1))
+        state, sensors = self._pool.rollout(
+            [self.model] * len(states),
+            self._datas,
+            np.ascontiguousarray(states),
+            control,
+            nstep=substeps,
+        )
+        return state[:, -1], sensors[:, -1]
+
+    def sensors(self, states: np.ndarray) -> np.ndarray:
+        """Sensor data ``(B, nsensordata)`` at the given states (one throw-away physics step)."""
+        zeros = np.zeros((len(states), self.model.nu))
+        return self.step(states, zeros, 1)[1]
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    """The outcome of :func:`run_episodes`.
+
+    Attributes:
+        fitness: ``(B,)`` the sum of the unmasked rewards.
+        descriptor: ``(B, d)`` the state descriptor of the last unmasked step, or its mean over
+            the unmasked steps.
+    """
+
+    fitness: np.ndarray
+    descriptor: np.ndarray
+
+
+def run_episodes(
+    simulator: BatchSimulator,
+    states: np.ndarray,
+    *,
+    episode_length: int,
+    substeps: int,
+    controller: Callable[[int, np.ndarray], np.ndarray],
+    reward_fn: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray],
+    done_fn: Callable[[np.ndarray], np.ndarray],
+    descriptor_fn: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    average_descriptor: bool = False,
+) -> EpisodeResult:
+    """Closed- or open-loop episodes of a batch, one control step at a time.
+
+    Args:
+        simulator: The batch simulator.
+        states: ``(B, state_size)`` initial states.
+        episode_length: Control steps.
+        substeps: Physics steps per control step.
+        controller: ``(step, states (B, S)) -> controls (B, nu)``.
+        reward_fn: ``(states_before, states_after, controls) -> (B,)`` per-step rewards.
+        done_fn: ``states_after -> (B,)`` booleans: the episode terminates at this step.
+        descriptor_fn: ``(states (B, S), sensors (B, n)) -> (B, d)`` the state descriptor;
+            the sensors are those of each control step's last physics step (see
+            :meth:`BatchSimulator.step`).
+        average_descriptor: Average the state descriptor over the unmasked steps (zero if none)
+            instead of keeping the last unmasked one.
+
+    Returns:
+        The fitness and descriptors (NaN where the physics blew up).
+    """
+    batch = len(states)
+    alive = np.ones(batch)
+    total = np.zeros(batch)
+    blew_up = np.zeros(batch, dtype=bool)
+    last = descriptor_fn(states, simulator.sensors(states))
+    summed = np.zeros_like(last)
+    count = np.zeros(batch)
+    for step in range(episode_length):
+        controls = controller(step, states)
+        after, sensors = simulator.step(states, controls, substeps)
+        blew_up |= ~np.isfinite(after).all(axis=1)
+        alive = alive * ~done_fn(after).astype(bool)
+        unmasked = alive > 0
+        total = total + np.where(unmasked, reward_fn(states, after, controls), 0.0)
+        value = descriptor_fn(after, sensors)
+        last = np.where(unmasked[:, None], value, last)
+        summed = summed + np.where(unmasked[:, None], value, 0.0)
+        count = count + unmasked
+        states = after
+    # as on the Brax backend, a state that ever turns NaN or inf makes the individual invalid
+    total = np.where(blew_up, np.nan, total)
+    descriptor = summed / np.maximum(count, 1.0)[:, None] if average_descriptor else last
+    return EpisodeResult(total, np.where(blew_up[:, None], np.nan, descriptor))
