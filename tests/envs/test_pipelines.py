@@ -17,11 +17,12 @@ def test_mjx_environments_get_the_solver_limits(name):
     assert int(brax_backend.make_env(name, "spring").sys.opt.iterations) != 1
 
 
-def test_our_models_get_the_solver_limits_on_mjx_only():
-    limited = brax_backend.load_system(hexapod.HEXAPOD_XML, "mjx")
-    assert (int(limited.opt.iterations), int(limited.opt.ls_iterations)) == (1, 4)
-    default = brax_backend.load_system(hexapod.HEXAPOD_XML, "spring")
-    assert (int(default.opt.iterations), int(default.opt.ls_iterations)) == (4, 8)
+def test_our_models_keep_their_own_solver_settings():
+    # the Hexapod declares 4 iterations and 8 line-search steps; with Brax's Ant limits (1, 4)
+    # MJX under-resolves its foot contacts and gaits drift far from MuJoCo C's
+    for pipeline in ("mjx", "spring"):
+        system = brax_backend.load_system(hexapod.HEXAPOD_XML, pipeline)
+        assert (int(system.opt.iterations), int(system.opt.ls_iterations)) == (4, 8)
 
 
 def test_the_ant_stands_on_mjx():

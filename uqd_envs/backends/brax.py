@@ -65,7 +65,10 @@ def pipeline_module(pipeline: str):
 
 
 def load_system(path: str | os.PathLike, pipeline: str):
-    """A Brax ``System`` from an MJCF file, with the MJX solver limits when ``pipeline="mjx"``.
+    """A Brax ``System`` from one of our MJCF files.
+
+    Our models declare solver settings that suit MJX (the Hexapod: 4 iterations, 8 line-search
+    steps), so they are kept as they are on every pipeline.
 
     Raises:
         ValueError: If ``pipeline`` is not one of :data:`PIPELINES`.
@@ -74,10 +77,7 @@ def load_system(path: str | os.PathLike, pipeline: str):
     with _quiet():
         from brax.io import mjcf
 
-        system = mjcf.load(os.fspath(path))
-    if pipeline == "mjx":
-        system = system.tree_replace(MJX_SOLVER_LIMITS)
-    return system
+        return mjcf.load(os.fspath(path))
 
 
 def make_env(name: str, pipeline: str, **kwargs: Any):

@@ -36,6 +36,7 @@ import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from uqd_envs import _validation
 from uqd_envs.backends import brax as brax_backend
@@ -77,24 +78,34 @@ def hexapod_bounds(episode_length: int) -> dict:
     }
 
 
-def _wrap(angle: jax.Array) -> jax.Array:
-    return jnp.arctan2(jnp.sin(angle), jnp.cos(angle))
+def _xp(x):
+    """The array namespace: ``numpy`` for numpy arrays (MuJoCo backend), else ``jax.numpy``."""
+    return np if isinstance(x, np.ndarray) else jnp
+
+
+def _wrap(angle):
+    xp = _xp(angle)
+    return xp.arctan2(xp.sin(angle), xp.cos(angle))
 
 
 def yaw(quaternion: jax.Array) -> jax.Array:
-    """The z angle of the x-y'-z'' Euler decomposition of quaternions ``(..., 4)`` (w, x, y, z)."""
+    """The z angle of the x-y'-z'' Euler decomposition of quaternions ``(..., 4)`` (w, x, y, z).
+
+    Works on numpy arrays too.
+    """
     w, x, y, z = (quaternion[..., i] for i in range(4))
-    return jnp.arctan2(2.0 * (w * z - x * y), w * w + x * x - y * y - z * z)
+    return _xp(quaternion).arctan2(2.0 * (w * z - x * y), w * w + x * x - y * y - z * z)
 
 
 def orientation_error(position: jax.Array, quaternion: jax.Array) -> jax.Array:
     """``|wrap(psi - beta)|`` for base positions ``(..., 2+)`` and orientations ``(..., 4)``.
 
     ``beta = wrap(2 atan2(y, x))`` is the heading, at ``(x, y)``, of the circular arc that starts at
-    the origin tangent to the x axis.
+    the origin tangent to the x axis. Works on numpy arrays too.
     """
-    heading = _wrap(2.0 * jnp.arctan2(position[..., 1], position[..., 0]))
-    return jnp.abs(_wrap(yaw(quaternion) - heading))
+    xp = _xp(position)
+    heading = _wrap(2.0 * xp.arctan2(position[..., 1], position[..., 0]))
+    return xp.abs(_wrap(yaw(quaternion) - heading))
 
 
 def _smoothing_kernel() -> jax.Array:
@@ -131,7 +142,12 @@ def hexapod_targets(params: jax.Array) -> jax.Array:
 
 
 def make_hexapod(
-    spec: TaskSpec, *, episode_length: int | None = None, pipeline: str = "spring"
+    spec: TaskSpec,
+    *,
+    episode_length: int | None = None,
+    pipeline: str = "spring",
+    backend: str = "brax",
+    threads: int | None = None,
 ) -> Task:
     """Builds a Hexapod task.
 
@@ -140,9 +156,12 @@ def make_hexapod(
         episode_length: Control steps of 0.02 s (default ``spec.episode_length``, 250); the
             fitness bounds and the QD offset follow it.
         pipeline: Brax pipeline: ``"spring"`` (default) or ``"mjx"``.
+        backend: ``"brax"`` (default) or ``"mujoco"`` (MuJoCo C on the host, with the model's
+            own solver settings and MuJoCo's default iteration limits).
+        threads: MuJoCo backend only: simulation threads (default: every CPU).
 
     Raises:
-        ValueError: For another pipeline.
+        ValueError: For another pipeline or backend.
     """
     if pipeline not in HEXAPOD_PIPELINES:
         raise ValueError(
@@ -159,6 +178,10 @@ def make_hexapod(
     if pipeline != "spring":
         options["pipeline"] = pipeline
         changes["backends"] = (f"brax-{pipeline}",)
+    if _validation.as_backend(backend, pipeline, threads) == "mujoco":
+        options.update(backend="mujoco", threads=threads)
+        spec = dataclasses.replace(spec, backends=("mujoco",), jittable=False, **changes)
+        return Task(spec, _mujoco_simulate(spec, threads), options=options)
     spec = dataclasses.replace(spec, **changes)
     system = brax_backend.load_system(HEXAPOD_XML, pipeline)
     samples_per_step = round(CONTROL_DT * PERIOD_SAMPLES)
@@ -179,3 +202,36 @@ def make_hexapod(
         return fitness, jnp.clip(position, -BOX, BOX)
 
     return Task(spec, simulate, options=options)
+
+
+def _mujoco_simulate(spec: TaskSpec, threads):
+    import mujoco
+
+    from uqd_envs.backends import mujoco as mujoco_backend
+
+    model = mujoco_backend.configure_model(mujoco.MjModel.from_xml_path(str(HEXAPOD_XML)))
+    simulator = mujoco_backend.BatchSimulator(model, threads)
+    q = slice(1, 1 + model.nq)
+    samples_per_step = round(CONTROL_DT * PERIOD_SAMPLES)
+    init_q = np.asarray(model.qpos0, np.float64)
+
+    def simulate(params, keys):
+        del keys  # deterministic simulation
+        table = np.asarray(hexapod_targets(jnp.asarray(params)), np.float64)  # (B, P, 18)
+        batch = len(table)
+        states = simulator.initial_states(np.tile(init_q, (batch, 1)), np.zeros((batch, model.nv)))
+        result = mujoco_backend.run_episodes(
+            simulator,
+            states,
+            episode_length=spec.episode_length,
+            substeps=SUBSTEPS,
+            controller=lambda step, _: table[:, (step * samples_per_step) % PERIOD_SAMPLES],
+            reward_fn=lambda _, after, __: (
+                -orientation_error(after[:, q][:, :2], after[:, q][:, 3:7])
+            ),
+            done_fn=lambda after: np.zeros(len(after), dtype=bool),
+            descriptor_fn=lambda after, _: np.clip(after[:, q][:, :2], -BOX, BOX),
+        )
+        return jnp.asarray(result.fitness, jnp.float32), jnp.asarray(result.descriptor, jnp.float32)
+
+    return simulate

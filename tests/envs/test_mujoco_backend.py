@@ -1,0 +1,124 @@
+"""The MuJoCo C backend: batched host episodes, seeds from keys, agreement with Brax's mjx."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy import stats
+
+import uqd_envs
+from uqd_envs.backends import mujoco as mujoco_backend
+from uqd_envs.tasks.ant import AntModel
+from uqd_envs.tasks.walker import WalkerModel
+
+
+def test_specs_say_the_backend():
+    for task_id in ("hexapod-v0", "walker-v0", "ant-v0"):
+        task = uqd_envs.make(task_id, episode_length=3, backend="mujoco")
+        assert task.spec.backends == ("mujoco",) and not task.spec.jittable
+        assert task.options["backend"] == "mujoco"
+
+
+def test_bad_backend_options():
+    with pytest.raises(ValueError, match="backend must be one of"):
+        uqd_envs.make("ant-v0", backend="bullet")
+    with pytest.raises(ValueError, match="pipeline is a Brax option"):
+        uqd_envs.make("walker-v0", backend="mujoco", pipeline="mjx")
+    with pytest.raises(ValueError, match="threads is a mujoco-backend option"):
+        uqd_envs.make("ant-v0", threads=2)
+    with pytest.raises(ValueError, match="threads must be a positive int"):
+        uqd_envs.make("hexapod-v0", backend="mujoco", threads=0)
+
+
+def test_seeds_are_the_key_words():
+    keys = jax.random.split(jax.random.key(4), 3)
+    seeds = mujoco_backend.seeds_from_keys(keys)
+    words = np.asarray(jax.random.key_data(keys)).astype(np.uint64)
+    assert [int(s) for s in seeds] == [int(a) << 32 | int(b) for a, b in words]
+    assert len(set(seeds)) == 3
+
+
+def test_a_still_ant_survives_every_step():
+    task = uqd_envs.make("ant-deterministic-v0", episode_length=15, backend="mujoco", threads=1)
+    fitness, descriptor = task.evaluate(jnp.zeros((2, 296)), jax.random.split(jax.random.key(0), 2))
+    np.testing.assert_array_equal(fitness, [15.0, 15.0])
+    np.testing.assert_allclose(descriptor, np.zeros((2, 2)), atol=1e-3)
+
+
+@pytest.mark.parametrize("task_id", ["walker-v0", "ant-v0"])
+def test_the_key_fixes_the_reset_noise_whatever_the_threads(task_id):
+    one = uqd_envs.make(task_id, episode_length=12, backend="mujoco", threads=1)
+    two = uqd_envs.make(task_id, episode_length=12, backend="mujoco", threads=2)
+    params = one.init_params(jax.random.key(5), 6)
+    keys = jax.random.split(jax.random.key(6), 6)
+    first = one.evaluate(params, keys)
+    np.testing.assert_array_equal(first[0], two.evaluate(params, keys)[0])
+    np.testing.assert_array_equal(first[1], two.evaluate(params[::-1], keys[::-1])[1][::-1])
+    same_policy = one.evaluate(jnp.repeat(params[:1], 6, axis=0), keys)
+    assert len(np.unique(np.asarray(same_policy[0]))) == 6  # the reset noise changes it
+
+
+def test_host_reset_noise_matches_brax_distribution():
+    ant, walker = AntModel(), WalkerModel()
+    rngs = [np.random.default_rng(seed) for seed in range(4000)]
+    dq, qd = (np.stack(x) for x in zip(*(ant.reset_qpos_qvel(r, 0.1) for r in rngs), strict=True))
+    dq = dq - ant.init_q
+    # 4000 draws: the sample variance is within 7% of U(+-0.1)'s 0.01/3 (> 3 sd), the std of
+    # 0.1 N(0, 1) within 5%
+    np.testing.assert_allclose(dq.var(axis=0), 0.01 / 3, rtol=0.07)
+    np.testing.assert_allclose(qd.std(axis=0), 0.1, rtol=0.05)
+    dq, qd = (
+        np.stack(x) for x in zip(*(walker.reset_qpos_qvel(r, 0.005) for r in rngs), strict=True)
+    )
+    for draws in (dq - walker.init_q, qd):
+        assert np.abs(draws).max() <= 0.005
+        np.testing.assert_allclose(draws.var(axis=0), 0.005**2 / 3, rtol=0.07)
+
+
+def test_deterministic_agreement_with_brax_mjx_over_a_short_horizon():
+    # MuJoCo C runs the same models with converged solver iterations where Brax's MJX runs a
+    # limited solver in float32: over one control step the outcomes agree to a stated tolerance;
+    # (closed-loop policies then drift apart, as any two integrators of a chaotic system do)
+    for task_id, tolerance in (("walker-deterministic-v0", 0.05), ("ant-deterministic-v0", 0.01)):
+        host = uqd_envs.make(task_id, episode_length=1, backend="mujoco", threads=1)
+        brax = uqd_envs.make(task_id, episode_length=1, pipeline="mjx")
+        params = host.init_params(jax.random.key(0), 16)
+        keys = jax.random.split(jax.random.key(1), 16)
+        host_f, host_d = host.evaluate(params, keys)
+        brax_f, brax_d = brax.evaluate(params, keys)
+        np.testing.assert_allclose(host_f, brax_f, atol=tolerance)
+        np.testing.assert_allclose(host_d, brax_d, atol=tolerance)
+
+
+def test_the_open_loop_hexapod_agrees_with_brax_mjx_over_five_seconds():
+    genomes = jax.random.uniform(jax.random.key(0), (8, 36))
+    keys = jax.random.split(jax.random.key(1), 8)
+    host = uqd_envs.make("hexapod-deterministic-v0", backend="mujoco", threads=1)
+    brax = uqd_envs.make("hexapod-deterministic-v0", pipeline="mjx")
+    gap = np.linalg.norm(
+        np.asarray(host.evaluate(genomes, keys)[1] - brax.evaluate(genomes, keys)[1]), axis=1
+    )
+    # measured: median 0.8 cm, worst 12 cm (gaits that slip differ most); stated: median < 3 cm
+    assert np.median(gap) < 0.03
+
+
+def test_some_hexapod_genomes_walk_on_mujoco_c():
+    task = uqd_envs.make("hexapod-deterministic-v0", backend="mujoco")
+    genomes = jax.random.uniform(jax.random.key(3), (256, 36))
+    _, descriptor = task.evaluate(genomes, jax.random.split(jax.random.key(1), 256))
+    assert np.hypot(*np.asarray(descriptor).T).max() > 0.5
+    _, at_rest = task.evaluate(jnp.zeros((1, 36)), jax.random.split(jax.random.key(1), 1))
+    assert np.hypot(*np.asarray(at_rest[0])) < 0.01
+
+
+def test_noisy_ant_distributions_agree_with_brax_mjx():
+    # 300 reset-noise draws of one policy over 3 control steps on each backend: two-sample
+    # Kolmogorov-Smirnov tests on the fitness and the final x; both must keep p > 0.001
+    draws, steps = 300, 3
+    host = uqd_envs.make("ant-v0", episode_length=steps, backend="mujoco")
+    brax = uqd_envs.make("ant-v0", episode_length=steps, pipeline="mjx")
+    params = jnp.repeat(host.init_params(jax.random.key(2), 1), draws, axis=0)
+    host_f, host_d = host.evaluate(params, jax.random.split(jax.random.key(3), draws))
+    brax_f, brax_d = brax.evaluate(params, jax.random.split(jax.random.key(4), draws))
+    assert stats.ks_2samp(np.asarray(host_f), np.asarray(brax_f)).pvalue > 1e-3
+    assert stats.ks_2samp(np.asarray(host_d[:, 0]), np.asarray(brax_d[:, 0])).pvalue > 1e-3
