@@ -14,7 +14,13 @@ Public surface: :func:`make`, :func:`list_tasks`, :func:`register`, :func:`get_s
 :mod:`metrics`, :mod:`noise`, :mod:`policies` and :mod:`testing`.
 """
 
+import os
+import sys
 from typing import Any
+
+if sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
+    # headless rgb_array rendering of the Gymnasium environments (read when mujoco is imported)
+    os.environ.setdefault("MUJOCO_GL", "egl")
 
 from uqd_envs import archive, metrics, noise, policies
 from uqd_envs.catalog import register_builtin_tasks
@@ -42,6 +48,10 @@ __version__ = "0.1.0"
 
 registry: Registry = register_builtin_tasks(Registry())
 """The default registry, filled by :mod:`uqd_envs.catalog`."""
+
+from uqd_envs.gymnasium_envs import register_gymnasium_envs  # noqa: E402
+
+register_gymnasium_envs()
 
 
 def make(task_id: str, **overrides: Any) -> Task:

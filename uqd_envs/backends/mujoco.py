@@ -190,7 +190,7 @@ def run_episodes(
     summed = np.zeros_like(last)
     count = np.zeros(batch)
     for step in range(episode_length):
-        controls = controller(step, states)
+        controls = np.asarray(controller(step, states), np.float64)
         after, sensors = simulator.step(states, controls, substeps)
         blew_up |= ~np.isfinite(after).all(axis=1)
         alive = alive * ~done_fn(after).astype(bool)

@@ -45,6 +45,7 @@ from uqd_envs.task import Task
 
 __all__ = [
     "HEXAPOD_XML",
+    "HexapodModel",
     "NUM_GENES",
     "PERIOD_SAMPLES",
     "hexapod_bounds",
@@ -204,33 +205,75 @@ def make_hexapod(
     return Task(spec, simulate, options=options)
 
 
-def _mujoco_simulate(spec: TaskSpec, threads):
-    import mujoco
+class HexapodModel:
+    """The Hexapod on MuJoCo C and the task's per-step quantities (numpy).
 
+    Shared by the MuJoCo backend and the Gymnasium environment. Row-wise functions take
+    full-physics states ``(B, S)``; the base pose is the free joint's ``q[0:7]``.
+    """
+
+    substeps = SUBSTEPS
+
+    def __init__(self) -> None:
+        import mujoco
+
+        from uqd_envs.backends import mujoco as mujoco_backend
+
+        model = mujoco.MjModel.from_xml_path(str(HEXAPOD_XML))
+        self.model = mujoco_backend.configure_model(model)
+        self.dt = self.model.opt.timestep * SUBSTEPS
+        self.init_q = np.asarray(self.model.qpos0, np.float64)
+        self._q = slice(1, 1 + self.model.nq)
+        self._v = slice(1 + self.model.nq, 1 + self.model.nq + self.model.nv)
+
+    def reset_qpos_qvel(self, rng: np.random.Generator, noise_scale: float):
+        """The rest pose; the Hexapod has no reset noise (``noise_scale`` must be 0)."""
+        del rng
+        if noise_scale:
+            raise ValueError(f"the Hexapod has no reset noise, got noise_scale={noise_scale}")
+        return self.init_q.copy(), np.zeros(self.model.nv)
+
+    def observe(self, states: np.ndarray) -> np.ndarray:
+        """``(B, 47)``: base height, orientation and joint angles, then all velocities."""
+        return np.concatenate([states[:, self._q][:, 2:], states[:, self._v]], axis=1)
+
+    def reward(self, before, after, actions) -> np.ndarray:
+        """Minus the orientation error of the base after the step."""
+        del before, actions
+        q = after[:, self._q]
+        return -orientation_error(q[:, :2], q[:, 3:7])
+
+    def done(self, states: np.ndarray) -> np.ndarray:
+        """Never: the Hexapod's episodes run their full length."""
+        return np.zeros(len(states), dtype=bool)
+
+    def position(self, states: np.ndarray, sensors=None) -> np.ndarray:
+        """The base ``xy``, clipped to the box."""
+        del sensors
+        return np.clip(states[:, self._q][:, :2], -BOX, BOX)
+
+
+def _mujoco_simulate(spec: TaskSpec, threads):
     from uqd_envs.backends import mujoco as mujoco_backend
 
-    model = mujoco_backend.configure_model(mujoco.MjModel.from_xml_path(str(HEXAPOD_XML)))
-    simulator = mujoco_backend.BatchSimulator(model, threads)
-    q = slice(1, 1 + model.nq)
+    hexapod = HexapodModel()
+    simulator = mujoco_backend.BatchSimulator(hexapod.model, threads)
     samples_per_step = round(CONTROL_DT * PERIOD_SAMPLES)
-    init_q = np.asarray(model.qpos0, np.float64)
 
     def simulate(params, keys):
         del keys  # deterministic simulation
         table = np.asarray(hexapod_targets(jnp.asarray(params)), np.float64)  # (B, P, 18)
-        batch = len(table)
-        states = simulator.initial_states(np.tile(init_q, (batch, 1)), np.zeros((batch, model.nv)))
+        start = hexapod.reset_qpos_qvel(None, 0.0)
+        states = simulator.initial_states(*(np.tile(x, (len(table), 1)) for x in start))
         result = mujoco_backend.run_episodes(
             simulator,
             states,
             episode_length=spec.episode_length,
             substeps=SUBSTEPS,
             controller=lambda step, _: table[:, (step * samples_per_step) % PERIOD_SAMPLES],
-            reward_fn=lambda _, after, __: (
-                -orientation_error(after[:, q][:, :2], after[:, q][:, 3:7])
-            ),
-            done_fn=lambda after: np.zeros(len(after), dtype=bool),
-            descriptor_fn=lambda after, _: np.clip(after[:, q][:, :2], -BOX, BOX),
+            reward_fn=hexapod.reward,
+            done_fn=hexapod.done,
+            descriptor_fn=hexapod.position,
         )
         return jnp.asarray(result.fitness, jnp.float32), jnp.asarray(result.descriptor, jnp.float32)
 
