@@ -84,7 +84,9 @@ class MLPPolicy:
         """The batched policy of ``(B, G)`` genotypes as a numpy function (host backends).
 
         Returns:
-            ``observations (B, n_0) -> actions (B, n_last)``, computed in float32 as on Brax.
+            ``act(observations, rows=None) -> actions``: the actions ``(n, n_last)`` of the
+            genotypes ``rows`` (all ``B`` by default) for observations ``(n, n_0)``, computed
+            in float32 as on Brax.
         """
         params = np.asarray(params, np.float32)
         layers, offset = [], 0
@@ -94,9 +96,11 @@ class MLPPolicy:
             layers.append((weights, params[:, offset : offset + fan_out]))
             offset += fan_out
 
-        def act(observations: np.ndarray) -> np.ndarray:
+        def act(observations: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
             x = np.asarray(observations, np.float32)
             for index, (weights, biases) in enumerate(layers):
+                if rows is not None:
+                    weights, biases = weights[rows], biases[rows]
                 x = np.einsum("bi,bio->bo", x, weights) + biases
                 x = np.tanh(x) if index == len(layers) - 1 else np.maximum(x, 0.0)
             return x

@@ -1,10 +1,11 @@
 """The MuJoCo backend: batched host-side episodes on MuJoCo C, with no JAX compilation.
 
 The batch advances one control step at a time: :func:`mujoco.rollout.rollout` steps every
-individual's simulation ``substeps`` physics steps on a pool of threads (with the GIL released),
-and the controller (a batched numpy MLP, or the Hexapod's target table) computes the next
-controls of the whole batch between two calls. There is never a Python call per individual per
-step.
+running individual's simulation ``substeps`` physics steps on a pool of threads (with the GIL
+released), and the controller (a batched numpy MLP, or the Hexapod's target table) computes the
+next controls of the whole batch between two calls. There is never a Python call per individual
+per step. Individuals whose episode has terminated are no longer simulated (their later steps
+are masked anyway).
 
 Conventions shared with the Brax backend (:mod:`uqd_envs.backends.brax`): the fitness is the sum
 of the per-step rewards of the steps before the first termination, every later step is masked,
@@ -123,11 +124,12 @@ class BatchSimulator:
         """
         control = np.ascontiguousarray(np.repeat(controls[:, None, :], substeps, axis=1))
         state, sensors = self._pool.rollout(
-            [self.model] * len(states),
+            self.model,
             self._datas,
             np.ascontiguousarray(states),
             control,
             nstep=substeps,
+            chunk_size=max(1, -(-len(states) // (4 * self.threads))),
         )
         return state[:, -1], sensors[:, -1]
 
@@ -170,10 +172,11 @@ def run_episodes(
         states: ``(B, state_size)`` initial states.
         episode_length: Control steps.
         substeps: Physics steps per control step.
-        controller: ``(step, states (B, S)) -> controls (B, nu)``.
-        reward_fn: ``(states_before, states_after, controls) -> (B,)`` per-step rewards.
-        done_fn: ``states_after -> (B,)`` booleans: the episode terminates at this step.
-        descriptor_fn: ``(states (B, S), sensors (B, n)) -> (B, d)`` the state descriptor;
+        controller: ``(step, states (n, S), rows (n,)) -> controls (n, nu)`` for the rows
+            ``rows`` of the batch that are still running.
+        reward_fn: ``(states_before, states_after, controls) -> (n,)`` per-step rewards.
+        done_fn: ``states_after -> (n,)`` booleans: the episode terminates at this step.
+        descriptor_fn: ``(states (n, S), sensors (n, m)) -> (n, d)`` the state descriptor;
             the sensors are those of each control step's last physics step (see
             :meth:`BatchSimulator.step`).
         average_descriptor: Average the state descriptor over the unmasked steps (zero if none)
@@ -186,21 +189,30 @@ def run_episodes(
     alive = np.ones(batch)
     total = np.zeros(batch)
     blew_up = np.zeros(batch, dtype=bool)
-    last = descriptor_fn(states, simulator.sensors(states))
+    last = np.array(descriptor_fn(states, simulator.sensors(states)), np.float64)
     summed = np.zeros_like(last)
     count = np.zeros(batch)
     for step in range(episode_length):
-        controls = np.asarray(controller(step, states), np.float64)
-        after, sensors = simulator.step(states, controls, substeps)
-        blew_up |= ~np.isfinite(after).all(axis=1)
-        alive = alive * ~done_fn(after).astype(bool)
-        unmasked = alive > 0
-        total = total + np.where(unmasked, reward_fn(states, after, controls), 0.0)
-        value = descriptor_fn(after, sensors)
-        last = np.where(unmasked[:, None], value, last)
-        summed = summed + np.where(unmasked[:, None], value, 0.0)
-        count = count + unmasked
-        states = after
+        # only the running episodes are simulated and scored: a terminated or blown-up one is
+        # masked from here on anyway, so its state is frozen (the Brax backend steps it, masked)
+        rows = np.flatnonzero((alive > 0) & ~blew_up)
+        if not len(rows):
+            break
+        before = states[rows]
+        controls = np.asarray(controller(step, before, rows), np.float64)
+        after, sensors = simulator.step(before, controls, substeps)
+        states = states.copy()
+        states[rows] = after
+        finite = np.isfinite(after).all(axis=1)
+        blew_up[rows] |= ~finite
+        keeps = finite & ~done_fn(after).astype(bool)
+        alive[rows] = keeps
+        live = rows[keeps]
+        total[live] += reward_fn(before, after, controls)[keeps]
+        value = descriptor_fn(after[keeps], sensors[keeps])
+        last[live] = value
+        summed[live] += value
+        count[live] += 1
     # as on the Brax backend, a state that ever turns NaN or inf makes the individual invalid
     total = np.where(blew_up, np.nan, total)
     descriptor = summed / np.maximum(count, 1.0)[:, None] if average_descriptor else last

@@ -168,7 +168,7 @@ def _make_mujoco_ant(spec: TaskSpec, noise_scale: float, threads, options) -> Ta
             states,
             episode_length=spec.episode_length,
             substeps=ant.substeps,
-            controller=lambda step, s: act(ant.observe(s)),
+            controller=lambda step, s, rows: act(ant.observe(s), rows),
             reward_fn=ant.reward,
             done_fn=ant.done,
             descriptor_fn=ant.position,

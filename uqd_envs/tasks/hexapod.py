@@ -270,7 +270,9 @@ def _mujoco_simulate(spec: TaskSpec, threads):
             states,
             episode_length=spec.episode_length,
             substeps=SUBSTEPS,
-            controller=lambda step, _: table[:, (step * samples_per_step) % PERIOD_SAMPLES],
+            controller=lambda step, _, rows: table[
+                rows, (step * samples_per_step) % PERIOD_SAMPLES
+            ],
             reward_fn=hexapod.reward,
             done_fn=hexapod.done,
             descriptor_fn=hexapod.position,

@@ -296,7 +296,7 @@ def _make_mujoco_walker(spec: TaskSpec, threads, options) -> Task:
             states,
             episode_length=spec.episode_length,
             substeps=walker.substeps,
-            controller=lambda step, s: act(walker.observe(s)),
+            controller=lambda step, s, rows: act(walker.observe(s), rows),
             reward_fn=walker.reward,
             done_fn=walker.done,
             descriptor_fn=walker.feet_contact,

@@ -1,0 +1,193 @@
+"""MuJoCo-backend throughput against a plain Gymnasium loop and raw MuJoCo stepping.
+
+Figures (whole seconds and rates, never asserted), per task (Walker, Ant, Hexapod), batch (64,
+256) and thread count (1, 2):
+
+* ``backend``: episodes per second of ``uqd_envs.make(task, backend="mujoco", threads=T)``
+  (closed loop: one ``mujoco.rollout`` call per control step for the whole batch, the batched
+  numpy MLP in between).
+* ``raw``: the backend's own ``mujoco.rollout`` calls (the same states and controls, recorded)
+  replayed back to back on ``T`` threads: the same physics work with no Python between the
+  calls, the limit of this machine for that work.
+* ``gymnasium``: a plain loop over ``gymnasium.make("Uncertain...-v0")`` episodes, one
+  ``env.step`` per individual per step (single thread), with the same policies.
+
+Targets of the issue: backend at least 80% of raw, and at least 5x the Gymnasium loop.
+
+Usage::
+
+    python benchmarks/bench_mujoco.py [--out benchmarks/results] [--episode-length 100]
+        [--batches 64 256] [--threads 1 2] [--quick]
+
+Writes ``bench_mujoco.json`` and ``bench_mujoco.md`` into ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import jax
+import mujoco
+import mujoco.rollout
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import gymnasium
+from _common import machine, time_call, write_results
+
+import uqd_envs
+from uqd_envs.backends import mujoco as mujoco_backend
+from uqd_envs.gymnasium_envs import episode_seeds
+from uqd_envs.tasks.ant import ANT_POLICY, AntModel
+from uqd_envs.tasks.hexapod import HexapodModel, hexapod_targets
+from uqd_envs.tasks.walker import WALKER_POLICY, WalkerModel
+
+TASKS = {
+    "walker-v0": ("UncertainWalker-v0", WalkerModel, WALKER_POLICY),
+    "ant-v0": ("UncertainAnt-v0", AntModel, ANT_POLICY),
+    "hexapod-v0": ("UncertainHexapodDeterministic-v0", HexapodModel, None),
+}
+
+
+def bench_backend(task_id, batch, threads, length, repeats):
+    task = uqd_envs.make(task_id, episode_length=length, backend="mujoco", threads=threads)
+    params = task.init_params(jax.random.key(0), batch)
+    keys = jax.random.split(jax.random.key(1), batch)
+    return time_call(lambda: task.evaluate(params, keys), repeats=repeats, min_seconds=0.0)
+
+
+def bench_raw(task_id, batch, threads, length, repeats):
+    """Replays the backend's own physics calls (same states, same controls) back to back.
+
+    The calls are recorded during one backend evaluation; the replay times only the
+    ``mujoco.rollout`` calls, with no Python between them: the same physics work at the
+    machine's limit.
+    """
+    task = uqd_envs.make(task_id, episode_length=length, backend="mujoco", threads=threads)
+    params = task.init_params(jax.random.key(0), batch)
+    keys = jax.random.split(jax.random.key(1), batch)
+    calls: list[tuple[np.ndarray, np.ndarray]] = []
+    original = mujoco_backend.BatchSimulator.step
+
+    def recording_step(self, states, controls, substeps):
+        if substeps > 1:
+            control = np.repeat(controls[:, None], substeps, axis=1)
+            calls.append((np.ascontiguousarray(states), np.ascontiguousarray(control)))
+        return original(self, states, controls, substeps)
+
+    mujoco_backend.BatchSimulator.step = recording_step
+    try:
+        task.evaluate(params, keys)
+    finally:
+        mujoco_backend.BatchSimulator.step = original
+    model = _task_model(task_id)
+    data = [mujoco.MjData(model) for _ in range(threads)]
+    with mujoco.rollout.Rollout(nthread=threads if threads > 1 else 0) as pool:
+
+        def replay():
+            for states, control in calls:
+                pool.rollout(model, data, states, control)
+
+        return time_call(replay, repeats=repeats, min_seconds=0.0)
+
+
+def _task_model(task_id):
+    return TASKS[task_id][1]().model
+
+
+def bench_gymnasium(task_id, env_id, policy, batch, length):
+    task = uqd_envs.make(task_id, episode_length=length, backend="mujoco", threads=1)
+    params = np.asarray(task.init_params(jax.random.key(0), batch))
+    seeds = episode_seeds(jax.random.split(jax.random.key(1), batch))
+    env = gymnasium.make(env_id, episode_length=length)
+    if policy is None:  # the open-loop Hexapod: its target table
+        tables = np.asarray(hexapod_targets(params), np.float64)
+        actors = [lambda t, _, i=i: tables[i, (2 * t) % 100] for i in range(batch)]
+    else:
+        nets = [policy.batch_on_host(params[i : i + 1]) for i in range(batch)]
+        actors = [lambda _, obs, net=net: net(obs[None])[0] for net in nets]
+    start = time.perf_counter()
+    for actor, seed in zip(actors, seeds, strict=True):
+        obs, _ = env.reset(seed=seed)
+        for t in range(length):
+            obs, _, terminated, truncated, _ = env.step(actor(t, obs))
+            if terminated or truncated:
+                break
+    return time.perf_counter() - start
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results")
+    parser.add_argument("--episode-length", type=int, default=100)
+    parser.add_argument("--batches", type=int, nargs="+", default=[64, 256])
+    parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--tasks", nargs="+", choices=list(TASKS), default=list(TASKS))
+    parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--quick", action="store_true", help="tiny settings (smoke test)")
+    args = parser.parse_args(argv)
+    if args.quick:
+        args.episode_length, args.batches, args.threads, args.repeats = 5, [4], [1], 1
+    results, rows = [], []
+    for task_id in args.tasks:
+        env_id, _, policy = TASKS[task_id]
+        for batch in args.batches:
+            # Gymnasium loop: single thread, a fraction of the batch (it is slow), per episode
+            gym_batch = min(batch, 32)
+            gym_s = bench_gymnasium(task_id, env_id, policy, gym_batch, args.episode_length)
+            gym_rate = gym_batch / gym_s
+            for threads in args.threads:
+                ours = bench_backend(task_id, batch, threads, args.episode_length, args.repeats)
+                raw = bench_raw(task_id, batch, threads, args.episode_length, args.repeats)
+                record = {
+                    "task": task_id,
+                    "batch": batch,
+                    "threads": threads,
+                    "episode_length": args.episode_length,
+                    "backend": ours,
+                    "raw": raw,
+                    "backend_episodes_per_s": batch / ours["median_s"],
+                    "raw_episodes_per_s": batch / raw["median_s"],
+                    "gymnasium_episodes_per_s": gym_rate,
+                    "gymnasium_episodes_timed": gym_batch,
+                }
+                record["fraction_of_raw"] = (
+                    record["backend_episodes_per_s"] / record["raw_episodes_per_s"]
+                )
+                record["speedup_vs_gymnasium"] = record["backend_episodes_per_s"] / gym_rate
+                results.append(record)
+                rows.append(
+                    [
+                        task_id,
+                        batch,
+                        threads,
+                        f"{record['backend_episodes_per_s']:.1f}",
+                        f"{record['raw_episodes_per_s']:.1f}",
+                        f"{100 * record['fraction_of_raw']:.0f}%",
+                        f"{gym_rate:.1f}",
+                        f"{record['speedup_vs_gymnasium']:.1f}x",
+                    ]
+                )
+                print(" | ".join(map(str, rows[-1])), flush=True)
+    payload = {"machine": machine(), "settings": vars(args) | {"out": str(args.out)}}
+    payload["results"] = results
+    headers = [
+        "task",
+        "batch",
+        "threads",
+        "backend episodes/s",
+        "raw rollout episodes/s",
+        "backend / raw",
+        "Gymnasium loop episodes/s",
+        "backend / Gymnasium",
+    ]
+    paths = write_results(args.out, "bench_mujoco", payload, headers, rows)
+    print("wrote", *paths)
+    return payload
+
+
+if __name__ == "__main__":
+    main()
