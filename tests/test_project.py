@@ -152,3 +152,21 @@ def test_physics_benchmark_runs_at_smoke_scale(tmp_path):
     assert (record["task"], record["pipeline"], record["batch"]) == ("hexapod-v0", "spring", 4)
     assert record["uqd_episodes_per_s"] > 0 and record["qdax"] is None
     assert (tmp_path / "bench_physics.json").exists() and (tmp_path / "bench_physics.md").exists()
+
+
+def test_mujoco_benchmark_runs_at_smoke_scale(tmp_path):
+    spec = importlib.util.spec_from_file_location(
+        "bench_mujoco", ROOT / "benchmarks" / "bench_mujoco.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        spec.loader.exec_module(module)
+        payload = module.main(["--quick", "--tasks", "ant-v0", "--out", str(tmp_path)])
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    (record,) = payload["results"]
+    assert (record["task"], record["batch"], record["threads"]) == ("ant-v0", 4, 1)
+    assert record["backend_episodes_per_s"] > 0 and record["raw_episodes_per_s"] > 0
+    assert record["gymnasium_episodes_per_s"] > 0
+    assert (tmp_path / "bench_mujoco.md").exists()
