@@ -30,6 +30,14 @@ def test_bad_backend_options():
         uqd_envs.make("hexapod-v0", backend="mujoco", threads=0)
 
 
+def test_thread_counts():
+    model = AntModel().model
+    assert mujoco_backend.BatchSimulator(model, 1).threads == 1
+    assert mujoco_backend.BatchSimulator(model, 3).threads == 3
+    with pytest.raises(ValueError, match="threads must be a positive int"):
+        mujoco_backend.BatchSimulator(model, 0)
+
+
 def test_seeds_are_the_key_words():
     keys = jax.random.split(jax.random.key(4), 3)
     seeds = mujoco_backend.seeds_from_keys(keys)

@@ -80,8 +80,9 @@ class BatchSimulator:
     """
 
     def __init__(self, model: mujoco.MjModel, threads: int | None = None) -> None:
-        threads = os.cpu_count() or 1 if threads is None else int(threads)
-        if threads < 1:
+        if threads is None:
+            threads = os.cpu_count() or 1
+        if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
             raise ValueError(f"threads must be a positive int, got {threads!r}")
         self.model = model
         self.threads = threads
@@ -159,7 +160,7 @@ def run_episodes(
     *,
     episode_length: int,
     substeps: int,
-    controller: Callable[[int, np.ndarray], np.ndarray],
+    controller: Callable[[int, np.ndarray, np.ndarray], np.ndarray],
     reward_fn: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray],
     done_fn: Callable[[np.ndarray], np.ndarray],
     descriptor_fn: Callable[[np.ndarray, np.ndarray], np.ndarray],
