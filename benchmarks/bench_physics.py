@@ -92,6 +92,26 @@ def bench_qdax(task_id: str, pipeline: str, batch: int, episode_length: int, rep
     return time_call(lambda: scoring(params, key)[:2], repeats=repeats, min_seconds=0.0)
 
 
+HEADERS = [
+    "task",
+    "pipeline",
+    "batch",
+    "uqd episodes/s",
+    "uqd env-steps/s",
+    "uqd compile s",
+    "QDax episodes/s",
+    "speed-up vs QDax",
+]
+
+
+def write(args, results, rows) -> dict:
+    payload = {"machine": machine(), "settings": vars(args) | {"out": str(args.out)}}
+    payload["results"] = results
+    paths = write_results(args.out, args.name, payload, HEADERS, rows)
+    print("wrote", *paths, flush=True)
+    return payload
+
+
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results")
@@ -110,6 +130,7 @@ def main(argv: list[str] | None = None) -> dict:
         help="pipelines to time QDax on (default: all of --pipelines)",
     )
     parser.add_argument("--quick", action="store_true", help="tiny settings (smoke test)")
+    parser.add_argument("--name", default="bench_physics", help="output file name (no suffix)")
     args = parser.parse_args(argv)
     if args.quick:
         args.episode_length, args.batches, args.repeats = 5, [4], 1
@@ -163,20 +184,8 @@ def main(argv: list[str] | None = None) -> dict:
                     ]
                 )
                 print(" | ".join(map(str, rows[-1])), f"({time.perf_counter() - started:.0f} s)")
-    payload = {"machine": machine(), "settings": vars(args) | {"out": str(args.out)}}
-    payload["results"] = results
-    headers = [
-        "task",
-        "pipeline",
-        "batch",
-        "uqd episodes/s",
-        "uqd env-steps/s",
-        "uqd compile s",
-        "QDax episodes/s",
-        "speed-up vs QDax",
-    ]
-    paths = write_results(args.out, "bench_physics", payload, headers, rows)
-    print("wrote", *paths)
+                write(args, results, rows)  # after every figure: a killed run keeps its figures
+    payload = write(args, results, rows)
     return payload
 
 
