@@ -18,17 +18,15 @@ settings of Brax's MJX pipeline: 0.01 s steps, 5 per control step) runs on MuJoC
 
 from __future__ import annotations
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from uqd_envs import _validation
 from uqd_envs.backends import brax as brax_backend
 from uqd_envs.policies import MLPPolicy
 from uqd_envs.spec import TaskSpec
 from uqd_envs.task import Task
+from uqd_envs.tasks._physics import mujoco_policy_simulate, resolve_options
 
 __all__ = ["ANT_POLICY", "AntModel", "ant_bounds", "make_ant"]
 
@@ -117,21 +115,26 @@ def make_ant(
         backend: ``"brax"`` (default) or ``"mujoco"`` (MuJoCo C on the host).
         threads: MuJoCo backend only: simulation threads (default: every CPU).
     """
-    options: dict[str, object] = {}
-    changes: dict[str, object] = {}
-    if episode_length is not None:
-        episode_length = _validation.as_positive_int("episode_length", episode_length)
-        options["episode_length"] = episode_length
-        changes.update(ant_bounds(episode_length))
+    spec, options, on_mujoco = resolve_options(
+        spec,
+        episode_length=episode_length,
+        pipeline=pipeline,
+        backend=backend,
+        threads=threads,
+        bounds=ant_bounds,
+    )
     noise_scale = 0.0 if spec.deterministic_simulation else RESET_NOISE_SCALE
-    if _validation.as_backend(backend, pipeline, threads) == "mujoco":
-        options.update(backend="mujoco", threads=threads)
-        spec = dataclasses.replace(spec, backends=("mujoco",), jittable=False, **changes)
-        return _make_mujoco_ant(spec, noise_scale, threads, options)
-    if pipeline != "spring":
-        options["pipeline"] = pipeline
-        changes["backends"] = (f"brax-{pipeline}",)
-    spec = dataclasses.replace(spec, **changes)
+    if on_mujoco:
+        ant = AntModel()
+        simulate = mujoco_policy_simulate(
+            ant,
+            ANT_POLICY,
+            spec=spec,
+            noise_scale=noise_scale,
+            threads=threads,
+            descriptor_fn=ant.position,
+        )
+        return Task(spec, simulate, init_fn=ANT_POLICY.init, options=options)
     env = brax_backend.make_env("ant", pipeline, reset_noise_scale=noise_scale)
 
     def simulate(params, keys):
@@ -148,31 +151,5 @@ def make_ant(
             done_fn=lambda s: _unhealthy(s.pipeline_state.q[2]).astype(jnp.float32),
         )
         return fitness, jnp.clip(position, -BOX, BOX)
-
-    return Task(spec, simulate, init_fn=ANT_POLICY.init, options=options)
-
-
-def _make_mujoco_ant(spec: TaskSpec, noise_scale: float, threads, options) -> Task:
-    from uqd_envs.backends import mujoco as mujoco_backend
-
-    ant = AntModel()
-    simulator = mujoco_backend.BatchSimulator(ant.model, threads)
-
-    def simulate(params, keys):
-        seeds = mujoco_backend.seeds_from_keys(keys) if keys is not None else [0] * len(params)
-        starts = [ant.reset_qpos_qvel(np.random.default_rng(s), noise_scale) for s in seeds]
-        states = simulator.initial_states(*(np.stack(part) for part in zip(*starts, strict=True)))
-        act = ANT_POLICY.batch_on_host(np.asarray(params))
-        result = mujoco_backend.run_episodes(
-            simulator,
-            states,
-            episode_length=spec.episode_length,
-            substeps=ant.substeps,
-            controller=lambda step, s, rows: act(ant.observe(s), rows),
-            reward_fn=ant.reward,
-            done_fn=ant.done,
-            descriptor_fn=ant.position,
-        )
-        return jnp.asarray(result.fitness, jnp.float32), jnp.asarray(result.descriptor, jnp.float32)
 
     return Task(spec, simulate, init_fn=ANT_POLICY.init, options=options)

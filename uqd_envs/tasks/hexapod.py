@@ -30,7 +30,6 @@ masking the steps after a fall would reward falling.
 
 from __future__ import annotations
 
-import dataclasses
 import importlib.resources
 import math
 
@@ -38,10 +37,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from uqd_envs import _validation
 from uqd_envs.backends import brax as brax_backend
 from uqd_envs.spec import TaskSpec
 from uqd_envs.task import Task
+from uqd_envs.tasks._physics import resolve_options
 
 __all__ = [
     "HEXAPOD_XML",
@@ -170,20 +169,16 @@ def make_hexapod(
             "(Brax's positional pipeline blows up on this model and the generalized pipeline "
             "lets it slide tens of metres in 5 s)"
         )
-    options: dict[str, object] = {}
-    changes: dict[str, object] = {}
-    if episode_length is not None:
-        episode_length = _validation.as_positive_int("episode_length", episode_length)
-        options["episode_length"] = episode_length
-        changes.update(hexapod_bounds(episode_length))
-    if pipeline != "spring":
-        options["pipeline"] = pipeline
-        changes["backends"] = (f"brax-{pipeline}",)
-    if _validation.as_backend(backend, pipeline, threads) == "mujoco":
-        options.update(backend="mujoco", threads=threads)
-        spec = dataclasses.replace(spec, backends=("mujoco",), jittable=False, **changes)
+    spec, options, on_mujoco = resolve_options(
+        spec,
+        episode_length=episode_length,
+        pipeline=pipeline,
+        backend=backend,
+        threads=threads,
+        bounds=hexapod_bounds,
+    )
+    if on_mujoco:
         return Task(spec, _mujoco_simulate(spec, threads), options=options)
-    spec = dataclasses.replace(spec, **changes)
     system = brax_backend.load_system(HEXAPOD_XML, pipeline)
     samples_per_step = round(CONTROL_DT * PERIOD_SAMPLES)
 

@@ -23,17 +23,15 @@ individual's seed (see :mod:`uqd_envs.tasks.ant`).
 
 from __future__ import annotations
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from uqd_envs import _validation
 from uqd_envs.backends import brax as brax_backend
 from uqd_envs.policies import MLPPolicy
 from uqd_envs.spec import TaskSpec
 from uqd_envs.task import Task
+from uqd_envs.tasks._physics import mujoco_policy_simulate, resolve_options
 
 __all__ = [
     "FEET",
@@ -224,21 +222,27 @@ def make_walker(
         backend: ``"brax"`` (default) or ``"mujoco"`` (MuJoCo C on the host).
         threads: MuJoCo backend only: simulation threads (default: every CPU).
     """
-    options: dict[str, object] = {}
-    changes: dict[str, object] = {}
-    if episode_length is not None:
-        episode_length = _validation.as_positive_int("episode_length", episode_length)
-        options["episode_length"] = episode_length
-        changes.update(walker_bounds(episode_length))
-    if _validation.as_backend(backend, pipeline, threads) == "mujoco":
-        options.update(backend="mujoco", threads=threads)
-        spec = dataclasses.replace(spec, backends=("mujoco",), jittable=False, **changes)
-        return _make_mujoco_walker(spec, threads, options)
-    if pipeline != "spring":
-        options["pipeline"] = pipeline
-        changes["backends"] = (f"brax-{pipeline}",)
-    spec = dataclasses.replace(spec, **changes)
+    spec, options, on_mujoco = resolve_options(
+        spec,
+        episode_length=episode_length,
+        pipeline=pipeline,
+        backend=backend,
+        threads=threads,
+        bounds=walker_bounds,
+    )
     noise_scale = 0.0 if spec.deterministic_simulation else RESET_NOISE_SCALE
+    if on_mujoco:
+        walker = WalkerModel()
+        simulate = mujoco_policy_simulate(
+            walker,
+            WALKER_POLICY,
+            spec=spec,
+            noise_scale=noise_scale,
+            threads=threads,
+            descriptor_fn=walker.feet_contact,
+            average_descriptor=True,
+        )
+        return Task(spec, simulate, init_fn=WALKER_POLICY.init, options=options)
     env = brax_backend.make_env("walker2d", pipeline, reset_noise_scale=noise_scale)
 
     model = env.sys.mj_model
@@ -275,33 +279,5 @@ def make_walker(
             done_fn=lambda s: _unhealthy(*_height_pitch(s.pipeline_state.q)).astype(jnp.float32),
             average_descriptor=True,
         )
-
-    return Task(spec, simulate, init_fn=WALKER_POLICY.init, options=options)
-
-
-def _make_mujoco_walker(spec: TaskSpec, threads, options) -> Task:
-    from uqd_envs.backends import mujoco as mujoco_backend
-
-    noise_scale = 0.0 if spec.deterministic_simulation else RESET_NOISE_SCALE
-    walker = WalkerModel()
-    simulator = mujoco_backend.BatchSimulator(walker.model, threads)
-
-    def simulate(params, keys):
-        seeds = mujoco_backend.seeds_from_keys(keys) if keys is not None else [0] * len(params)
-        starts = [walker.reset_qpos_qvel(np.random.default_rng(s), noise_scale) for s in seeds]
-        states = simulator.initial_states(*(np.stack(part) for part in zip(*starts, strict=True)))
-        act = WALKER_POLICY.batch_on_host(np.asarray(params))
-        result = mujoco_backend.run_episodes(
-            simulator,
-            states,
-            episode_length=spec.episode_length,
-            substeps=walker.substeps,
-            controller=lambda step, s, rows: act(walker.observe(s), rows),
-            reward_fn=walker.reward,
-            done_fn=walker.done,
-            descriptor_fn=walker.feet_contact,
-            average_descriptor=True,
-        )
-        return jnp.asarray(result.fitness, jnp.float32), jnp.asarray(result.descriptor, jnp.float32)
 
     return Task(spec, simulate, init_fn=WALKER_POLICY.init, options=options)
