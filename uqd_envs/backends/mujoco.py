@@ -28,7 +28,14 @@ import mujoco
 import mujoco.rollout
 import numpy as np
 
-__all__ = ["BatchSimulator", "EpisodeResult", "configure_model", "run_episodes", "seeds_from_keys"]
+__all__ = [
+    "BatchSimulator",
+    "EpisodeResult",
+    "configure_model",
+    "run_episodes",
+    "seeds_from_keys",
+    "state_slices",
+]
 
 DEFAULT_ITERATIONS = 100
 DEFAULT_LS_ITERATIONS = 50
@@ -51,6 +58,11 @@ def configure_model(model: mujoco.MjModel, brax_opt=None) -> mujoco.MjModel:
     model.opt.ls_iterations = DEFAULT_LS_ITERATIONS
     model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
     return model
+
+
+def state_slices(model: mujoco.MjModel) -> tuple[slice, slice]:
+    """Where ``qpos`` and ``qvel`` lie in a full-physics state (time, qpos, qvel, act, ...)."""
+    return slice(1, 1 + model.nq), slice(1 + model.nq, 1 + model.nq + model.nv)
 
 
 def seeds_from_keys(keys) -> np.ndarray:
@@ -89,8 +101,7 @@ class BatchSimulator:
         self._datas = [mujoco.MjData(model) for _ in range(threads)]
         self._spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
         self.state_size = mujoco.mj_stateSize(model, self._spec)
-        self.qpos = slice(1, 1 + model.nq)  # FULLPHYSICS: time, qpos, qvel, act, ...
-        self.qvel = slice(1 + model.nq, 1 + model.nq + model.nv)
+        self.qpos, self.qvel = state_slices(model)
         self._pool = mujoco.rollout.Rollout(nthread=threads if threads > 1 else 0)
 
     def close(self) -> None:
@@ -186,6 +197,7 @@ def run_episodes(
     Returns:
         The fitness and descriptors (NaN where the physics blew up).
     """
+    states = np.array(states, np.float64)  # updated in place below
     batch = len(states)
     alive = np.ones(batch)
     total = np.zeros(batch)
@@ -202,8 +214,7 @@ def run_episodes(
         before = states[rows]
         controls = np.asarray(controller(step, before, rows), np.float64)
         after, sensors = simulator.step(before, controls, substeps)
-        states = states.copy()
-        states[rows] = after
+        states[rows] = after  # ``before`` is a copy (fancy indexing); the caller's array is kept
         finite = np.isfinite(after).all(axis=1)
         blew_up[rows] |= ~finite
         keeps = finite & ~done_fn(after).astype(bool)

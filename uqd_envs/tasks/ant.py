@@ -58,8 +58,7 @@ class AntModel:
         self.dt = self.model.opt.timestep * self.substeps
         self.init_q = np.asarray(env.sys.init_q, np.float64)
         self.nq, self.nv = self.model.nq, self.model.nv
-        self._q = slice(1, 1 + self.nq)
-        self._v = slice(1 + self.nq, 1 + self.nq + self.nv)
+        self._q, self._v = mujoco_backend.state_slices(self.model)
 
     def reset_qpos_qvel(self, rng: np.random.Generator, noise_scale: float):
         """Brax's reset: ``q = init_q + U(+-s)``, ``qd = s N(0, 1)`` (q drawn first)."""

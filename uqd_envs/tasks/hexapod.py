@@ -218,8 +218,7 @@ class HexapodModel:
         self.model = mujoco_backend.configure_model(model)
         self.dt = self.model.opt.timestep * SUBSTEPS
         self.init_q = np.asarray(self.model.qpos0, np.float64)
-        self._q = slice(1, 1 + self.model.nq)
-        self._v = slice(1 + self.model.nq, 1 + self.model.nq + self.model.nv)
+        self._q, self._v = mujoco_backend.state_slices(self.model)
 
     def reset_qpos_qvel(self, rng: np.random.Generator, noise_scale: float):
         """The rest pose; the Hexapod has no reset noise (``noise_scale`` must be 0)."""

@@ -91,8 +91,7 @@ class WalkerModel:
         self.dt = self.model.opt.timestep * self.substeps
         self.init_q = np.asarray(env.sys.init_q, np.float64)
         self.nq, self.nv = self.model.nq, self.model.nv
-        self._q = slice(1, 1 + self.nq)
-        self._v = slice(1 + self.nq, 1 + self.nq + self.nv)
+        self._q, self._v = mujoco_backend.state_slices(self.model)
         if float(self.model.body("torso").pos[2]) != TORSO_HEIGHT:
             raise RuntimeError("brax's walker2d.xml moved the torso; update TORSO_HEIGHT")
         geoms = [self.model.geom(name).id for name in FEET]
