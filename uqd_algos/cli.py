@@ -5,6 +5,11 @@
 * ``uqd run --task arm-v0 --algorithm archive-sampling --sampling-size 4096 --generations 500
   --seed 0 --out DIR``: one run; writes ``rows.csv``, ``rows.parquet``, ``archives.npz`` and
   ``run.json`` into ``DIR``.
+* ``uqd sweep CONFIG --out DIR [--workers N | --executor ray]``: every run of a YAML/TOML
+  config into a result store; run it again to resume (see :mod:`uqd_algos.experiments`).
+* ``uqd report RESULTS --out DIR``: the paper's plots and tables from a result store.
+* ``uqd reeval-study --task arm-v0 --out DIR``: the re-evaluation-count study of the paper's
+  Appendix B.
 * ``uqd demo``: every algorithm on the noisy Arm at one sampling size, a table of corrected
   QD-Score, QD-Score loss and time, and a plot of the corrected archives.
 """
@@ -36,6 +41,8 @@ def write_run(result, out: Path) -> list[Path]:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
+    from uqd_algos.experiments.store import result_arrays
+
     out.mkdir(parents=True, exist_ok=True)
     columns = result.columns()
     rows_csv = out / "rows.csv"
@@ -46,22 +53,7 @@ def write_run(result, out: Path) -> list[Path]:
     rows_parquet = out / "rows.parquet"
     pq.write_table(pa.table({k: pa.array(v) for k, v in columns.items()}), rows_parquet)
     archives = out / "archives.npz"
-    np.savez(
-        archives,
-        centroids=result.centroids,
-        genotypes=np.asarray(result.archive.genotypes),
-        fitness=np.asarray(result.archive.fitness),
-        descriptors=np.asarray(result.archive.descriptors),
-        corrected_genotypes=np.asarray(result.corrected.genotypes),
-        corrected_fitness=np.asarray(result.corrected.fitness),
-        corrected_descriptors=np.asarray(result.corrected.descriptors),
-        fitness_variance=np.asarray(result.variance.fitness_variance),
-        descriptor_variance=np.asarray(result.variance.descriptor_variance),
-        store_genotypes=np.asarray(result.store.genotypes),
-        store_fitness=np.asarray(result.store.fitness),
-        store_descriptors=np.asarray(result.store.descriptors),
-        store_counts=np.asarray(result.store.counts),
-    )
+    np.savez(archives, **result_arrays(result))
     meta = out / "run.json"
     meta.write_text(
         json.dumps(
@@ -238,6 +230,46 @@ def _cmd_demo(args) -> int:
     return 0
 
 
+def _cmd_sweep(args) -> int:
+    from uqd_algos import experiments
+
+    sweep = experiments.expand(experiments.load_config(args.config))
+    store = experiments.ResultStore(args.out)
+    finished = sum(store.run(spec.run_id).finished for spec in sweep.runs)
+    print(
+        f"uqd sweep {sweep.name}: {len(sweep.runs)} runs ({finished} already finished), "
+        f"{len(sweep.skipped)} undefined combinations skipped, into {args.out}"
+    )
+    for task, label, size, reason in sweep.skipped:
+        if not args.quiet:
+            print(f"  skipped {label} on {task} at S={size}: {reason.split(':', 1)[-1].strip()}")
+    count = [finished]
+
+    def done(run_id: str, outcome: str) -> None:
+        if outcome != "skipped":
+            count[0] += outcome != "failed"
+            print(f"[{count[0]}/{len(sweep.runs)}] {outcome}: {run_id}", flush=True)
+
+    outcome = experiments.run_sweep(
+        sweep, args.out, executor=args.executor, workers=args.workers, on_done=done
+    )
+    for run_id, error in outcome.errors.items():
+        last = error.strip().splitlines()[-1]
+        print(f"failed: {run_id}: {last} (traceback in its error.txt)", file=sys.stderr)
+    print(f"index: {Path(args.out) / 'index.csv'}")
+    return 0 if outcome.ok else 1
+
+
+def _cmd_report(args) -> int:
+    from uqd_algos.analysis import write_report
+
+    files = write_report(args.results, args.out)
+    print(f"uqd report: {len(files)} files in {args.out}")
+    for path in files:
+        print(f"  {path}")
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="uqd", description="Uncertain Quality-Diversity")
     commands = parser.add_subparsers(dest="command", required=True)
@@ -265,6 +297,19 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--algorithm", required=True)
     run.set_defaults(func=_cmd_run)
 
+    sweep = commands.add_parser("sweep", help="run (or resume) every run of a config")
+    sweep.add_argument("config", help="a .yaml or .toml sweep config, e.g. configs/smoke.yaml")
+    sweep.add_argument("--out", required=True, help="the result store's directory")
+    sweep.add_argument("--workers", type=int, default=1, help="local worker processes")
+    sweep.add_argument("--executor", choices=["local", "ray"], default="local")
+    sweep.add_argument("--quiet", action="store_true", help="do not list the skipped runs")
+    sweep.set_defaults(func=_cmd_sweep)
+
+    report = commands.add_parser("report", help="the paper's plots and tables of a result store")
+    report.add_argument("results", help="a result store (the --out of uqd sweep)")
+    report.add_argument("--out", required=True, help="the report's directory")
+    report.set_defaults(func=_cmd_report)
+
     demo = commands.add_parser("demo", help="compare every algorithm on the noisy Arm")
     common(demo, sampling_size=4096, generations=100, log_every=50, out="uqd-demo")
     demo.set_defaults(func=_cmd_demo)
@@ -276,7 +321,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ValueError, TypeError) as error:
+    except (ValueError, TypeError, FileNotFoundError) as error:
         print(f"uqd {args.command}: error: {error}", file=sys.stderr)
         return 2
 

@@ -12,15 +12,21 @@ re-evaluations, median), and the QD-Score loss. For Deep-Grid(-sampling) both si
 (spec 3.2): each cell's M samples come from slots drawn by the in-cell selector, and the
 uncorrected side takes the same statistic of the *stored* values of the same draws, so that the
 loss compares like with like (and is exactly zero on a deterministic task). The time
-column is the algorithm's own wall-clock time (compilation included, as in the paper); metric
-computation is excluded.
+column is the algorithm's own wall-clock time. Metric computation is excluded, and so is XLA
+compilation (the paper's times include it): every compiled stage of a jittable task is compiled
+ahead of the clock, so a run's times do not depend on what its process compiled before, and runs
+of one sweep compare fairly. :attr:`RunResult.compile_s` reports the compilation time apart.
+For host-simulated tasks (the MuJoCo backend), the first calls of the compiled ``ask`` and
+``tell`` still compile under the clock.
 """
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import functools
 import time
+from collections.abc import Callable
 from typing import Any
 
 import jax
@@ -34,7 +40,7 @@ from uqd_envs import _validation, archive, metrics
 from uqd_envs.archive import Archive
 from uqd_envs.task import Task
 
-__all__ = ["LogRow", "RunResult", "run", "BudgetExceededError"]
+__all__ = ["BudgetExceededError", "Checkpoint", "LogRow", "RunResult", "run", "state_template"]
 
 
 class BudgetExceededError(RuntimeError):
@@ -87,6 +93,8 @@ class RunResult:
         archive: The final archive's best solution per cell.
         corrected: The final corrected archive.
         variance: Per-cell fitness and descriptor variances of the final archive.
+        compile_s: Seconds spent compiling this run's stages outside the clock (0 for a stage
+            this process had compiled already).
     """
 
     algorithm: str
@@ -100,6 +108,7 @@ class RunResult:
     archive: Archive
     corrected: Archive
     variance: metrics.VarianceArchives
+    compile_s: float = 0.0
 
     @property
     def final(self) -> LogRow:
@@ -112,6 +121,28 @@ class RunResult:
             field.name: np.asarray([getattr(row, field.name) for row in self.rows])
             for field in dataclasses.fields(LogRow)
         }
+
+
+@dataclasses.dataclass(frozen=True)
+class Checkpoint:
+    """A point a run can resume from: its state after ``generation`` generations.
+
+    :func:`run` hands one to ``on_log`` at every log point and resumes from one given as
+    ``resume``; a resumed run gives the same archive and rows as an uninterrupted one (every key
+    is derived from the run's key and the generation count), except for the time column, which
+    carries on from ``time_s``.
+
+    Attributes:
+        generation: Generations done.
+        time_s: Algorithm wall-clock seconds so far.
+        state: The algorithm's state pytree (see :func:`state_template`).
+        rows: The log rows so far, the last one at ``generation``.
+    """
+
+    generation: int
+    time_s: float
+    state: Any
+    rows: tuple[LogRow, ...]
 
 
 def _evaluate_request(task: Task, request, key):
@@ -161,6 +192,29 @@ def _compiled_segment(algorithm: Algorithm, task: Task, length: int):
 @functools.lru_cache(maxsize=256)
 def _jitted(fn):
     return jax.jit(fn)
+
+
+_EXECUTABLES: collections.OrderedDict = collections.OrderedDict()
+
+
+def _executable(jitted, *args) -> tuple[Callable, float]:
+    """``jitted`` compiled ahead of time for the shapes of ``args``, and the seconds it took.
+
+    Executables are kept per function and input signature (the most recent 256), so the
+    compilation happens once per process and never under a run's clock.
+    """
+    leaves, tree = jax.tree_util.tree_flatten(args)
+    signature = (jitted, tree, tuple((leaf.shape, str(leaf.dtype)) for leaf in leaves))
+    if signature in _EXECUTABLES:
+        _EXECUTABLES.move_to_end(signature)
+        return _EXECUTABLES[signature], 0.0
+    start = time.perf_counter()
+    compiled = jitted.lower(*args).compile()
+    seconds = time.perf_counter() - start
+    _EXECUTABLES[signature] = compiled
+    if len(_EXECUTABLES) > 256:
+        _EXECUTABLES.popitem(last=False)
+    return compiled, seconds
 
 
 @functools.lru_cache(maxsize=64)
@@ -220,6 +274,83 @@ def _score(algorithm: Algorithm, task: Task, state, centroids, key, num_reevals)
     return elites, result, plain, corrected, loss
 
 
+def _setup(algorithm, task, sampling_size, num_cells):
+    if isinstance(task, str):
+        task = _cached_task(task)
+    if not isinstance(task, Task):
+        raise TypeError(f"task must be a task id or a uqd_envs Task, got {type(task).__name__}")
+    config = make_config(algorithm) if isinstance(algorithm, str) else algorithm
+    if not hasattr(config, "build") or not hasattr(config, "budget"):
+        raise TypeError(
+            f"algorithm must be a registered name or an algorithm config, got {config!r}"
+        )
+    spec = task.spec
+    problem = Problem(
+        sampling_size=sampling_size,
+        num_cells=num_cells,
+        genotype_size=spec.genotype_size,
+        descriptor_size=spec.descriptor_size,
+        genotype_bounds=spec.genotype_bounds,
+    )
+    return task, config, _cached_build(config, problem)  # raises for an undefined size
+
+
+def _run_keys(key):
+    """``(centroid, population, init, loop, metric)`` keys of a run."""
+    return jax.random.split(key, 5)
+
+
+def _centroids(run_centroid_key, centroid_seed, num_cells: int, spec):
+    """The CVT centroids and their lookup, from the run's own key or from ``centroid_seed``."""
+    if centroid_seed is None:
+        centroid_key = run_centroid_key
+    else:
+        if isinstance(centroid_seed, bool) or not isinstance(centroid_seed, int | np.integer):
+            raise TypeError(
+                f"centroid_seed must be an int or None, got {type(centroid_seed).__name__}"
+            )
+        if centroid_seed < 0:
+            raise ValueError(f"centroid_seed must be >= 0, got {centroid_seed}")
+        centroid_key = jax.random.key(centroid_seed)
+    centroids = archive.cvt_centroids(
+        centroid_key, num_cells, descriptor_bounds=spec.descriptor_bounds
+    )
+    return centroids, archive.cell_lookup(centroids)
+
+
+def state_template(
+    algorithm: str | Any,
+    task: str | Task,
+    sampling_size: int,
+    key: Any,
+    *,
+    num_cells: int = 1024,
+    centroid_seed: int | None = None,
+) -> Any:
+    """The shapes and dtypes of a run's algorithm state, without running the algorithm.
+
+    A pytree of ``jax.ShapeDtypeStruct`` with the structure of the state :func:`run` carries for
+    the same arguments, for restoring a :class:`Checkpoint` from plain arrays (see
+    :mod:`uqd_algos.experiments`). It draws the run's centroids (their cell lookup has
+    data-dependent shapes), nothing else.
+    """
+    key = _validation.as_key("key", key)
+    num_cells = _validation.as_positive_int("num_cells", num_cells)
+    task, _, built = _setup(algorithm, task, sampling_size, num_cells)
+    spec = task.spec
+    _, lookup = _centroids(_run_keys(key)[0], centroid_seed, num_cells, spec)
+
+    def initial(key, population):
+        request = built.init_request(population)
+        rows = request.genotypes.shape[0]
+        fitness = jnp.zeros((rows,), jnp.float32)
+        descriptors = jnp.zeros((rows, spec.descriptor_size), jnp.float32)
+        return built.init(key, lookup, request, fitness, descriptors)
+
+    population = (built.budget.init_batch_size, spec.genotype_size)
+    return jax.eval_shape(initial, jax.random.key(0), jax.ShapeDtypeStruct(population, jnp.float32))
+
+
 def run(
     algorithm: str | Any,
     task: str | Task,
@@ -230,7 +361,10 @@ def run(
     num_reevals: int = 512,
     *,
     num_cells: int = 1024,
+    centroid_seed: int | None = None,
     progress: bool = True,
+    on_log: Callable[[Checkpoint], None] | None = None,
+    resume: Checkpoint | None = None,
 ) -> RunResult:
     """Runs one algorithm on one task under a per-generation sampling-size budget.
 
@@ -244,7 +378,13 @@ def run(
         log_every: Generations between log points.
         num_reevals: ``M`` for the corrected metrics.
         num_cells: CVT cells of the archive.
+        centroid_seed: Draw the CVT centroids from ``jax.random.key(centroid_seed)``, so that
+            runs with different keys share one archive geometry (as the comparisons of a sweep
+            need); ``None`` draws them from ``key``.
         progress: Show a progress bar.
+        on_log: Called with a :class:`Checkpoint` after every log point (a result store saves
+            it); the time it takes is not counted.
+        resume: A checkpoint of this same run (same arguments) to carry on from.
 
     Returns:
         A :class:`RunResult`.
@@ -254,58 +394,28 @@ def run(
         ValueError: For an unknown task or algorithm, a non-positive count, or a sampling size
             for which the algorithm is undefined (the message gives the smallest valid one).
     """
-    if isinstance(task, str):
-        task = _cached_task(task)
-    if not isinstance(task, Task):
-        raise TypeError(f"task must be a task id or a uqd_envs Task, got {type(task).__name__}")
-    config = make_config(algorithm) if isinstance(algorithm, str) else algorithm
-    if not hasattr(config, "build") or not hasattr(config, "budget"):
-        raise TypeError(
-            f"algorithm must be a registered name or an algorithm config, got {config!r}"
-        )
     if isinstance(generations, bool) or not isinstance(generations, int) or generations < 0:
         raise ValueError(f"generations must be an int >= 0, got {generations!r}")
     log_every = _validation.as_positive_int("log_every", log_every)
     num_reevals = _validation.as_positive_int("num_reevals", num_reevals)
     num_cells = _validation.as_positive_int("num_cells", num_cells)
     key = _validation.as_key("key", key)
+    task, config, built = _setup(algorithm, task, sampling_size, num_cells)
     spec = task.spec
-    problem = Problem(
-        sampling_size=sampling_size,
-        num_cells=num_cells,
-        genotype_size=spec.genotype_size,
-        descriptor_size=spec.descriptor_size,
-        genotype_bounds=spec.genotype_bounds,
-    )
-    built = _cached_build(config, problem)  # raises for an undefined sampling size
     budget = built.budget
-
-    centroid_key, population_key, init_key, loop_key, metric_key = jax.random.split(key, 5)
-    centroids = archive.cvt_centroids(
-        centroid_key, num_cells, descriptor_bounds=spec.descriptor_bounds
-    )
-    lookup = archive.cell_lookup(centroids)
-
-    clock = 0.0
-    start = time.perf_counter()
-    population = task.init_params(population_key, budget.init_batch_size)
-    request = built.init_request(population)
-    eval_key, insert_key = jax.random.split(init_key)
-    fitness, descriptors = task.evaluate(
-        request.genotypes, jax.random.split(eval_key, request.genotypes.shape[0])
-    )
-    fitness = jnp.where(request.mask, fitness, -jnp.inf)
-    state = _jitted(built.init)(insert_key, lookup, request, fitness, descriptors)
-    jax.block_until_ready(state)
-    clock += time.perf_counter() - start
-    initial_used = int(jnp.sum(request.mask))
-    if initial_used > sampling_size:
-        raise BudgetExceededError(
-            f"the initial population used {initial_used} evaluations > sampling_size "
-            f"{sampling_size}"
+    if resume is not None and not isinstance(resume, Checkpoint):
+        raise TypeError(f"resume must be a Checkpoint, got {type(resume).__name__}")
+    if resume is not None and not 0 <= resume.generation <= generations:
+        raise ValueError(
+            f"resume: the checkpoint is at generation {resume.generation}, outside this run's "
+            f"0..{generations}"
         )
 
+    centroid_key, population_key, init_key, loop_key, metric_key = _run_keys(key)
+    centroids, lookup = _centroids(centroid_key, centroid_seed, num_cells, spec)
+
     rows: list[LogRow] = []
+    done = 0
 
     def log(generation: int, state) -> tuple:
         scored = _score(
@@ -326,20 +436,60 @@ def run(
                 qd_score_loss=float(loss),
             )
         )
+        if on_log is not None:
+            on_log(Checkpoint(generation, clock, state, tuple(rows)))
         return scored
 
-    scored = log(0, state)
+    compile_s = 0.0
+    if resume is None:
+        clock = 0.0
+        population = task.init_params(population_key, budget.init_batch_size)
+        request = built.init_request(population)
+        eval_key, insert_key = jax.random.split(init_key)
+        eval_keys = jax.random.split(eval_key, request.genotypes.shape[0])
+        init = _jitted(built.init)
+        if spec.jittable:
+            evaluate, seconds = _executable(_jitted(task.evaluate_fn), request.genotypes, eval_keys)
+            compile_s += seconds
+        else:
+            evaluate = task.evaluate
+        start = time.perf_counter()
+        fitness, descriptors = evaluate(request.genotypes, eval_keys)
+        fitness = jnp.where(request.mask, fitness, -jnp.inf)
+        jax.block_until_ready(fitness)
+        clock += time.perf_counter() - start
+        init, seconds = _executable(init, insert_key, lookup, request, fitness, descriptors)
+        compile_s += seconds
+        start = time.perf_counter()
+        state = init(insert_key, lookup, request, fitness, descriptors)
+        jax.block_until_ready(state)
+        clock += time.perf_counter() - start
+        initial_used = int(jnp.sum(request.mask))
+        if initial_used > sampling_size:
+            raise BudgetExceededError(
+                f"the initial population used {initial_used} evaluations > sampling_size "
+                f"{sampling_size}"
+            )
+        scored = log(0, state)
+    else:
+        state, clock, done = resume.state, float(resume.time_s), resume.generation
+        rows.extend(resume.rows)
+        scored = None
     host_segment = None if spec.jittable else _host_segment(built, task)
-    done = 0
-    with _Progress(progress, f"{built.name} on {spec.id}", generations) as advance:
+    with _Progress(progress, f"{built.name} on {spec.id}", generations, done) as advance:
         while done < generations:
             length = min(log_every - done % log_every, generations - done)
             segment_key = jax.random.fold_in(loop_key, done)
-            start = time.perf_counter()
             if host_segment is not None:
+                start = time.perf_counter()
                 state, used = host_segment(state, segment_key, length)
             else:
-                state, used = _compiled_segment(built, task, length)(state, segment_key)
+                segment, seconds = _executable(
+                    _compiled_segment(built, task, length), state, segment_key
+                )
+                compile_s += seconds
+                start = time.perf_counter()
+                state, used = segment(state, segment_key)
                 jax.block_until_ready(state)
             clock += time.perf_counter() - start
             used = np.asarray(used)
@@ -353,6 +503,10 @@ def run(
             advance(length)
             if done % log_every == 0 or done == generations:
                 scored = log(done, state)
+    if scored is None:  # resumed at the end: the last row exists; score the archive again
+        scored = _score(
+            built, task, state, centroids, jax.random.fold_in(metric_key, done), num_reevals
+        )
     elites, result, _, _, _ = scored
     return RunResult(
         algorithm=built.name,
@@ -366,14 +520,16 @@ def run(
         archive=elites,
         corrected=result.corrected,
         variance=metrics.variance_archives(result),
+        compile_s=compile_s,
     )
 
 
 class _Progress:
     """A rich progress bar (or nothing), yielding an ``advance(n)`` callable."""
 
-    def __init__(self, enabled: bool, description: str, total: int) -> None:
+    def __init__(self, enabled: bool, description: str, total: int, completed: int = 0) -> None:
         self.enabled, self.description, self.total = enabled, description, total
+        self.completed = completed
 
     def __enter__(self):
         if not self.enabled:
@@ -382,7 +538,7 @@ class _Progress:
 
         self._bar = Progress(transient=True)
         self._bar.__enter__()
-        task_id = self._bar.add_task(self.description, total=self.total)
+        task_id = self._bar.add_task(self.description, total=self.total, completed=self.completed)
         return lambda n: self._bar.advance(task_id, n)
 
     def __exit__(self, *exc) -> None:

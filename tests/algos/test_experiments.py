@@ -1,0 +1,352 @@
+"""Run specs, sweep configs, the result store, checkpoints and resuming a killed sweep."""
+
+import os
+import pickle
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+import uqd_algos
+from uqd_algos import experiments, runner
+from uqd_algos.experiments import RunSpec, RunStore
+
+REPO = Path(__file__).resolve().parents[2]
+TINY = {"task": "arm-v0", "num_cells": 32, "num_reevals": 4}
+
+
+def tiny_spec(algorithm="map-elites", **changes):
+    fields = {**TINY, "algorithm": algorithm, "sampling_size": 512, "generations": 6}
+    fields["log_every"] = 2
+    return RunSpec(**{**fields, **changes})
+
+
+# -- run specs ---------------------------------------------------------------------------------
+
+
+def test_run_spec_round_trips_and_names_itself():
+    spec = tiny_spec(params={"depth": 4}, algorithm="deep-grid", task_options={})
+    assert spec.params == (("depth", 4),)
+    assert spec.label == "deep-grid[depth=4]"
+    assert RunSpec.from_dict(spec.to_dict()) == spec
+    assert pickle.loads(pickle.dumps(spec)) == spec
+    assert hash(spec) == hash(RunSpec.from_dict(spec.to_dict()))
+    assert spec.run_id.startswith("arm-v0__deep-grid_depth_4___S512__seed0__")
+    assert spec.run_id == RunSpec.from_dict(spec.to_dict()).run_id
+    others = {tiny_spec().run_id, tiny_spec(seed=1).run_id, tiny_spec(num_reevals=8).run_id}
+    assert len(others) == 3
+
+
+@pytest.mark.parametrize(
+    ("changes", "error", "match"),
+    [
+        ({"sampling_size": 0}, ValueError, "sampling_size must be an int >= 1"),
+        ({"generations": -1}, ValueError, "generations must be an int >= 0"),
+        ({"seed": 1.5}, ValueError, "seed must be an int >= 0"),
+        ({"task": 3}, TypeError, "task must be a str"),
+        ({"params": {"depth": [object()]}}, TypeError, r"params\['depth'\]"),
+        ({"task_options": ["episode_length"]}, TypeError, "task_options must be a mapping"),
+    ],
+)
+def test_run_spec_rejects_bad_fields(changes, error, match):
+    with pytest.raises(error, match=match):
+        tiny_spec(**changes)
+
+
+def test_run_spec_from_dict_rejects_unknown_fields():
+    with pytest.raises(ValueError, match=r"unknown run-spec fields \['colour'\]"):
+        RunSpec.from_dict({**tiny_spec().to_dict(), "colour": "red"})
+
+
+# -- configs -----------------------------------------------------------------------------------
+
+
+def test_shipped_configs_expand_to_the_paper_grids():
+    paper = experiments.expand(experiments.load_config(REPO / "configs" / "paper.yaml"))
+    # 4 tasks x (5 algorithms x 4 sizes + AS and PAS at the 2 sizes > C * D = 2048) x 10 seeds
+    assert len(paper.runs) == 4 * (5 * 4 + 2 * 2) * 10
+    assert len(paper.skipped) == 4 * 2 * 2
+    assert {s[2] for s in paper.skipped} == {256, 1024}
+    assert {r.generations for r in paper.runs if r.task == "hexapod-v0"} == {3000}
+    assert {r.num_reevals for r in paper.runs} == {512}
+    smoke = experiments.expand(experiments.load_config(REPO / "configs" / "smoke.yaml"))
+    assert len(smoke.runs) == 4 * (5 * 4 + 2 * 2)  # the same grid, one replication
+    assert {(r.task, r.algorithm, r.sampling_size) for r in smoke.runs} == {
+        (r.task, r.algorithm, r.sampling_size * 128 // 1024) for r in paper.runs
+    }
+    study = experiments.expand(experiments.load_config(REPO / "configs" / "parameters.yaml"))
+    # per task and size: ME-sampling 4 values, Deep-Grid 3, DG-sampling 3; AS and PAS with
+    # D = 1, 2, 4 are defined for S > 1024 D: 2 + 2 + 1 sizes each
+    assert len(study.runs) == 4 * 5 * ((4 + 3 + 3) * 4 + 2 * (2 + 2 + 1))
+    labels = {r.label for r in study.runs}
+    assert "deep-grid-sampling[depth=32,num_samples=64]" in labels
+    assert "archive-sampling[depth=4]" in labels
+
+
+def test_toml_and_yaml_configs_expand_alike(tmp_path):
+    (tmp_path / "a.toml").write_text(
+        'replications = 2\nsampling_sizes = [64]\n[tasks."arm-v0"]\ngenerations = 3\n'
+        '[[algorithms]]\nname = "deep-grid"\ngrid = {depth = [2, 4]}\n'
+    )
+    (tmp_path / "a.yaml").write_text(
+        "replications: 2\nsampling_sizes: [64]\ntasks: {arm-v0: {generations: 3}}\n"
+        "algorithms: [{name: deep-grid, grid: {depth: [2, 4]}}]\n"
+    )
+    toml = experiments.expand(experiments.load_config(tmp_path / "a.toml"))
+    yaml = experiments.expand(experiments.load_config(tmp_path / "a.yaml"))
+    assert toml.runs == yaml.runs
+    assert [(r.label, r.seed) for r in toml.runs] == [
+        ("deep-grid[depth=2]", 0),
+        ("deep-grid[depth=2]", 1),
+        ("deep-grid[depth=4]", 0),
+        ("deep-grid[depth=4]", 1),
+    ]
+
+
+@pytest.mark.parametrize(
+    ("config", "match"),
+    [
+        ({"tasks": {"arm-v0": {"generations": 1}}, "algorithms": ["map-elite"]}, "map-elites"),
+        ({"tasks": {"arm-v9": {"generations": 1}}, "algorithms": ["map-elites"]}, "arm-v9"),
+        ({"tasks": {"arm-v0": {}}, "algorithms": ["map-elites"]}, "'generations' is set neither"),
+        (
+            {"tasks": {"arm-v0": {"generations": 1}}, "algorithms": [], "x": 1},
+            r"unknown keys \['x'\]",
+        ),
+        (
+            {
+                "tasks": {"arm-v0": {"generations": 1}},
+                "algorithms": [{"name": "deep-grid", "grid": {"depth": 3}}],
+            },
+            "must be a non-empty list",
+        ),
+    ],
+)
+def test_bad_configs_are_refused_with_the_entry_named(config, match):
+    with pytest.raises(ValueError, match=match):
+        experiments.expand(config)
+
+
+def test_config_suffix_is_checked(tmp_path):
+    (tmp_path / "grid.json").write_text("{}")
+    with pytest.raises(ValueError, match=r"\.yaml, \.yml or \.toml"):
+        experiments.load_config(tmp_path / "grid.json")
+
+
+# -- checkpoints -------------------------------------------------------------------------------
+
+
+def _run(spec, **kwargs):
+    return runner.run(
+        spec.make_config(),
+        spec.make_task(),
+        spec.sampling_size,
+        spec.generations,
+        spec.key(),
+        log_every=spec.log_every,
+        num_reevals=spec.num_reevals,
+        num_cells=spec.num_cells,
+        centroid_seed=spec.centroid_seed,
+        progress=False,
+        **kwargs,
+    )
+
+
+def _same_outcome(a, b):
+    for name in ("generation", "evaluations", "qd_score", "corrected_qd_score", "qd_score_loss"):
+        assert [getattr(r, name) for r in a.rows] == [getattr(r, name) for r in b.rows], name
+    left, right = experiments.result_arrays(a), experiments.result_arrays(b)
+    assert left.keys() == right.keys()
+    for name in left:
+        np.testing.assert_array_equal(left[name], right[name], err_msg=name)
+
+
+@pytest.mark.parametrize("name", uqd_algos.list_algorithms())
+def test_a_run_resumed_from_a_stored_checkpoint_equals_the_uninterrupted_run(name, tmp_path):
+    spec = tiny_spec(name)
+    if name == "adaptive-sampling":
+        spec = tiny_spec(name, sampling_size=160, generations=4)
+    checkpoints = []
+    whole = _run(spec, on_log=checkpoints.append)
+    assert [c.generation for c in checkpoints] == [r.generation for r in whole.rows]
+    store = RunStore(tmp_path, spec.run_id)
+    store.write_spec(spec)
+    store.save_checkpoint(checkpoints[1])  # generation 2
+    template = runner.state_template(
+        spec.make_config(),
+        spec.make_task(),
+        spec.sampling_size,
+        spec.key(),
+        num_cells=32,
+        centroid_seed=spec.centroid_seed,
+    )
+    restored = store.load_checkpoint(template)
+    assert restored.generation == 2 and restored.rows == checkpoints[1].rows
+    jax.tree_util.tree_map(np.testing.assert_array_equal, restored.state, checkpoints[1].state)
+    resumed = _run(spec, resume=restored)
+    _same_outcome(whole, resumed)
+    assert resumed.rows[:2] == whole.rows[:2]  # the stored rows, times included
+
+
+def test_a_checkpoint_of_another_algorithm_is_refused(tmp_path):
+    spec = tiny_spec("map-elites")
+    checkpoints = []
+    _run(dataclass_replace(spec, generations=2), on_log=checkpoints.append)
+    store = RunStore(tmp_path, "x")
+    store.save_checkpoint(checkpoints[-1])
+    deep = tiny_spec("deep-grid", params={"depth": 4})
+    template = runner.state_template(
+        deep.make_config(), deep.make_task(), 512, deep.key(), num_cells=32, centroid_seed=0
+    )
+    with pytest.raises(ValueError, match="checkpoint state array"):
+        store.load_checkpoint(template)
+
+
+def dataclass_replace(spec, **changes):
+    import dataclasses
+
+    return dataclasses.replace(spec, **changes)
+
+
+def test_store_writes_leave_no_temporary_files_and_refuse_another_spec(tmp_path):
+    spec = tiny_spec(generations=2)
+    experiments.execute_run(spec, tmp_path)
+    store = RunStore(tmp_path, spec.run_id)
+    assert store.status == "finished"
+    assert sorted(p.name for p in store.path.iterdir()) == [
+        "result.json",
+        "result.npz",
+        "rows.parquet",
+        "spec.json",
+    ]
+    assert experiments.execute_run(spec, tmp_path) == "skipped"
+    with pytest.raises(ValueError, match="holds another run's spec"):
+        store.write_spec(dataclass_replace(spec, seed=7))
+
+
+def test_a_failing_run_is_recorded_and_the_sweep_carries_on(tmp_path):
+    good = tiny_spec(generations=2)
+    bad = tiny_spec(generations=2, task="walker-v0", task_options={"episode_length": -3})
+    outcome = experiments.run_sweep([bad, good], tmp_path)
+    assert outcome.outcomes == {bad.run_id: "failed", good.run_id: "finished"}
+    assert not outcome.ok and "episode_length" in outcome.errors[bad.run_id]
+    assert "episode_length" in (tmp_path / "runs" / bad.run_id / "error.txt").read_text()
+    index = {r["run_id"]: r for r in experiments.ResultStore(tmp_path).index()}
+    assert index[bad.run_id]["status"] == "failed"
+    assert index[good.run_id]["status"] == "finished"
+    assert index[good.run_id]["last_generation"] == 2
+
+
+def test_run_sweep_rejects_bad_executors(tmp_path):
+    with pytest.raises(ValueError, match="executor must be one of"):
+        experiments.run_sweep([], tmp_path, executor="slurm")
+    with pytest.raises(ValueError, match="workers must be a positive int"):
+        experiments.run_sweep([], tmp_path, workers=0)
+
+
+# -- killing a real sweep ----------------------------------------------------------------------
+
+KILL_CONFIG = """
+name: kill
+seeds: [0, 1, 2]
+sampling_sizes: [256]
+log_every: 1
+num_reevals: 4
+num_cells: 32
+tasks:
+  arm-v0: {generations: 40}
+algorithms: [map-elites]
+"""
+
+
+def _statuses(root):
+    return [RunStore(root, p.name).status for p in sorted((root / "runs").glob("*"))]
+
+
+def test_a_killed_sweep_resumes_without_duplicate_or_lost_rows(tmp_path):
+    config = tmp_path / "kill.yaml"
+    config.write_text(KILL_CONFIG)
+    root = tmp_path / "store"
+    command = [sys.executable, "-m", "uqd_algos.cli", "sweep", str(config), "--out", str(root)]
+    process = subprocess.Popen(
+        command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+    )
+    try:
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline and process.poll() is None:
+            statuses = _statuses(root) if (root / "runs").exists() else []
+            if "finished" in statuses and "partial" in statuses:
+                break
+            time.sleep(0.01)
+        assert process.poll() is None, "the sweep ended before it could be killed mid-run"
+        os.killpg(process.pid, signal.SIGKILL)
+        process.wait(timeout=30)
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+    killed = _statuses(root)
+    assert "partial" in killed and killed.count("finished") >= 1
+
+    sweep = experiments.expand(experiments.load_config(config))
+    outcome = experiments.run_sweep(sweep, root)
+    assert outcome.ok
+    assert sorted(outcome.outcomes.values()).count("resumed") == 1
+    assert set(outcome.outcomes.values()) <= {"skipped", "resumed", "finished"}
+    resumed = next(i for i, o in outcome.outcomes.items() if o == "resumed")
+    for spec in sweep.runs:
+        rows = RunStore(root, spec.run_id).read_rows()
+        assert rows["generation"].tolist() == list(range(41)), spec.run_id
+    # the resumed run is the run that was never interrupted, bar the clock
+    spec = next(s for s in sweep.runs if s.run_id == resumed)
+    reference = tmp_path / "reference"
+    experiments.execute_run(spec, reference)
+    left, right = RunStore(root, resumed), RunStore(reference, resumed)
+    a, b = left.read_rows(), right.read_rows()
+    for name in a:
+        if name != "time_s":
+            np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+    c, d = left.read_result(), right.read_result()
+    for name in c:
+        np.testing.assert_array_equal(c[name], d[name], err_msg=name)
+    assert experiments.run_sweep(sweep, root).outcomes == dict.fromkeys(
+        (s.run_id for s in sweep.runs), "skipped"
+    )
+    index = experiments.ResultStore(root).index()
+    assert [r["status"] for r in index] == ["finished"] * 3
+
+
+# -- executors ---------------------------------------------------------------------------------
+
+
+def _results(root, specs):
+    return [RunStore(root, s.run_id).read_result()["corrected_fitness"] for s in specs]
+
+
+def test_a_local_process_pool_gives_the_in_process_results(tmp_path):
+    specs = [tiny_spec(generations=2, seed=s) for s in (0, 1)]
+    assert experiments.run_sweep(specs, tmp_path / "one").ok
+    assert experiments.run_sweep(specs, tmp_path / "two", workers=2).ok
+    for a, b in zip(
+        _results(tmp_path / "one", specs), _results(tmp_path / "two", specs), strict=True
+    ):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_ray_gives_the_in_process_results(tmp_path):
+    ray = pytest.importorskip("ray", reason="Ray is the optional 'ray' extra")
+    specs = [tiny_spec(generations=2, seed=s) for s in (0, 1)]
+    assert experiments.run_sweep(specs, tmp_path / "one").ok
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        assert experiments.run_sweep(specs, tmp_path / "ray", executor="ray").ok
+    finally:
+        ray.shutdown()
+    for a, b in zip(
+        _results(tmp_path / "one", specs), _results(tmp_path / "ray", specs), strict=True
+    ):
+        np.testing.assert_array_equal(a, b)

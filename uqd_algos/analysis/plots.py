@@ -1,0 +1,179 @@
+"""The paper's figures from per-run summaries (matplotlib, written to files).
+
+* :func:`pareto_plot`: corrected QD-Score (% of the best median) against the time to
+  convergence (minutes), one point per (algorithm, sampling size) at the medians over
+  replications, marker size growing with the sampling size, the Pareto front drawn (spec 3.7).
+* :func:`metric_vs_sampling_size`: a metric against ``log2 S``, the median over replications
+  with the quartile band, one line per algorithm (QD-Score loss, RS, FRS...).
+* :func:`archive_heatmaps`: archives over their CVT cells (each point of the descriptor box
+  coloured by the value of its nearest centroid), one panel per algorithm, one colour scale.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from uqd_algos.analysis.statistics import group_values, pareto_front, quartiles
+
+__all__ = ["archive_heatmaps", "metric_vs_sampling_size", "pareto_plot"]
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _colours(labels: Sequence[str]) -> dict[str, Any]:
+    plt = _pyplot()
+    cycle = plt.get_cmap("tab10")
+    return {label: cycle(i % 10) for i, label in enumerate(labels)}
+
+
+def pareto_plot(records: Sequence[Mapping[str, Any]], task: str, path: Path) -> Path:
+    """The Pareto plot of one task (see the module docstring)."""
+    plt = _pyplot()
+    rows = [r for r in records if r["task"] == task]
+    qd = group_values(rows, ("label", "sampling_size"), "corrected_qd_score")
+    time = group_values(rows, ("label", "sampling_size"), "time_to_convergence_s")
+    points = sorted(qd)
+    median_qd = np.array([np.median(qd[p]) for p in points])
+    median_minutes = np.array([np.median(time[p]) / 60.0 for p in points])
+    best = np.max(np.abs(median_qd)) if len(points) else 1.0
+    percent = 100.0 * median_qd / (best if best > 0 else 1.0)
+    front = pareto_front(percent, median_minutes)
+    labels = sorted({p[0] for p in points})
+    colours = _colours(labels)
+    sizes = sorted({p[1] for p in points})
+    figure, axis = plt.subplots(figsize=(7, 5))
+    for (label, size), x, y, on_front in zip(points, median_minutes, percent, front, strict=True):
+        axis.scatter(
+            x,
+            y,
+            s=30 + 40 * sizes.index(size),
+            color=colours[label],
+            edgecolors="black" if on_front else "none",
+            linewidths=1.5,
+            zorder=3,
+        )
+    order = np.argsort(median_minutes[front])
+    axis.step(median_minutes[front][order], percent[front][order], where="post", color="0.4")
+    for label in labels:
+        axis.scatter([], [], color=colours[label], label=label)
+    for size in sizes:
+        axis.scatter([], [], s=30 + 40 * sizes.index(size), color="0.6", label=f"S = {size}")
+    axis.set_xlabel("time to convergence (minutes, median)")
+    axis.set_ylabel("corrected QD-Score (% of the best median)")
+    axis.set_title(f"{task}: Pareto front outlined")
+    axis.legend(fontsize=7, loc="best")
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+    return path
+
+
+def metric_vs_sampling_size(
+    records: Sequence[Mapping[str, Any]],
+    task: str,
+    metrics: Sequence[tuple[str, str, float]],
+    path: Path,
+) -> Path:
+    """Metrics against ``log2 S``: median and quartile band per algorithm.
+
+    Args:
+        records: Per-run summaries.
+        task: The task to plot.
+        metrics: ``(field, axis label, scale)`` per panel (``scale`` multiplies the values,
+            e.g. 100 for percentages).
+        path: The figure's file.
+    """
+    plt = _pyplot()
+    rows = [r for r in records if r["task"] == task]
+    labels = sorted({r["label"] for r in rows})
+    colours = _colours(labels)
+    figure, axes = plt.subplots(1, len(metrics), figsize=(5 * len(metrics), 4), squeeze=False)
+    for axis, (field, name, scale) in zip(axes[0], metrics, strict=True):
+        groups = group_values(rows, ("label", "sampling_size"), field)
+        for label in labels:
+            sizes = sorted(s for (lab, s) in groups if lab == label)
+            if not sizes:
+                continue
+            stats = np.array([quartiles(groups[(label, s)]) for s in sizes]) * scale
+            x = np.log2(sizes)
+            axis.plot(x, stats[:, 1], marker="o", color=colours[label], label=label)
+            axis.fill_between(x, stats[:, 0], stats[:, 2], color=colours[label], alpha=0.2)
+        axis.set_xlabel("log2 sampling size")
+        axis.set_ylabel(name)
+    axes[0][0].legend(fontsize=7)
+    figure.suptitle(f"{task}: median and quartiles over replications")
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+    return path
+
+
+def archive_heatmaps(
+    panels: Sequence[tuple[str, np.ndarray, np.ndarray]],
+    bounds: tuple[Sequence[float], Sequence[float]],
+    path: Path,
+    *,
+    title: str,
+    colour_label: str,
+    resolution: int = 300,
+) -> Path:
+    """Archives over their CVT cells, one panel each (2-D descriptors).
+
+    Args:
+        panels: ``(title, centroids (C, 2), values (C,))``; NaN or ``-inf`` marks an empty cell.
+        bounds: The descriptor box ``(low, high)``.
+        path: The figure's file.
+        title: The figure's title.
+        colour_label: The colour bar's label.
+        resolution: Pixels per side of each panel.
+    """
+    from scipy.spatial import cKDTree
+
+    plt = _pyplot()
+    low, high = (np.asarray(b, np.float64) for b in bounds)
+    xs = np.linspace(low[0], high[0], resolution)
+    ys = np.linspace(low[1], high[1], resolution)
+    grid = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
+    finite = [v[np.isfinite(v)] for _, _, v in panels]
+    pooled = np.concatenate(finite) if finite else np.zeros(0)
+    vmin, vmax = (pooled.min(), pooled.max()) if pooled.size else (0.0, 1.0)
+    columns = min(4, len(panels))
+    rows = -(-len(panels) // columns)
+    figure, axes = plt.subplots(rows, columns, figsize=(3.6 * columns, 3.4 * rows), squeeze=False)
+    image = None
+    for axis, (name, centroids, values) in zip(axes.flat, panels, strict=False):
+        nearest = cKDTree(np.asarray(centroids, np.float64)).query(grid)[1]
+        pixels = np.asarray(values, np.float64)[nearest].reshape(resolution, resolution)
+        pixels = np.where(np.isfinite(pixels), pixels, np.nan)
+        image = axis.imshow(
+            pixels,
+            origin="lower",
+            extent=(low[0], high[0], low[1], high[1]),
+            vmin=vmin,
+            vmax=vmax,
+            aspect="auto",
+            interpolation="nearest",
+        )
+        axis.set_facecolor("0.9")
+        axis.set_title(name, fontsize=8)
+        axis.set_xticks([])
+        axis.set_yticks([])
+    for axis in list(axes.flat)[len(panels) :]:
+        axis.axis("off")
+    if image is not None:
+        figure.colorbar(image, ax=axes.ravel().tolist(), shrink=0.7, label=colour_label)
+    figure.suptitle(title)
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+    return path

@@ -1,0 +1,202 @@
+"""``uqd report``: the paper's analysis of a result store, as files.
+
+:func:`write_report` writes into ``out``:
+
+* ``summary.csv``: one row per finished run (:data:`~uqd_algos.analysis.SUMMARY_FIELDS`);
+* ``summary.md``: per task, algorithm and sampling size, the median and quartiles over
+  replications of the corrected QD-Score, QD-Score loss, time to convergence, RS and FRS;
+* ``wilcoxon.csv`` and ``wilcoxon.md``: the pairwise rank-sum tests of every (task, sampling
+  size, metric) family, with Bonferroni-corrected p-values;
+* per task: ``pareto_<task>.png``, ``vs_sampling_size_<task>.png`` (QD-Score loss, RS and FRS
+  against log2 S) and ``archives_<task>.png`` / ``descriptor_variance_<task>.png`` (the
+  corrected archive and the descriptor variance archive of each algorithm at the largest
+  sampling size, lowest seed).
+
+Time to convergence is only comparable between runs on the same hardware.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from uqd_algos.analysis import plots
+from uqd_algos.analysis.results import SUMMARY_FIELDS, RunRecord, load_runs, summarise
+from uqd_algos.analysis.statistics import (
+    COMPARED_METRICS,
+    group_values,
+    pairwise_ranksums,
+    quartiles,
+)
+from uqd_algos.experiments.store import atomic_write
+
+__all__ = ["write_report"]
+
+_WILCOXON_FIELDS = (
+    "task",
+    "sampling_size",
+    "metric",
+    "a",
+    "b",
+    "n_a",
+    "n_b",
+    "median_a",
+    "median_b",
+    "statistic",
+    "p",
+    "p_bonferroni",
+    "family_size",
+)
+
+
+def _write_text(path: Path, text: str) -> Path:
+    return atomic_write(path, lambda stream: stream.write(text.encode()))
+
+
+def _csv(path: Path, fields: Sequence[str], records: Sequence[dict]) -> Path:
+    text = io.StringIO()
+    writer = csv.DictWriter(text, fieldnames=list(fields), extrasaction="ignore")
+    writer.writeheader()
+    writer.writerows(records)
+    return _write_text(path, text.getvalue())
+
+
+def _format(value: float) -> str:
+    return f"{value:.4g}"
+
+
+def _summary_markdown(records: Sequence[dict]) -> str:
+    lines = ["# Summary: median [quartiles] over replications", ""]
+    header = ["task", "algorithm", "S", "runs", *COMPARED_METRICS]
+    lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    keys = sorted({(r["task"], r["label"], r["sampling_size"]) for r in records})
+    for task, label, size in keys:
+        rows = [
+            r for r in records if (r["task"], r["label"], r["sampling_size"]) == (task, label, size)
+        ]
+        cells = [task, label, str(size), str(len(rows))]
+        for metric in COMPARED_METRICS:
+            q1, median, q3 = quartiles([r[metric] for r in rows])
+            cells.append(f"{_format(median)} [{_format(q1)}, {_format(q3)}]")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _wilcoxon(records: Sequence[dict]) -> list[dict[str, Any]]:
+    tests = []
+    for task, size in sorted({(r["task"], r["sampling_size"]) for r in records}):
+        family = [r for r in records if (r["task"], r["sampling_size"]) == (task, size)]
+        for metric in COMPARED_METRICS:
+            values = {k[0]: v for k, v in group_values(family, ("label",), metric).items()}
+            for test in pairwise_ranksums(dict(sorted(values.items()))):
+                tests.append({"task": task, "sampling_size": size, "metric": metric, **test})
+    return tests
+
+
+def _wilcoxon_markdown(tests: Sequence[dict]) -> str:
+    lines = [
+        "# Wilcoxon rank-sum tests (two-sided), Bonferroni-corrected within each family",
+        "",
+        "A family is one task, sampling size and metric; `p_adj = min(1, m p)` with `m` its "
+        "number of pairs. Pairs with `p_adj < 0.05` are in bold.",
+    ]
+    families = sorted({(t["task"], t["sampling_size"], t["metric"]) for t in tests})
+    for task, size, metric in families:
+        rows = [
+            t for t in tests if (t["task"], t["sampling_size"], t["metric"]) == (task, size, metric)
+        ]
+        lines += [
+            "",
+            f"## {task}, S = {size}, {metric} (m = {rows[0]['family_size']})",
+            "",
+            "| a | b | median a | median b | p | p_adj |",
+            "|---|---|---|---|---|---|",
+        ]
+        for t in rows:
+            mark = "**" if t["p_bonferroni"] < 0.05 else ""
+            lines.append(
+                f"| {t['a']} | {t['b']} | {_format(t['median_a'])} | {_format(t['median_b'])} "
+                f"| {_format(t['p'])} | {mark}{_format(t['p_bonferroni'])}{mark} |"
+            )
+    if not families:
+        lines += ["", "No family has two algorithms with at least two replications each."]
+    return "\n".join(lines) + "\n"
+
+
+def _archive_panels(runs: Sequence[RunRecord], task: str, field: str):
+    mine = [r for r in runs if r.spec.task == task]
+    largest = max(r.spec.sampling_size for r in mine)
+    chosen: dict[str, RunRecord] = {}
+    for run in sorted(mine, key=lambda r: r.spec.seed):
+        if run.spec.sampling_size == largest:
+            chosen.setdefault(run.spec.label, run)
+    panels = []
+    for label in sorted(chosen):
+        arrays = chosen[label].arrays("centroids", field)
+        panels.append((label, arrays["centroids"], arrays[field]))
+    return largest, panels
+
+
+def write_report(root: str | os.PathLike, out: str | os.PathLike) -> list[Path]:
+    """Writes the report of the store at ``root`` into ``out`` (see the module docstring).
+
+    Returns:
+        The files written.
+
+    Raises:
+        FileNotFoundError: If ``root`` holds no finished run.
+    """
+    import uqd_envs
+
+    runs = load_runs(root)
+    if not runs:
+        raise FileNotFoundError(f"no finished run in {os.fspath(root)!r}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    records = summarise(runs)
+    tests = _wilcoxon(records)
+    written = [
+        _csv(out / "summary.csv", SUMMARY_FIELDS, records),
+        _write_text(out / "summary.md", _summary_markdown(records)),
+        _csv(out / "wilcoxon.csv", _WILCOXON_FIELDS, tests),
+        _write_text(out / "wilcoxon.md", _wilcoxon_markdown(tests)),
+    ]
+    for task in sorted({r["task"] for r in records}):
+        name = task.replace("/", "_")
+        written.append(plots.pareto_plot(records, task, out / f"pareto_{name}.png"))
+        written.append(
+            plots.metric_vs_sampling_size(
+                records,
+                task,
+                [
+                    ("qd_score_loss", "QD-Score loss (%)", 100.0),
+                    ("reproducibility_score", "Reproducibility-Score", 1.0),
+                    ("fitness_reproducibility_score", "Fitness-Reproducibility-Score", 1.0),
+                ],
+                out / f"vs_sampling_size_{name}.png",
+            )
+        )
+        bounds = uqd_envs.get_spec(task).descriptor_bounds
+        if np.asarray(bounds[0]).size != 2:
+            continue  # the heatmaps are for 2-D descriptors
+        for field, stem, colour in (
+            ("corrected_fitness", "archives", "corrected fitness"),
+            ("descriptor_variance", "descriptor_variance", "descriptor variance"),
+        ):
+            size, panels = _archive_panels(runs, task, field)
+            written.append(
+                plots.archive_heatmaps(
+                    panels,
+                    bounds,
+                    out / f"{stem}_{name}.png",
+                    title=f"{task}, S = {size}: {colour}",
+                    colour_label=colour,
+                )
+            )
+    return written

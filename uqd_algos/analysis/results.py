@@ -1,0 +1,150 @@
+"""Loading a result store and the per-run figures of the paper's comparison (spec 0.4, 3.5-3.7).
+
+:func:`load_runs` reads the finished runs of a store; :func:`summarise` gives one record per run:
+the final QD-Score and corrected QD-Score, the QD-Score loss, the corrected coverage, the time to
+convergence (the first logged time at which the corrected QD-Score reaches 95% of its final
+value, paper definition), and the Reproducibility-Score and Fitness-Reproducibility-Score with
+the per-cell ``V_max`` pooled over every compared run of the same task. Runs pool only when they
+share an archive geometry: same task, number of cells and centroid seed (a sweep's default).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from collections import defaultdict
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from uqd_algos.experiments.spec import RunSpec
+from uqd_algos.experiments.store import ResultStore, RunStore
+
+__all__ = ["SUMMARY_FIELDS", "RunRecord", "load_runs", "summarise"]
+
+SUMMARY_FIELDS = (
+    "task",
+    "label",
+    "algorithm",
+    "sampling_size",
+    "seed",
+    "generations",
+    "evaluations",
+    "time_s",
+    "qd_score",
+    "corrected_qd_score",
+    "qd_score_loss",
+    "corrected_coverage",
+    "time_to_convergence_s",
+    "reproducibility_score",
+    "fitness_reproducibility_score",
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class RunRecord:
+    """A finished run: its spec, log rows, and its store for the archives.
+
+    Attributes:
+        spec: The run spec.
+        rows: The log rows as columns.
+        store: The run's directory, whose :meth:`~RunStore.read_result` gives the archives.
+    """
+
+    spec: RunSpec
+    rows: dict[str, np.ndarray]
+    store: RunStore
+
+    def arrays(self, *names: str) -> dict[str, np.ndarray]:
+        """Some of the final archive arrays (only those are read from disk)."""
+        with np.load(self.store.path / "result.npz", allow_pickle=False) as data:
+            return {name: data[name] for name in names}
+
+    @property
+    def pool(self) -> tuple[str, int, int]:
+        """The runs it is compared with share this: ``(task, num_cells, centroid_seed)``."""
+        return (self.spec.task, self.spec.num_cells, self.spec.centroid_seed)
+
+
+def load_runs(root: str | os.PathLike) -> list[RunRecord]:
+    """The finished runs of the store at ``root``, sorted by run id.
+
+    Raises:
+        FileNotFoundError: If ``root`` holds no run.
+    """
+    store = ResultStore(root)
+    ids = store.run_ids()
+    if not ids:
+        raise FileNotFoundError(
+            f"no runs in {os.fspath(root)!r} (expected {root}/runs/*/spec.json)"
+        )
+    return [
+        RunRecord(run.read_spec(), run.read_rows(), run)
+        for run in (store.run(run_id) for run_id in ids)
+        if run.finished
+    ]
+
+
+def _pooled_scores(runs: Sequence[RunRecord]) -> dict[str, tuple[float, float]]:
+    """``run_id -> (RS, FRS)`` with ``V_max`` pooled within each geometry pool."""
+    from uqd_envs import metrics
+
+    pools: dict[tuple, list[RunRecord]] = defaultdict(list)
+    for run in runs:
+        pools[run.pool].append(run)
+    scores = {}
+    for pool, members in pools.items():
+        loaded = [m.arrays("centroids", "descriptor_variance", "fitness_variance") for m in members]
+        reference = loaded[0]["centroids"]
+        for member, arrays in zip(members, loaded, strict=True):
+            if not np.array_equal(arrays["centroids"], reference):
+                raise ValueError(
+                    f"runs {members[0].store.run_id} and {member.store.run_id} of pool {pool} "
+                    "have different centroids; their per-cell variances cannot be pooled"
+                )
+        descriptor = np.stack([a["descriptor_variance"] for a in loaded])
+        fitness = np.stack([a["fitness_variance"] for a in loaded])
+        rs = np.asarray(metrics.reproducibility_score(descriptor))
+        frs = np.asarray(metrics.fitness_reproducibility_score(fitness))
+        for member, r, f in zip(members, rs, frs, strict=True):
+            scores[member.store.run_id] = (float(r), float(f))
+    return scores
+
+
+def summarise(runs: Sequence[RunRecord], *, fraction: float = 0.95) -> list[dict[str, Any]]:
+    """One record per run with the fields of :data:`SUMMARY_FIELDS` (see the module docstring).
+
+    Args:
+        runs: Finished runs (see :func:`load_runs`).
+        fraction: The time-to-convergence threshold, a fraction of the final corrected QD-Score.
+    """
+    from uqd_envs import metrics
+
+    scores = _pooled_scores(runs)
+    records = []
+    for run in runs:
+        rows, spec = run.rows, run.spec
+        rs, frs = scores[run.store.run_id]
+        records.append(
+            {
+                "task": spec.task,
+                "label": spec.label,
+                "algorithm": spec.algorithm,
+                "sampling_size": spec.sampling_size,
+                "seed": spec.seed,
+                "generations": int(rows["generation"][-1]),
+                "evaluations": int(rows["evaluations"][-1]),
+                "time_s": float(rows["time_s"][-1]),
+                "qd_score": float(rows["qd_score"][-1]),
+                "corrected_qd_score": float(rows["corrected_qd_score"][-1]),
+                "qd_score_loss": float(rows["qd_score_loss"][-1]),
+                "corrected_coverage": float(rows["corrected_coverage"][-1]),
+                "time_to_convergence_s": metrics.time_to_convergence(
+                    rows["time_s"], rows["corrected_qd_score"], fraction=fraction
+                ),
+                "reproducibility_score": rs,
+                "fitness_reproducibility_score": frs,
+            }
+        )
+    return records

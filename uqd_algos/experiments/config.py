@@ -1,0 +1,200 @@
+"""Sweep configs: a YAML or TOML grid of tasks, algorithms, sampling sizes and seeds.
+
+A config names the grid; :func:`expand` turns it into :class:`~uqd_algos.experiments.RunSpec`
+records, skipping (and reporting) the combinations an algorithm is undefined for, such as
+Archive-sampling at ``S <= C * D``::
+
+    name: smoke
+    replications: 2                  # seeds 0 and 1 (or give `seeds: [...]`)
+    sampling_sizes: [256, 4096]
+    log_every: 5
+    num_reevals: 16
+    num_cells: 64
+    tasks:
+      arm-v0: {generations: 20}
+      walker-v0: {generations: 4, options: {episode_length: 20}, sampling_sizes: [256]}
+    algorithms:
+      - map-elites
+      - {name: deep-grid, params: {depth: 8}}
+      - {name: map-elites-sampling, grid: {num_samples: [8, 32]}}   # one variant per value
+
+A task entry may override ``generations`` (required somewhere), ``sampling_sizes``,
+``log_every``, ``num_reevals``, ``num_cells`` and ``centroid_seed`` (default 0: every run of a
+task shares one set of CVT centroids), and give task ``options``. An algorithm entry
+is a registered name, or a mapping with ``name``, fixed ``params``, a ``grid`` of parameter
+lists (their product gives the variants) and an optional ``label``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import os
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from uqd_algos.experiments.spec import RunSpec
+
+__all__ = ["Sweep", "expand", "load_config"]
+
+_TOP_LEVEL = {
+    "name",
+    "description",
+    "replications",
+    "seeds",
+    "sampling_sizes",
+    "generations",
+    "log_every",
+    "num_reevals",
+    "num_cells",
+    "centroid_seed",
+    "tasks",
+    "algorithms",
+}
+_PER_TASK = {
+    "generations",
+    "sampling_sizes",
+    "log_every",
+    "num_reevals",
+    "num_cells",
+    "centroid_seed",
+    "options",
+}
+_PER_ALGORITHM = {"name", "params", "grid", "label"}
+
+
+@dataclasses.dataclass(frozen=True)
+class Sweep:
+    """An expanded config.
+
+    Attributes:
+        name: The config's name.
+        runs: The runs, in config order (task, algorithm, sampling size, seed).
+        skipped: ``(task, label, sampling size, reason)`` of the undefined combinations.
+        config: The config as loaded.
+    """
+
+    name: str
+    runs: tuple[RunSpec, ...]
+    skipped: tuple[tuple[str, str, int, str], ...]
+    config: Mapping[str, Any]
+
+
+def load_config(path: str | os.PathLike) -> dict[str, Any]:
+    """Reads a ``.yaml``/``.yml`` or ``.toml`` config.
+
+    Raises:
+        ValueError: For another suffix or a file that is not a mapping.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix in (".yaml", ".yml"):
+        import yaml
+
+        config = yaml.safe_load(path.read_text())
+    elif suffix == ".toml":
+        config = tomllib.loads(path.read_text())
+    else:
+        raise ValueError(f"config must be a .yaml, .yml or .toml file, got {str(path)!r}")
+    if not isinstance(config, dict):
+        raise ValueError(f"config {str(path)!r} must be a mapping, got {type(config).__name__}")
+    config.setdefault("name", path.stem)
+    return config
+
+
+def _unknown(where: str, given: Mapping, allowed: set[str]) -> None:
+    unknown = sorted(set(given) - allowed)
+    if unknown:
+        raise ValueError(f"{where}: unknown keys {unknown}; accepted: {sorted(allowed)}")
+
+
+def _variants(entry: Any) -> list[tuple[str, dict[str, Any], str]]:
+    """``(name, params, label)`` of every variant of one algorithm entry."""
+    if isinstance(entry, str):
+        return [(entry, {}, "")]
+    if not isinstance(entry, Mapping) or "name" not in entry:
+        raise ValueError(
+            f"algorithms: each entry is a name or a mapping with 'name', got {entry!r}"
+        )
+    _unknown(f"algorithm {entry['name']!r}", entry, _PER_ALGORITHM)
+    params = dict(entry.get("params") or {})
+    grid = dict(entry.get("grid") or {})
+    for name, values in grid.items():
+        if not isinstance(values, list) or not values:
+            raise ValueError(
+                f"algorithm {entry['name']!r}: grid[{name!r}] must be a non-empty list, got "
+                f"{values!r}"
+            )
+    if "label" in entry and grid:
+        raise ValueError(f"algorithm {entry['name']!r}: a label names one variant, not a grid")
+    combos = itertools.product(*grid.values()) if grid else [()]
+    return [
+        (entry["name"], {**params, **dict(zip(grid, combo, strict=True))}, entry.get("label", ""))
+        for combo in combos
+    ]
+
+
+def expand(config: Mapping[str, Any]) -> Sweep:
+    """The runs of a config (see the module docstring).
+
+    Raises:
+        ValueError: For an unknown key, task or algorithm, a missing ``generations`` or an
+            empty grid; the message names the entry.
+    """
+    import uqd_algos
+    import uqd_envs
+
+    _unknown("config", config, _TOP_LEVEL)
+    if "seeds" in config and "replications" in config:
+        raise ValueError("config: give either 'seeds' or 'replications', not both")
+    seeds = config.get("seeds")
+    if seeds is None:
+        seeds = list(range(config.get("replications", 1)))
+    tasks = config.get("tasks")
+    if not isinstance(tasks, Mapping) or not tasks:
+        raise ValueError("config: 'tasks' must map task ids to their settings")
+    algorithms = config.get("algorithms")
+    if not isinstance(algorithms, list) or not algorithms:
+        raise ValueError("config: 'algorithms' must be a non-empty list")
+    variants = [variant for entry in algorithms for variant in _variants(entry)]
+    runs, skipped = [], []
+    for task_id, settings in tasks.items():
+        settings = dict(settings or {})
+        _unknown(f"task {task_id!r}", settings, _PER_TASK)
+        uqd_envs.get_spec(task_id)  # raises for an unknown id
+        merged = {k: settings.get(k, config.get(k)) for k in _PER_TASK - {"options"}}
+        if merged["generations"] is None:
+            raise ValueError(f"task {task_id!r}: 'generations' is set neither here nor on top")
+        sizes = merged["sampling_sizes"] or [4096]
+        extra = {
+            k: merged[k]
+            for k in ("log_every", "num_reevals", "num_cells", "centroid_seed")
+            if merged[k] is not None
+        }
+        num_cells = extra.get("num_cells", 1024)
+        for name, params, label in variants:
+            config_object = uqd_algos.make_config(name, **params)  # raises for a bad name
+            for size in sizes:
+                spec = RunSpec(
+                    task=task_id,
+                    algorithm=name,
+                    sampling_size=size,
+                    generations=merged["generations"],
+                    task_options=settings.get("options") or {},
+                    params=params,
+                    label=label,
+                    **extra,
+                )
+                try:
+                    config_object.budget(size, num_cells)
+                except ValueError as error:
+                    skipped.append((task_id, spec.label, size, str(error)))
+                    continue
+                runs.extend(dataclasses.replace(spec, seed=seed) for seed in seeds)
+    ids = [run.run_id for run in runs]
+    if len(set(ids)) != len(ids):
+        duplicated = sorted({i for i in ids if ids.count(i) > 1})
+        raise ValueError(f"config: the same run appears twice: {duplicated[:3]}")
+    return Sweep(str(config.get("name", "sweep")), tuple(runs), tuple(skipped), dict(config))

@@ -1,0 +1,361 @@
+"""The result store: one directory per run, atomic writes, resumable checkpoints, an index.
+
+Layout of a store rooted at ``ROOT``::
+
+    ROOT/sweep.json                  the config, its run ids and skipped combinations
+    ROOT/index.parquet, index.csv    one row per run: spec fields, status, final metrics
+    ROOT/runs/<run_id>/spec.json     the RunSpec
+    ROOT/runs/<run_id>/rows.parquet  the log rows so far (one per log point)
+    ROOT/runs/<run_id>/checkpoint.npz  the state at the last log point, with its rows
+    ROOT/runs/<run_id>/result.npz    the final archives (written when the run finishes)
+    ROOT/runs/<run_id>/result.json   the final row; its presence marks the run finished
+    ROOT/runs/<run_id>/error.txt     the traceback of a failed attempt
+
+Every file is written to a temporary name in the same directory and moved into place with
+``os.replace``, so a killed process leaves either the old or the new file, never half of one.
+The checkpoint carries its own rows: a run resumed from it rewrites ``rows.parquet`` from them,
+so rows logged after the checkpoint by the killed process are dropped, never duplicated.
+Arrays are stored as ``.npz`` without pickles (typed PRNG keys as their key data).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import tempfile
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from uqd_algos.experiments.spec import RunSpec
+
+__all__ = ["ResultStore", "RunStore", "atomic_write", "result_arrays"]
+
+ROW_FIELDS = (
+    "generation",
+    "evaluations",
+    "time_s",
+    "qd_score",
+    "coverage",
+    "max_fitness",
+    "corrected_qd_score",
+    "corrected_coverage",
+    "corrected_max_fitness",
+    "qd_score_loss",
+)
+
+
+def atomic_write(path: Path, write: Any) -> Path:
+    """Writes a file through ``write(handle)`` on a temporary name, then moves it into place."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(handle, "wb") as stream:
+            write(stream)
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def _write_json(path: Path, record: Any) -> Path:
+    text = json.dumps(record, indent=2, sort_keys=True, allow_nan=True) + "\n"
+    return atomic_write(path, lambda stream: stream.write(text.encode()))
+
+
+def _write_npz(path: Path, arrays: Mapping[str, np.ndarray]) -> Path:
+    return atomic_write(path, lambda stream: np.savez(stream, **arrays))
+
+
+def _read_npz(path: Path) -> dict[str, np.ndarray]:
+    with np.load(path, allow_pickle=False) as data:
+        return {name: data[name] for name in data.files}
+
+
+def _write_parquet(path: Path, columns: Mapping[str, Any]) -> Path:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    table = pa.table({name: pa.array(np.asarray(values)) for name, values in columns.items()})
+    return atomic_write(path, lambda stream: pq.write_table(table, stream))
+
+
+def _rows_to_columns(rows) -> dict[str, np.ndarray]:
+    return {
+        name: np.asarray(
+            [getattr(row, name) for row in rows],
+            np.int64 if name in ("generation", "evaluations") else np.float64,
+        )
+        for name in ROW_FIELDS
+    }
+
+
+def _columns_to_rows(columns: Mapping[str, np.ndarray]):
+    from uqd_algos.runner import LogRow
+
+    count = len(columns["generation"])
+    return tuple(
+        LogRow(
+            **{
+                name: (int if name in ("generation", "evaluations") else float)(columns[name][i])
+                for name in ROW_FIELDS
+            }
+        )
+        for i in range(count)
+    )
+
+
+def result_arrays(result) -> dict[str, np.ndarray]:
+    """The final archives of a :class:`~uqd_algos.RunResult` as named arrays.
+
+    ``centroids``, the archive's best solution per cell (``genotypes``, ``fitness``,
+    ``descriptors``), the corrected archive (``corrected_*``), the per-cell re-evaluation
+    variances (``fitness_variance``, ``descriptor_variance``, on the archive's own cells) and
+    every slot of the cell store (``store_*``).
+    """
+    return {
+        "centroids": np.asarray(result.centroids),
+        "genotypes": np.asarray(result.archive.genotypes),
+        "fitness": np.asarray(result.archive.fitness),
+        "descriptors": np.asarray(result.archive.descriptors),
+        "corrected_genotypes": np.asarray(result.corrected.genotypes),
+        "corrected_fitness": np.asarray(result.corrected.fitness),
+        "corrected_descriptors": np.asarray(result.corrected.descriptors),
+        "fitness_variance": np.asarray(result.variance.fitness_variance),
+        "descriptor_variance": np.asarray(result.variance.descriptor_variance),
+        "store_genotypes": np.asarray(result.store.genotypes),
+        "store_fitness": np.asarray(result.store.fitness),
+        "store_descriptors": np.asarray(result.store.descriptors),
+        "store_counts": np.asarray(result.store.counts),
+    }
+
+
+def _tree_arrays(state: Any) -> dict[str, np.ndarray]:
+    import jax
+
+    leaves = jax.tree_util.tree_leaves(state)
+    arrays, keys = {}, []
+    for i, leaf in enumerate(leaves):
+        if jax.dtypes.issubdtype(leaf.dtype, jax.dtypes.prng_key):
+            keys.append(i)
+            leaf = jax.random.key_data(leaf)
+        arrays[f"state/{i}"] = np.asarray(leaf)
+    arrays["state_leaves"] = np.asarray(len(leaves))
+    arrays["state_key_leaves"] = np.asarray(keys, np.int64)
+    return arrays
+
+
+def _tree_from_arrays(arrays: Mapping[str, np.ndarray], template: Any) -> Any:
+    import jax
+    import jax.numpy as jnp
+
+    leaves, treedef = jax.tree_util.tree_flatten(template)
+    if int(arrays["state_leaves"]) != len(leaves):
+        raise ValueError(
+            f"checkpoint has {int(arrays['state_leaves'])} state arrays, this run's state "
+            f"{len(leaves)}: it belongs to another algorithm or version"
+        )
+    keys = set(arrays["state_key_leaves"].tolist())
+    restored = []
+    for i, like in enumerate(leaves):
+        value = arrays[f"state/{i}"]
+        if i in keys:
+            restored.append(jax.random.wrap_key_data(jnp.asarray(value)))
+            continue
+        if value.shape != like.shape or value.dtype != like.dtype:
+            raise ValueError(
+                f"checkpoint state array {i} is {value.dtype}{list(value.shape)}, this run "
+                f"expects {like.dtype}{list(like.shape)}"
+            )
+        restored.append(jnp.asarray(value))
+    return jax.tree_util.tree_unflatten(treedef, restored)
+
+
+class RunStore:
+    """The directory of one run (see the module docstring)."""
+
+    def __init__(self, root: str | os.PathLike, run_id: str) -> None:
+        self.path = Path(root) / "runs" / run_id
+        self.run_id = run_id
+
+    @property
+    def finished(self) -> bool:
+        """Whether the run has finished (its ``result.json`` exists)."""
+        return (self.path / "result.json").exists()
+
+    @property
+    def status(self) -> str:
+        """``"finished"``, ``"partial"`` (a checkpoint exists), ``"failed"`` or ``"pending"``."""
+        if self.finished:
+            return "finished"
+        if (self.path / "checkpoint.npz").exists():
+            return "partial"
+        if (self.path / "error.txt").exists():
+            return "failed"
+        return "pending"
+
+    def write_spec(self, spec: RunSpec) -> None:
+        """Writes ``spec.json``; an existing one must hold the same spec.
+
+        Raises:
+            ValueError: If the directory holds another run's spec.
+        """
+        path = self.path / "spec.json"
+        if path.exists():
+            if self.read_spec() != spec:
+                raise ValueError(f"{path} holds another run's spec")
+            return
+        _write_json(path, spec.to_dict())
+
+    def read_spec(self) -> RunSpec:
+        """The run's spec."""
+        return RunSpec.from_dict(json.loads((self.path / "spec.json").read_text()))
+
+    def save_checkpoint(self, checkpoint) -> None:
+        """Writes the checkpoint (state and rows), then the rows, each atomically."""
+        columns = _rows_to_columns(checkpoint.rows)
+        arrays = _tree_arrays(checkpoint.state)
+        arrays.update({f"rows/{name}": values for name, values in columns.items()})
+        arrays["generation"] = np.asarray(checkpoint.generation, np.int64)
+        arrays["time_s"] = np.asarray(checkpoint.time_s, np.float64)
+        _write_npz(self.path / "checkpoint.npz", arrays)
+        _write_parquet(self.path / "rows.parquet", columns)
+
+    def load_checkpoint(self, template: Any):
+        """The last checkpoint, restored into the structure of ``template``, or ``None``.
+
+        The rows file is rewritten from the checkpoint's own rows, so rows written after it
+        by an interrupted process are dropped.
+        """
+        from uqd_algos.runner import Checkpoint
+
+        path = self.path / "checkpoint.npz"
+        if not path.exists():
+            return None
+        arrays = _read_npz(path)
+        columns = {name: arrays[f"rows/{name}"] for name in ROW_FIELDS}
+        _write_parquet(self.path / "rows.parquet", columns)
+        return Checkpoint(
+            generation=int(arrays["generation"]),
+            time_s=float(arrays["time_s"]),
+            state=_tree_from_arrays(arrays, template),
+            rows=_columns_to_rows(columns),
+        )
+
+    def write_result(self, result) -> None:
+        """Writes the final rows and archives, then ``result.json``; removes the checkpoint."""
+        _write_parquet(self.path / "rows.parquet", _rows_to_columns(result.rows))
+        _write_npz(self.path / "result.npz", result_arrays(result))
+        _write_json(
+            self.path / "result.json",
+            {"final": dataclasses.asdict(result.final), "compile_s": result.compile_s},
+        )
+        (self.path / "checkpoint.npz").unlink(missing_ok=True)
+        (self.path / "error.txt").unlink(missing_ok=True)
+
+    def write_error(self, text: str) -> None:
+        """Records a failed attempt (the checkpoint, if any, is kept for the next one)."""
+        atomic_write(self.path / "error.txt", lambda stream: stream.write(text.encode()))
+
+    def read_rows(self) -> dict[str, np.ndarray]:
+        """The log rows as columns (empty columns before the first log point)."""
+        import pyarrow.parquet as pq
+
+        path = self.path / "rows.parquet"
+        if not path.exists():
+            return {name: np.zeros(0) for name in ROW_FIELDS}
+        table = pq.read_table(path)
+        return {name: table.column(name).to_numpy() for name in table.column_names}
+
+    def read_result(self) -> dict[str, np.ndarray]:
+        """The final archives (see :func:`result_arrays`).
+
+        Raises:
+            FileNotFoundError: If the run has not finished.
+        """
+        if not self.finished:
+            raise FileNotFoundError(
+                f"run {self.run_id} has not finished (no {self.path}/result.json)"
+            )
+        return _read_npz(self.path / "result.npz")
+
+
+class ResultStore:
+    """A directory of runs and their index."""
+
+    def __init__(self, root: str | os.PathLike) -> None:
+        self.root = Path(root)
+
+    def run(self, run_id: str) -> RunStore:
+        """The store of one run."""
+        return RunStore(self.root, run_id)
+
+    def run_ids(self) -> list[str]:
+        """The ids of every run with a spec, sorted."""
+        runs = self.root / "runs"
+        if not runs.is_dir():
+            return []
+        return sorted(p.name for p in runs.iterdir() if (p / "spec.json").exists())
+
+    def __iter__(self) -> Iterator[RunStore]:
+        return (self.run(run_id) for run_id in self.run_ids())
+
+    def write_sweep(self, sweep) -> None:
+        """Writes ``sweep.json``: the config, its run ids and the skipped combinations."""
+        _write_json(
+            self.root / "sweep.json",
+            {
+                "name": sweep.name,
+                "config": sweep.config,
+                "runs": [run.run_id for run in sweep.runs],
+                "skipped": [list(item) for item in sweep.skipped],
+            },
+        )
+
+    def index(self) -> list[dict[str, Any]]:
+        """One record per run: its spec fields, status, last generation and final metrics."""
+        records = []
+        for store in self:
+            spec = store.read_spec()
+            record = {
+                "run_id": store.run_id,
+                **{k: v for k, v in spec.to_dict().items() if k not in ("task_options", "params")},
+                "task_options": json.dumps(dict(spec.task_options), sort_keys=True),
+                "params": json.dumps(dict(spec.params), sort_keys=True),
+                "status": store.status,
+            }
+            rows = store.read_rows()
+            record["last_generation"] = (
+                int(rows["generation"][-1]) if len(rows["generation"]) else -1
+            )
+            final = {}
+            if store.finished:
+                final = json.loads((store.path / "result.json").read_text())["final"]
+            for name in ROW_FIELDS[1:]:
+                record[f"final_{name}"] = float(final.get(name, np.nan))
+            records.append(record)
+        return records
+
+    def write_index(self) -> list[dict[str, Any]]:
+        """Rebuilds ``index.parquet`` and ``index.csv`` from the run directories."""
+        import csv
+        import io
+
+        records = self.index()
+        if not records:
+            return records
+        columns = {name: [r[name] for r in records] for name in records[0]}
+        _write_parquet(self.root / "index.parquet", columns)
+        text = io.StringIO()
+        writer = csv.DictWriter(text, fieldnames=list(records[0]))
+        writer.writeheader()
+        writer.writerows(records)
+        atomic_write(self.root / "index.csv", lambda stream: stream.write(text.getvalue().encode()))
+        return records

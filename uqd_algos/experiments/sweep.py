@@ -1,0 +1,187 @@
+"""Executing runs and sweeps: in process, on a local process pool, or on Ray.
+
+:func:`execute_run` runs one :class:`~uqd_algos.experiments.RunSpec` into a result store: a
+finished run is skipped, an unfinished one resumes from its last checkpoint (written at every log
+point), and the finished run's archives are written before it is marked finished.
+:func:`run_sweep` does that for every run of a sweep, on ``executor="local"`` (a pool of
+``workers`` spawned processes; ``workers=1`` runs in this process) or ``executor="ray"`` (Ray,
+connecting to ``RAY_ADDRESS`` or starting a local instance; ``pip install 'uqdbench[ray]'``). On
+a Ray cluster the store's directory must be on a file system every node shares.
+
+A run that raises is recorded (``error.txt``, status ``failed``) and the sweep carries on; its
+checkpoint is kept, so running the sweep again retries it from there.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import traceback
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from uqd_algos.experiments.config import Sweep
+from uqd_algos.experiments.spec import RunSpec
+from uqd_algos.experiments.store import ResultStore, RunStore
+
+__all__ = ["EXECUTORS", "SweepOutcome", "execute_run", "run_sweep"]
+
+EXECUTORS = ("local", "ray")
+
+
+def execute_run(spec: RunSpec, root: str | os.PathLike, *, progress: bool = False) -> str:
+    """Runs (or resumes, or skips) one run into the store at ``root``.
+
+    Returns:
+        ``"skipped"`` (it had finished), ``"resumed"`` or ``"finished"``.
+    """
+    from uqd_algos import runner
+
+    store = RunStore(root, spec.run_id)
+    if store.finished:
+        return "skipped"
+    store.write_spec(spec)
+    task, config = spec.make_task(), spec.make_config()
+    template = runner.state_template(
+        config,
+        task,
+        spec.sampling_size,
+        spec.key(),
+        num_cells=spec.num_cells,
+        centroid_seed=spec.centroid_seed,
+    )
+    checkpoint = store.load_checkpoint(template)
+    result = runner.run(
+        config,
+        task,
+        spec.sampling_size,
+        spec.generations,
+        spec.key(),
+        log_every=spec.log_every,
+        num_reevals=spec.num_reevals,
+        num_cells=spec.num_cells,
+        centroid_seed=spec.centroid_seed,
+        progress=progress,
+        on_log=store.save_checkpoint,
+        resume=checkpoint,
+    )
+    store.write_result(result)
+    return "finished" if checkpoint is None else "resumed"
+
+
+def _attempt(spec: RunSpec, root: str, progress: bool = False) -> tuple[str, str, str]:
+    """``(run_id, outcome, error)``: a worker's call, which never raises."""
+    try:
+        return spec.run_id, execute_run(spec, root, progress=progress), ""
+    except Exception:  # recorded, so that one bad run does not stop a sweep
+        text = traceback.format_exc()
+        RunStore(root, spec.run_id).write_error(text)
+        return spec.run_id, "failed", text
+
+
+def _init_worker() -> None:
+    # several runs share one accelerator: let each process allocate what it needs
+    os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepOutcome:
+    """What :func:`run_sweep` did.
+
+    Attributes:
+        outcomes: ``run_id -> "skipped" | "resumed" | "finished" | "failed"``.
+        errors: ``run_id -> traceback`` of the failed runs.
+    """
+
+    outcomes: dict[str, str]
+    errors: dict[str, str]
+
+    @property
+    def ok(self) -> bool:
+        """Whether every run has finished."""
+        return not self.errors
+
+
+def run_sweep(
+    sweep: Sweep | Sequence[RunSpec],
+    root: str | os.PathLike,
+    *,
+    executor: str = "local",
+    workers: int = 1,
+    on_done: Callable[[str, str], None] | None = None,
+) -> SweepOutcome:
+    """Runs every unfinished run of a sweep into the store at ``root``.
+
+    Args:
+        sweep: An expanded config (see :func:`~uqd_algos.experiments.expand`) or runs.
+        root: The store's directory.
+        executor: ``"local"`` or ``"ray"``.
+        workers: Local worker processes (``1``: this process); ignored by Ray, which schedules
+            one CPU per run.
+        on_done: Called with ``(run_id, outcome)`` as each run ends.
+
+    Raises:
+        ValueError: For an unknown executor or a bad worker count.
+        ImportError: For ``executor="ray"`` without Ray installed.
+    """
+    if executor not in EXECUTORS:
+        raise ValueError(f"executor must be one of {EXECUTORS}, got {executor!r}")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be a positive int, got {workers!r}")
+    runs = tuple(sweep.runs) if isinstance(sweep, Sweep) else tuple(sweep)
+    root = str(Path(root))
+    store = ResultStore(root)
+    if isinstance(sweep, Sweep):
+        store.write_sweep(sweep)
+    for spec in runs:  # every run is listed in the index from the start
+        store.run(spec.run_id).write_spec(spec)
+    store.write_index()
+    outcomes: dict[str, str] = {}
+    errors: dict[str, str] = {}
+
+    def record(run_id: str, outcome: str, error: str) -> None:
+        outcomes[run_id] = outcome
+        if error:
+            errors[run_id] = error
+        store.write_index()
+        if on_done is not None:
+            on_done(run_id, outcome)
+
+    pending = [spec for spec in runs if not store.run(spec.run_id).finished]
+    for spec in runs:
+        if spec not in pending:
+            outcomes[spec.run_id] = "skipped"
+    if executor == "ray":
+        _run_on_ray(pending, root, record)
+    elif workers == 1 or len(pending) <= 1:
+        for spec in pending:
+            record(*_attempt(spec, root))
+    else:
+        import concurrent.futures
+        import multiprocessing
+
+        context = multiprocessing.get_context("spawn")  # JAX is not fork-safe
+        with concurrent.futures.ProcessPoolExecutor(
+            workers, mp_context=context, initializer=_init_worker
+        ) as pool:
+            futures = [pool.submit(_attempt, spec, root) for spec in pending]
+            for future in concurrent.futures.as_completed(futures):
+                record(*future.result())
+    return SweepOutcome(outcomes, errors)
+
+
+def _run_on_ray(pending: Sequence[RunSpec], root: str, record) -> None:
+    try:
+        import ray
+    except ImportError as error:
+        raise ImportError("executor='ray' needs Ray: pip install 'uqdbench[ray]'") from error
+    if not ray.is_initialized():
+        # RAY_ADDRESS (if set) names the cluster; otherwise Ray starts a local instance
+        ray.init(address=os.environ.get("RAY_ADDRESS"), log_to_driver=False)
+    attempt = ray.remote(num_cpus=1)(_attempt)
+    waiting = {attempt.remote(spec, root): spec for spec in pending}
+    while waiting:
+        done, _ = ray.wait(list(waiting), num_returns=1)
+        for reference in done:
+            waiting.pop(reference)
+            record(*ray.get(reference))
