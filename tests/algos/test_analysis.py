@@ -1,0 +1,135 @@
+"""The analysis: per-run summaries, pooled Reproducibility-Scores, statistics and the report."""
+
+import csv
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from uqd_algos import analysis, experiments
+from uqd_algos.analysis.statistics import pairwise_ranksums, pareto_front, quartiles
+from uqd_algos.cli import main
+from uqd_envs import metrics
+
+CONFIG = {
+    "name": "analysis",
+    "replications": 2,
+    "sampling_sizes": [64, 512],
+    "log_every": 2,
+    "num_reevals": 4,
+    "num_cells": 32,
+    "tasks": {"arm-v0": {"generations": 4}},
+    "algorithms": ["map-elites", {"name": "deep-grid", "params": {"depth": 4}}],
+}
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    root = tmp_path_factory.mktemp("store")
+    assert experiments.run_sweep(experiments.expand(CONFIG), root).ok
+    return root
+
+
+# -- statistics in closed form ------------------------------------------------------------------
+
+
+def test_bonferroni_multiplies_by_the_family_size_and_caps_at_one():
+    np.testing.assert_allclose(analysis.bonferroni([0.01, 0.2, 0.5], 3), [0.03, 0.6, 1.0])
+    np.testing.assert_allclose(analysis.bonferroni([0.01], 10), [0.1])
+    with pytest.raises(ValueError, match="smaller than the 2"):
+        analysis.bonferroni([0.1, 0.2], 1)
+    with pytest.raises(ValueError, match=r"lie in \[0, 1\]"):
+        analysis.bonferroni([1.5])
+
+
+def test_pairwise_ranksums_tests_every_pair_of_groups_with_two_values():
+    values = {"a": [1.0, 2.0, 3.0], "b": [4.0, 5.0, 6.0], "c": [1.5, 2.5], "d": [9.0]}
+    tests = pairwise_ranksums(values)
+    assert [(t["a"], t["b"]) for t in tests] == [("a", "b"), ("a", "c"), ("b", "c")]
+    for t in tests:
+        expected = stats.ranksums(values[t["a"]], values[t["b"]]).pvalue
+        assert t["p"] == pytest.approx(expected)
+        assert t["p_bonferroni"] == pytest.approx(min(1.0, 3 * expected))
+        assert t["family_size"] == 3
+    assert tests[0]["median_a"] == 2.0 and tests[0]["median_b"] == 5.0
+
+
+def test_pareto_front_keeps_the_undominated_points():
+    quality = [100.0, 90.0, 90.0, 50.0, 100.0, 40.0]
+    minutes = [10.0, 5.0, 6.0, 1.0, 12.0, 1.0]
+    # (90, 6) is dominated by (90, 5); (100, 12) by (100, 10); (40, 1) by (50, 1)
+    assert pareto_front(quality, minutes).tolist() == [True, True, False, True, False, False]
+
+
+def test_quartiles_are_numpy_percentiles():
+    assert quartiles([1.0, 2.0, 3.0, 4.0, 5.0]) == (2.0, 3.0, 4.0)
+
+
+# -- summaries of a real store -------------------------------------------------------------------
+
+
+def test_summary_takes_the_final_rows_and_pools_v_max_over_the_task(store):
+    runs = analysis.load_runs(store)
+    assert len(runs) == 8
+    records = analysis.summarise(runs)
+    for run, record in zip(runs, records, strict=True):
+        assert record["label"] == run.spec.label and record["seed"] == run.spec.seed
+        assert record["corrected_qd_score"] == float(run.rows["corrected_qd_score"][-1])
+        assert record["qd_score_loss"] == float(run.rows["qd_score_loss"][-1])
+        assert record["generations"] == 4
+        assert record["time_to_convergence_s"] == metrics.time_to_convergence(
+            run.rows["time_s"], run.rows["corrected_qd_score"]
+        )
+    variances = np.stack([r.arrays("descriptor_variance")["descriptor_variance"] for r in runs])
+    expected = np.asarray(metrics.reproducibility_score(variances))
+    np.testing.assert_allclose([r["reproducibility_score"] for r in records], expected)
+    # pooled: the per-cell maximum over all 8 runs, so no run scores above its filled cells
+    filled = (~np.isnan(variances)).sum(axis=1)
+    assert np.all(expected <= filled) and np.all(expected >= 0)
+
+
+def test_report_writes_the_tables_and_figures(store, tmp_path):
+    out = tmp_path / "report"
+    assert main(["report", str(store), "--out", str(out)]) == 0
+    names = sorted(p.name for p in out.iterdir())
+    assert names == [
+        "archives_arm-v0.png",
+        "descriptor_variance_arm-v0.png",
+        "pareto_arm-v0.png",
+        "summary.csv",
+        "summary.md",
+        "vs_sampling_size_arm-v0.png",
+        "wilcoxon.csv",
+        "wilcoxon.md",
+    ]
+    for name in names:
+        if name.endswith(".png"):
+            assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with (out / "wilcoxon.csv").open() as handle:
+        tests = list(csv.DictReader(handle))
+    # 2 sampling sizes x 5 metrics, one pair of algorithms each
+    assert len(tests) == 2 * 5
+    with (out / "summary.csv").open() as handle:
+        summary = list(csv.DictReader(handle))
+    for test in tests:
+
+        def values(label, test=test):
+            return [
+                float(r[test["metric"]])
+                for r in summary
+                if r["label"] == label and r["sampling_size"] == test["sampling_size"]
+            ]
+
+        p = stats.ranksums(values(test["a"]), values(test["b"])).pvalue
+        if np.isnan(p):  # identical constant samples
+            assert test["p"] == "nan"
+            continue
+        assert float(test["p"]) == pytest.approx(p)
+        assert float(test["p_bonferroni"]) == pytest.approx(min(1.0, p))
+    table = (out / "summary.md").read_text()
+    assert "| arm-v0 | deep-grid[depth=4] | 512 | 2 |" in table
+
+
+def test_report_of_an_empty_directory_is_a_clear_error(tmp_path, capsys):
+    assert main(["report", str(tmp_path), "--out", str(tmp_path / "out")]) == 2
+    assert "no runs in" in capsys.readouterr().err
