@@ -1,0 +1,274 @@
+"""Archives of other QD libraries as the plain arrays our metrics take.
+
+pyribs and QDax users get corrected metrics for their archives in two lines::
+
+    arrays = uqd_envs.adapters.from_pyribs(archive)        # or from_qdax(repertoire)
+    scores = uqd_envs.adapters.score_archive(task, arrays, key=jax.random.key(0))
+    scores.corrected_qd_score, scores.qd_score_loss
+
+:class:`ArchiveArrays` has one row per cell of the source archive (empty cells: fitness
+``-inf``, zero genotype, NaN descriptor) and the archive's centroids, so the corrected archive
+re-inserts the re-evaluated solutions into the same cells:
+
+* pyribs (``ribs.archives``): a ``CVTArchive`` gives its own centroids; a ``GridArchive`` gives
+  the centres of its grid cells, in its cell-index order (nearest-centre insertion on a regular
+  grid is the grid's own insertion). Objectives are maximised, as ours are.
+* QDax: a ``MapElitesRepertoire`` (its ``fitnesses``, ``descriptors`` and ``centroids``; empty
+  cells hold ``-inf``). Genotypes that are one ``(C, G)`` array are taken as they are; the
+  parameter pytree of QDax's ``MLP`` (flax ``Dense_0``, ``Dense_1``...) is converted to our MLP
+  layout by :func:`flatten_dense_params`, for the Walker and the Ant.
+
+The adapters only read attributes: they import neither package.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Mapping
+from typing import Any, NamedTuple
+
+import jax
+import numpy as np
+
+from uqd_envs.policies import MLPPolicy
+
+__all__ = [
+    "ArchiveArrays",
+    "ArchiveScores",
+    "flatten_dense_params",
+    "from_pyribs",
+    "from_qdax",
+    "score_archive",
+]
+
+
+class ArchiveArrays(NamedTuple):
+    """A single-depth archive as arrays, one row per cell.
+
+    Attributes:
+        genotypes: float32 ``(C, G)``; zero in empty cells.
+        fitness: float32 ``(C,)``; ``-inf`` in empty cells.
+        descriptors: float32 ``(C, d)``; NaN in empty cells.
+        occupancy: bool ``(C,)``.
+        centroids: float32 ``(C, d)``.
+    """
+
+    genotypes: np.ndarray
+    fitness: np.ndarray
+    descriptors: np.ndarray
+    occupancy: np.ndarray
+    centroids: np.ndarray
+
+
+def _cells(num_cells, indices, genotypes, fitness, descriptors, centroids) -> ArchiveArrays:
+    indices = np.asarray(indices, np.int64).reshape(-1)
+    genotypes = np.asarray(genotypes, np.float32).reshape(len(indices), -1)
+    descriptors = np.asarray(descriptors, np.float32).reshape(len(indices), -1)
+    full_genotypes = np.zeros((num_cells, genotypes.shape[1]), np.float32)
+    full_fitness = np.full(num_cells, -np.inf, np.float32)
+    full_descriptors = np.full((num_cells, descriptors.shape[1]), np.nan, np.float32)
+    full_genotypes[indices] = genotypes
+    full_fitness[indices] = np.asarray(fitness, np.float32).reshape(-1)
+    full_descriptors[indices] = descriptors
+    occupancy = np.zeros(num_cells, bool)
+    occupancy[indices] = True
+    return ArchiveArrays(
+        full_genotypes,
+        full_fitness,
+        full_descriptors,
+        occupancy,
+        np.asarray(centroids, np.float32),
+    )
+
+
+def from_pyribs(archive: Any) -> ArchiveArrays:
+    """A pyribs ``CVTArchive`` or ``GridArchive`` (or any archive with ``centroids``).
+
+    Raises:
+        TypeError: If ``archive`` is not a pyribs archive with centroids or grid boundaries.
+        ValueError: If its solutions are not flat vectors.
+    """
+    if not hasattr(archive, "data") or not hasattr(archive, "cells"):
+        raise TypeError(f"archive must be a pyribs archive, got {type(archive).__name__}")
+    if hasattr(archive, "centroids"):
+        centroids = np.asarray(archive.centroids)
+    elif hasattr(archive, "boundaries") and hasattr(archive, "int_to_grid_index"):
+        grid = np.asarray(archive.int_to_grid_index(np.arange(archive.cells)))
+        centres = [(b[1:] + b[:-1]) / 2.0 for b in map(np.asarray, archive.boundaries)]
+        centroids = np.stack([centres[i][grid[:, i]] for i in range(len(centres))], axis=1)
+    else:
+        raise TypeError(
+            f"{type(archive).__name__} has neither centroids nor grid boundaries; give a "
+            "CVTArchive or a GridArchive"
+        )
+    data = archive.data()
+    solutions = np.asarray(data["solution"])
+    if solutions.ndim != 2:
+        raise ValueError(
+            f"archive solutions must be flat vectors (n, G), got shape {solutions.shape}"
+        )
+    return _cells(
+        int(archive.cells),
+        data["index"],
+        solutions,
+        data["objective"],
+        data["measures"],
+        centroids,
+    )
+
+
+def _dense_layer_index(name: str) -> int:
+    match = re.fullmatch(r"Dense_(\d+)", name)
+    if match is None:
+        raise ValueError(f"expected flax Dense_<i> layers, got {name!r}")
+    return int(match.group(1))
+
+
+def flatten_dense_params(params: Mapping[str, Any], policy: MLPPolicy) -> np.ndarray:
+    """Batched flax ``Dense`` parameters as flat genotypes in :class:`MLPPolicy`'s layout.
+
+    Args:
+        params: ``{"params": {"Dense_0": {"kernel": (C, n0, n1), "bias": (C, n1)}, ...}}`` (the
+            outer ``"params"`` level is optional), as QDax's ``MLP`` stores a population.
+        policy: The layout to write (for example the Walker's ``(17, 8, 6)``).
+
+    Returns:
+        float32 ``(C, policy.num_params)``: per layer, the kernel flattened row-major, then the
+        bias.
+
+    Raises:
+        ValueError: If the layers' shapes do not match ``policy``.
+    """
+    layers = params.get("params", params)
+    names = sorted(layers, key=_dense_layer_index)
+    if len(names) != len(policy.shapes):
+        raise ValueError(
+            f"params has {len(names)} Dense layers, the policy {policy.layer_sizes} needs "
+            f"{len(policy.shapes)}"
+        )
+    pieces = []
+    for name, (kernel_shape, bias_shape) in zip(names, policy.shapes, strict=True):
+        kernel = np.asarray(layers[name]["kernel"], np.float32)
+        bias = np.asarray(layers[name]["bias"], np.float32)
+        if kernel.shape[1:] != kernel_shape or bias.shape[1:] != bias_shape:
+            raise ValueError(
+                f"{name}: kernel {kernel.shape[1:]} and bias {bias.shape[1:]}, the policy "
+                f"expects {kernel_shape} and {bias_shape}"
+            )
+        pieces += [kernel.reshape(len(kernel), -1), bias]
+    return np.concatenate(pieces, axis=1)
+
+
+def from_qdax(repertoire: Any, *, policy: MLPPolicy | None = None) -> ArchiveArrays:
+    """A QDax ``MapElitesRepertoire``.
+
+    Args:
+        repertoire: The repertoire (``genotypes``, ``fitnesses``, ``descriptors``,
+            ``centroids``).
+        policy: For genotypes that are flax ``Dense`` parameter pytrees: the MLP layout to
+            flatten them to (see :func:`flatten_dense_params`).
+
+    Raises:
+        TypeError: If ``repertoire`` lacks the repertoire fields.
+        ValueError: If its genotypes are a pytree and no ``policy`` is given.
+    """
+    fields = ("genotypes", "fitnesses", "descriptors", "centroids")
+    if not all(hasattr(repertoire, f) for f in fields):
+        raise TypeError(
+            f"repertoire must be a QDax MapElitesRepertoire, got {type(repertoire).__name__}"
+        )
+    centroids = np.asarray(repertoire.centroids)
+    fitness = np.asarray(repertoire.fitnesses, np.float32).reshape(len(centroids))
+    genotypes = repertoire.genotypes
+    if isinstance(genotypes, Mapping):
+        if policy is None:
+            raise ValueError(
+                "the repertoire's genotypes are a parameter pytree: give policy= (for example "
+                "uqd_envs.tasks.walker.WALKER_POLICY) to flatten them to our layout"
+            )
+        genotypes = flatten_dense_params(genotypes, policy)
+    elif len(jax.tree_util.tree_leaves(genotypes)) != 1:
+        raise ValueError("the repertoire's genotypes must be one (C, G) array or Dense params")
+    genotypes = np.asarray(jax.tree_util.tree_leaves(genotypes)[0], np.float32)
+    filled = np.flatnonzero(fitness > -np.inf)
+    return _cells(
+        len(centroids),
+        filled,
+        genotypes.reshape(len(centroids), -1)[filled],
+        fitness[filled],
+        np.asarray(repertoire.descriptors).reshape(len(centroids), -1)[filled],
+        centroids,
+    )
+
+
+class ArchiveScores(NamedTuple):
+    """The plain and corrected metrics of an archive (spec 0.4).
+
+    Attributes:
+        qd_score: QD-Score of the stored fitness, with the task's offset.
+        coverage: Fraction of filled cells.
+        max_fitness: Best stored fitness.
+        corrected_qd_score: QD-Score of the corrected archive.
+        corrected_coverage: Its coverage.
+        corrected_max_fitness: Its max fitness.
+        qd_score_loss: ``(QD - corrected QD) / QD``.
+        reevaluation: The full :class:`~uqd_envs.metrics.ReevaluationResult` (corrected
+            archive, per-cell variances).
+    """
+
+    qd_score: float
+    coverage: float
+    max_fitness: float
+    corrected_qd_score: float
+    corrected_coverage: float
+    corrected_max_fitness: float
+    qd_score_loss: float
+    reevaluation: Any
+
+
+def score_archive(
+    task,
+    archive: ArchiveArrays,
+    *,
+    key: Any,
+    num_reevals: int = 512,
+    statistic: str = "median",
+) -> ArchiveScores:
+    """The corrected metrics of an archive from :func:`from_pyribs` or :func:`from_qdax`.
+
+    Args:
+        task: The :class:`~uqd_envs.Task` the archive was built on.
+        archive: Its arrays.
+        key: One PRNG key for the ``num_reevals`` re-evaluations of every solution.
+        num_reevals: ``M`` (512 in the paper).
+        statistic: ``"median"`` (the paper) or ``"mean"``.
+
+    Raises:
+        TypeError: If ``archive`` is not :class:`ArchiveArrays`.
+    """
+    from uqd_envs import metrics
+
+    if not isinstance(archive, ArchiveArrays):
+        raise TypeError(f"archive must be ArchiveArrays, got {type(archive).__name__}")
+    result = metrics.reevaluate(
+        task,
+        archive.genotypes,
+        key=key,
+        centroids=archive.centroids,
+        occupancy=archive.occupancy,
+        num_reevals=num_reevals,
+        statistic=statistic,
+    )
+    offset = task.spec.qd_offset
+    plain = metrics.qd_metrics(archive.fitness, qd_offset=offset, occupancy=archive.occupancy)
+    corrected = metrics.qd_metrics(result.corrected.fitness, qd_offset=offset)
+    return ArchiveScores(
+        qd_score=float(plain.qd_score),
+        coverage=float(plain.coverage),
+        max_fitness=float(plain.max_fitness),
+        corrected_qd_score=float(corrected.qd_score),
+        corrected_coverage=float(corrected.coverage),
+        corrected_max_fitness=float(corrected.max_fitness),
+        qd_score_loss=float(metrics.qd_score_loss(plain.qd_score, corrected.qd_score)),
+        reevaluation=result,
+    )
