@@ -270,6 +270,30 @@ def _cmd_report(args) -> int:
     return 0
 
 
+def _cmd_reeval_study(args) -> int:
+    from uqd_algos.analysis.reeval_study import reeval_study, write_reeval_study
+
+    options = {} if args.episode_length is None else {"episode_length": args.episode_length}
+    study = reeval_study(
+        args.task,
+        replications=args.replications,
+        sampling_size=args.sampling_size,
+        generations=args.generations,
+        num_cells=args.num_cells,
+        m_values=args.m_values,
+        m_max=args.m_max,
+        seed=args.seed,
+        task_options=options,
+    )
+    files = write_reeval_study(study, args.out)
+    print(f"uqd reeval-study on {study.task}: {study.solutions} solutions, M_max = {study.m_max}")
+    for row in study.rows():
+        if row["statistic"] == "median":
+            print(f"  {row['quantity']:>10} M={row['M']:<6} median error {row['median_error']:.3g}")
+    print("written: " + ", ".join(str(f) for f in files))
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="uqd", description="Uncertain Quality-Diversity")
     commands = parser.add_subparsers(dest="command", required=True)
@@ -309,6 +333,26 @@ def _parser() -> argparse.ArgumentParser:
     report.add_argument("results", help="a result store (the --out of uqd sweep)")
     report.add_argument("--out", required=True, help="the report's directory")
     report.set_defaults(func=_cmd_report)
+
+    study = commands.add_parser(
+        "reeval-study", help="the paper's Appendix-B study of the re-evaluation count M"
+    )
+    study.add_argument("--task", default="arm-v0")
+    study.add_argument("--replications", type=int, default=3)
+    study.add_argument("--sampling-size", type=int, default=1024)
+    study.add_argument("--generations", type=int, default=100)
+    study.add_argument("--num-cells", type=int, default=1024)
+    study.add_argument(
+        "--m-values",
+        type=int,
+        nargs="+",
+        default=[16, 32, 64, 128, 256, 512, 1024, 2048, 4096, 8192, 16384],
+    )
+    study.add_argument("--m-max", type=int, default=16384, help="ground-truth re-evaluations")
+    study.add_argument("--episode-length", type=int, default=None, help="physics tasks only")
+    study.add_argument("--seed", type=int, default=0)
+    study.add_argument("--out", default="uqd-reeval-study")
+    study.set_defaults(func=_cmd_reeval_study)
 
     demo = commands.add_parser("demo", help="compare every algorithm on the noisy Arm")
     common(demo, sampling_size=4096, generations=100, log_every=50, out="uqd-demo")

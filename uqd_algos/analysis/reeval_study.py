@@ -1,0 +1,239 @@
+"""The re-evaluation-count study of the paper's Appendix B (spec 3.8): how large must M be?
+
+For each of ``replications`` MAP-Elites runs of a task, every solution of the final archive is
+re-evaluated ``M_max`` times for a ground truth (the mean and the median of its fitness, and of
+each descriptor dimension). Then, for each ``M``, a fresh set of ``M`` re-evaluations gives the
+mean and the median estimates (the same samples for both, so the two are compared on equal
+terms), and their errors against the ground truth of the same statistic: ``|f_est - f_gt|`` for
+the fitness and the Euclidean distance for the descriptor. The study reports, per statistic and
+``M``, the median and quartiles of the errors over all solutions of all replications. The paper
+found a plateau from ``M = 512`` on and no real difference between mean and median.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import json
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+from uqd_algos.experiments.store import atomic_write
+
+__all__ = ["PAPER_M_VALUES", "ReevalStudy", "reeval_study", "write_reeval_study"]
+
+PAPER_M_VALUES = (16, 32, 64, 128, 256, 512, 1024, 2048, 4096, 8192, 16384)
+STATISTICS = ("mean", "median")
+
+
+@dataclasses.dataclass(frozen=True)
+class ReevalStudy:
+    """The errors of the study.
+
+    Attributes:
+        task: The task id.
+        m_values: The ``M`` values.
+        m_max: Re-evaluations of the ground truth.
+        solutions: Solutions over all replications.
+        fitness_errors: ``statistic -> (len(m_values), solutions)`` absolute fitness errors.
+        descriptor_errors: ``statistic -> (len(m_values), solutions)`` Euclidean errors.
+    """
+
+    task: str
+    m_values: tuple[int, ...]
+    m_max: int
+    solutions: int
+    fitness_errors: dict[str, np.ndarray]
+    descriptor_errors: dict[str, np.ndarray]
+
+    def rows(self) -> list[dict[str, Any]]:
+        """Per statistic, quantity and ``M``: the median, quartiles and count of the errors."""
+        rows = []
+        for statistic in STATISTICS:
+            for quantity, errors in (
+                ("fitness", self.fitness_errors[statistic]),
+                ("descriptor", self.descriptor_errors[statistic]),
+            ):
+                for m, values in zip(self.m_values, errors, strict=True):
+                    q1, median, q3 = np.percentile(values, [25, 50, 75])
+                    rows.append(
+                        {
+                            "task": self.task,
+                            "statistic": statistic,
+                            "quantity": quantity,
+                            "M": m,
+                            "median_error": float(median),
+                            "q1_error": float(q1),
+                            "q3_error": float(q3),
+                            "solutions": int(values.size),
+                        }
+                    )
+        return rows
+
+
+def _estimates(task, genotypes, occupancy, centroids, key, num_reevals):
+    """``statistic -> (fitness (N,), descriptors (N, d))`` from one set of samples."""
+    from uqd_envs import metrics
+
+    estimates = {}
+    for statistic in STATISTICS:
+        result = metrics.reevaluate(
+            task,
+            genotypes,
+            key=jax.random.clone(key),  # the same samples for the mean and the median
+            centroids=centroids,
+            occupancy=occupancy,
+            num_reevals=num_reevals,
+            statistic=statistic,
+        )
+        filled = np.asarray(occupancy)
+        estimates[statistic] = (
+            np.asarray(result.fitness, np.float64)[filled],
+            np.asarray(result.descriptors, np.float64)[filled],
+        )
+    return estimates
+
+
+def reeval_study(
+    task: str,
+    *,
+    replications: int = 3,
+    sampling_size: int = 1024,
+    generations: int = 100,
+    num_cells: int = 1024,
+    m_values: Sequence[int] = PAPER_M_VALUES,
+    m_max: int = 16384,
+    seed: int = 0,
+    task_options: dict[str, Any] | None = None,
+) -> ReevalStudy:
+    """Runs the study (see the module docstring).
+
+    Args:
+        task: A registered task id.
+        replications: MAP-Elites runs whose final archives are studied.
+        sampling_size: ``S`` of those runs.
+        generations: Their generations.
+        num_cells: Their CVT cells.
+        m_values: The ``M`` values to compare.
+        m_max: Re-evaluations of the ground truth (the paper: 16384).
+        seed: Everything is derived from ``jax.random.key(seed)``.
+        task_options: Task option overrides (for example a short ``episode_length``).
+
+    Raises:
+        ValueError: For a non-positive count or an ``M`` above ``m_max``.
+    """
+    import uqd_algos
+    import uqd_envs
+
+    for name, value in (("replications", replications), ("m_max", m_max)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"{name} must be a positive int, got {value!r}")
+    m_values = tuple(int(m) for m in m_values)
+    if not m_values or min(m_values) < 1 or max(m_values) > m_max:
+        raise ValueError(f"m_values must be positive and at most m_max={m_max}, got {m_values}")
+    built = uqd_envs.make(task, **(task_options or {}))
+    keys = jax.random.split(jax.random.key(seed), replications)
+    fitness_errors = {s: [[] for _ in m_values] for s in STATISTICS}
+    descriptor_errors = {s: [[] for _ in m_values] for s in STATISTICS}
+    solutions = 0
+    for replication_key in keys:
+        run_key, truth_key, estimate_key = jax.random.split(replication_key, 3)
+        result = uqd_algos.run(
+            "map-elites",
+            built,
+            sampling_size,
+            generations,
+            run_key,
+            log_every=max(generations, 1),
+            num_reevals=2,
+            num_cells=num_cells,
+            progress=False,
+        )
+        genotypes = result.archive.genotypes
+        occupancy = np.asarray(result.archive.fitness) > -np.inf
+        solutions += int(occupancy.sum())
+        truth = _estimates(built, genotypes, occupancy, result.centroids, truth_key, m_max)
+        m_keys = jax.random.split(estimate_key, len(m_values))
+        for i, (m, m_key) in enumerate(zip(m_values, m_keys, strict=True)):
+            estimate = _estimates(built, genotypes, occupancy, result.centroids, m_key, m)
+            for statistic in STATISTICS:
+                (f_est, d_est), (f_gt, d_gt) = estimate[statistic], truth[statistic]
+                fitness_errors[statistic][i].append(np.abs(f_est - f_gt))
+                descriptor_errors[statistic][i].append(np.linalg.norm(d_est - d_gt, axis=1))
+    return ReevalStudy(
+        task=built.spec.id,
+        m_values=m_values,
+        m_max=m_max,
+        solutions=solutions,
+        fitness_errors={
+            s: np.stack([np.concatenate(e) for e in v]) for s, v in fitness_errors.items()
+        },
+        descriptor_errors={
+            s: np.stack([np.concatenate(e) for e in v]) for s, v in descriptor_errors.items()
+        },
+    )
+
+
+def write_reeval_study(study: ReevalStudy, out: str | os.PathLike) -> list[Path]:
+    """Writes ``reeval_study.csv``, ``reeval_study.json`` and ``reeval_study.png`` into ``out``."""
+    from uqd_algos.analysis.plots import _pyplot
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = study.rows()
+    text = io.StringIO()
+    writer = csv.DictWriter(text, fieldnames=list(rows[0]))
+    writer.writeheader()
+    writer.writerows(rows)
+    written = [
+        atomic_write(out / "reeval_study.csv", lambda s: s.write(text.getvalue().encode())),
+        atomic_write(
+            out / "reeval_study.json",
+            lambda s: s.write(
+                json.dumps(
+                    {
+                        "task": study.task,
+                        "m_max": study.m_max,
+                        "solutions": study.solutions,
+                        "rows": rows,
+                    },
+                    indent=2,
+                ).encode()
+            ),
+        ),
+    ]
+    plt = _pyplot()
+    figure, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for axis, quantity in zip(axes, ("descriptor", "fitness"), strict=True):
+        for statistic, colour in zip(STATISTICS, ("tab:blue", "tab:orange"), strict=True):
+            mine = [r for r in rows if r["quantity"] == quantity and r["statistic"] == statistic]
+            x = np.log2([r["M"] for r in mine])
+            axis.plot(
+                x, [r["median_error"] for r in mine], marker="o", color=colour, label=statistic
+            )
+            axis.fill_between(
+                x,
+                [r["q1_error"] for r in mine],
+                [r["q3_error"] for r in mine],
+                color=colour,
+                alpha=0.2,
+            )
+        axis.set_xlabel("log2 M")
+        axis.set_ylabel(f"{quantity} error (median, quartiles)")
+        axis.legend()
+    figure.suptitle(
+        f"{study.task}: estimation error against {study.m_max} re-evaluations "
+        f"({study.solutions} solutions)"
+    )
+    figure.tight_layout()
+    path = out / "reeval_study.png"
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+    written.append(path)
+    return written
