@@ -78,6 +78,9 @@ def _cmd_tasks(args) -> int:
 
     import uqd_envs
 
+    if args.markdown:
+        print(uqd_envs.registry.catalogue_markdown(), end="")
+        return 0
     table = Table(title="uqd_envs tasks")
     for column in ("id", "genes", "descriptor box", "qd_offset", "noise", "backends"):
         table.add_column(column)
@@ -298,7 +301,9 @@ def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="uqd", description="Uncertain Quality-Diversity")
     commands = parser.add_subparsers(dest="command", required=True)
 
-    commands.add_parser("tasks", help="list the registered tasks").set_defaults(func=_cmd_tasks)
+    tasks = commands.add_parser("tasks", help="list the registered tasks")
+    tasks.add_argument("--markdown", action="store_true", help="the docs/tasks.md catalogue")
+    tasks.set_defaults(func=_cmd_tasks)
 
     algorithms = commands.add_parser("algorithms", help="list the registered algorithms")
     algorithms.add_argument("--sampling-size", type=int, default=4096)

@@ -126,6 +126,48 @@ class Registry:
             )
         return entry.factory(entry.spec, **{**entry.options, **overrides})
 
+    def catalogue_markdown(self) -> str:
+        """The registered tasks as a markdown catalogue (``docs/tasks.md`` is this text).
+
+        Everything comes from the declared specs and the factories' options; nothing runs.
+        """
+
+        def box(bounds) -> str:
+            low, high = bounds
+            return " x ".join(f"[{lo:g}, {hi:g}]" for lo, hi in zip(low, high, strict=True))
+
+        lines = [
+            "# Task catalogue",
+            "",
+            "Generated from the registry by `uqd tasks --markdown`; a test keeps it in sync.",
+            "Every task is `evaluate(params, keys) -> (fitness, descriptor)` over float32 "
+            "genotypes `(batch, genes)`, one key per individual.",
+            "",
+            "| id | genes (bounds) | descriptor box | fitness bounds | QD offset | noise | "
+            "episode | backends | options |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        for task_id in self.list_tasks():
+            entry = self._entries[task_id]
+            spec = entry.spec
+            low, high = spec.genotype_bounds
+            fit_low, fit_high = spec.fitness_bounds
+            episode = "-"
+            if spec.episode_length is not None:
+                episode = f"{spec.episode_length} x {spec.control_dt:g} s"
+            simulation = "deterministic" if spec.deterministic_simulation else "stochastic"
+            lines.append(
+                f"| `{spec.id}` | {spec.genotype_size} ([{low:g}, {high:g}]) "
+                f"| {box(spec.descriptor_bounds)} | [{fit_low:g}, {fit_high:g}] "
+                f"| {spec.qd_offset:g} | {spec.noise!r}; {simulation} simulation "
+                f"| {episode} | {', '.join(spec.backends)} "
+                f"| {', '.join(f'`{n}`' for n in entry.option_names) or '-'} |"
+            )
+        lines += ["", "## Descriptions", ""]
+        for task_id in self.list_tasks():
+            lines.append(f"- `{task_id}`: {self._entries[task_id].spec.description}")
+        return "\n".join(lines) + "\n"
+
     def list_tasks(self) -> tuple[str, ...]:
         """The registered ids, sorted."""
         return tuple(sorted(self._entries))

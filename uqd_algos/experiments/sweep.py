@@ -178,7 +178,9 @@ def _run_on_ray(pending: Sequence[RunSpec], root: str, record) -> None:
     if not ray.is_initialized():
         # RAY_ADDRESS (if set) names the cluster; otherwise Ray starts a local instance
         ray.init(address=os.environ.get("RAY_ADDRESS"), log_to_driver=False)
-    attempt = ray.remote(num_cpus=1)(_attempt)
+    # runs sharing a GPU must not each reserve most of its memory
+    environment = {"env_vars": {"XLA_PYTHON_CLIENT_PREALLOCATE": "false"}}
+    attempt = ray.remote(num_cpus=1, runtime_env=environment)(_attempt)
     waiting = {attempt.remote(spec, root): spec for spec in pending}
     while waiting:
         done, _ = ray.wait(list(waiting), num_returns=1)

@@ -1,0 +1,76 @@
+"""Every ``python`` and ``bash`` snippet of ``docs/`` runs; the task catalogue is the registry's.
+
+Each page's snippets run in order in one fresh directory (python snippets share one namespace,
+bash snippets run with this interpreter's ``uqd`` first on ``PATH``), with the repository's
+``configs/`` copied in. ``text`` blocks are terminal transcripts for a cluster and are not run.
+"""
+
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import uqd_envs
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = sorted((ROOT / "docs").glob("*.md"))
+FENCE = re.compile(r"^```(\w+)\n(.*?)^```", re.S | re.M)
+
+
+def snippets(path):
+    return [(lang, code) for lang, code in FENCE.findall(path.read_text())]
+
+
+def test_the_docs_have_the_promised_pages():
+    names = {p.name for p in DOCS}
+    assert {
+        "getting-started.md",
+        "tasks.md",
+        "metrics.md",
+        "tutorial-pyribs.md",
+        "ray.md",
+    } <= names
+    for path in DOCS:
+        languages = {lang for lang, _ in snippets(path)}
+        assert languages <= {"python", "bash", "text"}, (path.name, languages)
+
+
+def test_the_task_catalogue_is_generated_from_the_registry():
+    assert (ROOT / "docs" / "tasks.md").read_text() == uqd_envs.registry.catalogue_markdown(), (
+        "docs/tasks.md is stale: regenerate it with `uqd tasks --markdown > docs/tasks.md`"
+    )
+    for task_id in uqd_envs.list_tasks():
+        assert f"`{task_id}`" in (ROOT / "docs" / "tasks.md").read_text()
+
+
+@pytest.mark.parametrize("page", [p.name for p in DOCS if snippets(p)])
+def test_every_snippet_of_a_page_runs(page, tmp_path, monkeypatch):
+    if page == "tutorial-pyribs.md":
+        pytest.importorskip("ribs", reason="the tutorial needs pyribs, the 'adapters' extra")
+    if page == "ray.md":
+        pytest.importorskip("ray", reason="the Ray page needs Ray, the 'ray' extra")
+    shutil.copytree(ROOT / "configs", tmp_path / "configs")
+    monkeypatch.chdir(tmp_path)
+    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
+    namespace = {"__name__": "__docs__"}
+    ran = 0
+    for number, (lang, code) in enumerate(snippets(ROOT / "docs" / page)):
+        if lang == "python":
+            exec(compile(code, f"{page}[{number}]", "exec"), namespace)
+        elif lang == "bash":
+            done = subprocess.run(
+                ["bash", "-euo", "pipefail", "-c", code],
+                env=env,
+                capture_output=True,
+                text=True,
+                timeout=900,
+            )
+            assert done.returncode == 0, f"{page}[{number}]:\n{done.stdout}\n{done.stderr}"
+        else:
+            continue
+        ran += 1
+    assert ran > 0
