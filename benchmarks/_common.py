@@ -46,6 +46,38 @@ def time_call(fn: Callable[[], Any], *, repeats: int, min_seconds: float = 0.5) 
     }
 
 
+def time_interleaved(fns: dict[str, Callable[[], Any]], *, repeats: int) -> dict[str, dict]:
+    """Times several callables against each other: each once cold, then ``repeats`` rounds warm.
+
+    Within a round every callable runs once, in turn, so a slow phase of the machine (another
+    process, frequency scaling) falls on all of them alike rather than on whichever ran then.
+
+    Returns:
+        Per name, the :func:`time_call` record (``first_s``, ``median_s``, ``min_s``,
+        ``repeats``).
+    """
+    first: dict[str, float] = {}
+    for name, fn in fns.items():
+        start = time.perf_counter()
+        block(fn())
+        first[name] = time.perf_counter() - start
+    warm: dict[str, list[float]] = {name: [] for name in fns}
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            start = time.perf_counter()
+            block(fn())
+            warm[name].append(time.perf_counter() - start)
+    return {
+        name: {
+            "first_s": first[name],
+            "median_s": statistics.median(times),
+            "min_s": min(times),
+            "repeats": len(times),
+        }
+        for name, times in warm.items()
+    }
+
+
 def machine() -> dict:
     """Facts about the machine and the library versions."""
     versions = {}

@@ -10,6 +10,9 @@ Figures (whole seconds and rates, never asserted):
   QDax 0.5.0 calls ``jnp.clip(a_min=..., a_max=...)`` in its position wrapper, which current jax
   refuses; this script patches that call inside its own process only.
 
+Both sides are compiled first, then timed in alternation (``--repeats`` rounds of one call each),
+so a slow phase of the machine falls on both alike; the figures are the medians.
+
 Every episode runs its full length here: the benchmark uses random policies, which fall early,
 and our rollout, like QDax's, keeps stepping masked states to the end of the scan.
 
@@ -32,7 +35,7 @@ import jax
 import jax.numpy as jnp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import machine, time_call, write_results
+from _common import machine, time_interleaved, write_results
 
 import uqd_envs
 from uqd_envs.tasks.hexapod import HEXAPOD_PIPELINES
@@ -41,12 +44,12 @@ TASKS = {"hexapod-v0": HEXAPOD_PIPELINES, "walker-v0": None, "ant-v0": None}
 QDAX_NAMES = {"walker-v0": "walker2d_uni", "ant-v0": "ant_omni"}
 
 
-def bench_task(task_id: str, pipeline: str, batch: int, episode_length: int, repeats: int):
+def ours_fn(task_id: str, pipeline: str, batch: int, episode_length: int):
+    """A call of our ``task.evaluate`` on a batch of initial policies."""
     task = uqd_envs.make(task_id, episode_length=episode_length, pipeline=pipeline)
     params = task.init_params(jax.random.key(0), batch)
     keys = jax.random.split(jax.random.key(1), batch)
-    timing = time_call(lambda: task.evaluate(params, keys), repeats=repeats, min_seconds=0.0)
-    return timing
+    return lambda: task.evaluate(params, keys)
 
 
 def _patch_qdax_clip() -> None:
@@ -64,7 +67,8 @@ def _patch_qdax_clip() -> None:
     locomotion_wrappers.jnp = shim
 
 
-def bench_qdax(task_id: str, pipeline: str, batch: int, episode_length: int, repeats: int):
+def qdax_fn(task_id: str, pipeline: str, batch: int, episode_length: int):
+    """A call of QDax's jitted scoring function for the same task, batch and episode length."""
     import qdax.tasks.brax.v2 as environments
     from qdax.core.neuroevolution.networks.networks import MLP
     from qdax.tasks.brax.v2.env_creators import create_brax_scoring_fn
@@ -89,7 +93,7 @@ def bench_qdax(task_id: str, pipeline: str, batch: int, episode_length: int, rep
     )
     scoring = jax.jit(scoring)
     key = jax.random.key(1)
-    return time_call(lambda: scoring(params, key)[:2], repeats=repeats, min_seconds=0.0)
+    return lambda: scoring(params, key)[:2]
 
 
 HEADERS = [
@@ -121,7 +125,9 @@ def main(argv: list[str] | None = None) -> dict:
         "--pipelines", nargs="+", default=["spring", "mjx", "positional", "generalized"]
     )
     parser.add_argument("--tasks", nargs="+", choices=list(TASKS), default=None)
-    parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument(
+        "--repeats", type=int, default=5, help="warm rounds; ours and QDax's alternate"
+    )
     parser.add_argument("--no-qdax", action="store_true", help="skip the QDax side")
     parser.add_argument(
         "--qdax-pipelines",
@@ -152,11 +158,12 @@ def main(argv: list[str] | None = None) -> dict:
                 continue
             for batch in args.batches:
                 started = time.perf_counter()
-                ours = bench_task(task_id, pipeline, batch, args.episode_length, args.repeats)
-                theirs = None
+                fns = {"uqd": ours_fn(task_id, pipeline, batch, args.episode_length)}
                 qdax_pipelines = args.qdax_pipelines or args.pipelines
                 if have_qdax and task_id in QDAX_NAMES and pipeline in qdax_pipelines:
-                    theirs = bench_qdax(task_id, pipeline, batch, args.episode_length, args.repeats)
+                    fns["qdax"] = qdax_fn(task_id, pipeline, batch, args.episode_length)
+                timings = time_interleaved(fns, repeats=args.repeats)
+                ours, theirs = timings["uqd"], timings.get("qdax")
                 record = {
                     "task": task_id,
                     "pipeline": pipeline,

@@ -159,20 +159,6 @@ def _rotate(vector: jax.Array, quaternion: jax.Array) -> jax.Array:
     return vector + w * twice_cross + jnp.cross(axis, twice_cross)
 
 
-def _quat_mul(a: jax.Array, b: jax.Array) -> jax.Array:
-    aw, ax, ay, az = (a[..., i] for i in range(4))
-    bw, bx, by, bz = (b[..., i] for i in range(4))
-    return jnp.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        axis=-1,
-    )
-
-
 def foot_floor_distance(
     link_pos: jax.Array,
     link_rot: jax.Array,
@@ -194,11 +180,16 @@ def foot_floor_distance(
     Returns:
         ``(F,)``: the height of the lower end of each axis minus the radius.
     """
-    centre = link_pos + _rotate(geom_pos, link_rot)
-    axis = _rotate(
-        jnp.broadcast_to(jnp.array([0.0, 0.0, 1.0]), geom_pos.shape), _quat_mul(link_rot, geom_quat)
+    # only heights are needed: the third row of each link's rotation matrix
+    w, x, y, z = (link_rot[..., i] for i in range(4))
+    third_row = jnp.stack(
+        [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)]
     )
-    lowest = centre[..., 2] - half_length * jnp.abs(axis[..., 2])
+    third_row = jnp.moveaxis(third_row, 0, -1)
+    local_axis = _rotate(jnp.broadcast_to(jnp.array([0.0, 0.0, 1.0]), geom_pos.shape), geom_quat)
+    centre_z = link_pos[..., 2] + jnp.sum(third_row * geom_pos, axis=-1)
+    axis_z = jnp.sum(third_row * local_axis, axis=-1)
+    lowest = centre_z - half_length * jnp.abs(axis_z)
     return lowest - radius
 
 
