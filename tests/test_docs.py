@@ -39,7 +39,11 @@ def test_the_docs_have_the_promised_pages():
         assert languages <= {"python", "bash", "text"}, (path.name, languages)
 
 
-def test_the_task_catalogue_is_generated_from_the_registry():
+def test_the_task_catalogue_is_generated_from_the_registry(capsys):
+    from uqd_algos.cli import main
+
+    assert main(["tasks", "--markdown"]) == 0
+    assert capsys.readouterr().out == uqd_envs.registry.catalogue_markdown()
     assert (ROOT / "docs" / "tasks.md").read_text() == uqd_envs.registry.catalogue_markdown(), (
         "docs/tasks.md is stale: regenerate it with `uqd tasks --markdown > docs/tasks.md`"
     )

@@ -44,7 +44,7 @@ def test_readme_quickstart_has_exactly_two_commands():
     assert all("\n" not in c for c in commands)
     main, tests = commands
     assert "pip install ." in main and main.endswith("uqd demo")
-    assert "'.[dev]'" in tests and "pytest" in tests
+    assert "'.[dev," in tests and "pytest" in tests
 
 
 def test_ci_runs_the_readme_test_command_as_written():

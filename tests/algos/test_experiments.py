@@ -1,5 +1,6 @@
 """Run specs, sweep configs, the result store, checkpoints and resuming a killed sweep."""
 
+import dataclasses
 import os
 import pickle
 import signal
@@ -13,7 +14,7 @@ import numpy as np
 import pytest
 
 import uqd_algos
-from uqd_algos import experiments, runner
+from uqd_algos import experiments
 from uqd_algos.experiments import RunSpec, RunStore
 
 REPO = Path(__file__).resolve().parents[2]
@@ -141,22 +142,6 @@ def test_config_suffix_is_checked(tmp_path):
 # -- checkpoints -------------------------------------------------------------------------------
 
 
-def _run(spec, **kwargs):
-    return runner.run(
-        spec.make_config(),
-        spec.make_task(),
-        spec.sampling_size,
-        spec.generations,
-        spec.key(),
-        log_every=spec.log_every,
-        num_reevals=spec.num_reevals,
-        num_cells=spec.num_cells,
-        centroid_seed=spec.centroid_seed,
-        progress=False,
-        **kwargs,
-    )
-
-
 def _same_outcome(a, b):
     for name in ("generation", "evaluations", "qd_score", "corrected_qd_score", "qd_score_loss"):
         assert [getattr(r, name) for r in a.rows] == [getattr(r, name) for r in b.rows], name
@@ -172,23 +157,15 @@ def test_a_run_resumed_from_a_stored_checkpoint_equals_the_uninterrupted_run(nam
     if name == "adaptive-sampling":
         spec = tiny_spec(name, sampling_size=160, generations=4)
     checkpoints = []
-    whole = _run(spec, on_log=checkpoints.append)
+    whole = experiments.run_spec(spec, on_log=checkpoints.append)
     assert [c.generation for c in checkpoints] == [r.generation for r in whole.rows]
     store = RunStore(tmp_path, spec.run_id)
     store.write_spec(spec)
     store.save_checkpoint(checkpoints[1])  # generation 2
-    template = runner.state_template(
-        spec.make_config(),
-        spec.make_task(),
-        spec.sampling_size,
-        spec.key(),
-        num_cells=32,
-        centroid_seed=spec.centroid_seed,
-    )
-    restored = store.load_checkpoint(template)
+    restored = store.load_checkpoint(experiments.state_template(spec))
     assert restored.generation == 2 and restored.rows == checkpoints[1].rows
     jax.tree_util.tree_map(np.testing.assert_array_equal, restored.state, checkpoints[1].state)
-    resumed = _run(spec, resume=restored)
+    resumed = experiments.run_spec(spec, resume=restored)
     _same_outcome(whole, resumed)
     assert resumed.rows[:2] == whole.rows[:2]  # the stored rows, times included
 
@@ -196,26 +173,17 @@ def test_a_run_resumed_from_a_stored_checkpoint_equals_the_uninterrupted_run(nam
 def test_a_checkpoint_of_another_algorithm_is_refused(tmp_path):
     spec = tiny_spec("map-elites")
     checkpoints = []
-    _run(dataclass_replace(spec, generations=2), on_log=checkpoints.append)
+    experiments.run_spec(dataclasses.replace(spec, generations=2), on_log=checkpoints.append)
     store = RunStore(tmp_path, "x")
     store.save_checkpoint(checkpoints[-1])
     deep = tiny_spec("deep-grid", params={"depth": 4})
-    template = runner.state_template(
-        deep.make_config(), deep.make_task(), 512, deep.key(), num_cells=32, centroid_seed=0
-    )
     with pytest.raises(ValueError, match="checkpoint state array"):
-        store.load_checkpoint(template)
-
-
-def dataclass_replace(spec, **changes):
-    import dataclasses
-
-    return dataclasses.replace(spec, **changes)
+        store.load_checkpoint(experiments.state_template(deep))
 
 
 def test_store_writes_leave_no_temporary_files_and_refuse_another_spec(tmp_path):
     spec = tiny_spec(generations=2)
-    experiments.execute_run(spec, tmp_path)
+    experiments.executeexperiments.run_spec(spec, tmp_path)
     store = RunStore(tmp_path, spec.run_id)
     assert store.status == "finished"
     assert sorted(p.name for p in store.path.iterdir()) == [
@@ -224,9 +192,9 @@ def test_store_writes_leave_no_temporary_files_and_refuse_another_spec(tmp_path)
         "rows.parquet",
         "spec.json",
     ]
-    assert experiments.execute_run(spec, tmp_path) == "skipped"
+    assert experiments.executeexperiments.run_spec(spec, tmp_path) == "skipped"
     with pytest.raises(ValueError, match="holds another run's spec"):
-        store.write_spec(dataclass_replace(spec, seed=7))
+        store.write_spec(dataclasses.replace(spec, seed=7))
 
 
 def test_a_failing_run_is_recorded_and_the_sweep_carries_on(tmp_path):
@@ -304,7 +272,7 @@ def test_a_killed_sweep_resumes_without_duplicate_or_lost_rows(tmp_path):
     # the resumed run is the run that was never interrupted, bar the clock
     spec = next(s for s in sweep.runs if s.run_id == resumed)
     reference = tmp_path / "reference"
-    experiments.execute_run(spec, reference)
+    experiments.executeexperiments.run_spec(spec, reference)
     left, right = RunStore(root, resumed), RunStore(reference, resumed)
     a, b = left.read_rows(), right.read_rows()
     for name in a:

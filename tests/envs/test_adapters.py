@@ -31,6 +31,14 @@ def _ours(centroids, population):
     return archive.fill_archive(jnp.asarray(centroids, jnp.float32), *map(jnp.asarray, population))
 
 
+def _cvt_archive(centroids, population):
+    cvt = ribs_archives.CVTArchive(
+        solution_dim=8, centroids=centroids, ranges=[(0.0, 1.0), (0.0, 1.0)], dtype=np.float32
+    )
+    cvt.add(*population)
+    return cvt
+
+
 def _same_cells(arrays, ours):
     filled = np.asarray(ours.fitness) > -np.inf
     np.testing.assert_array_equal(arrays.occupancy, filled)
@@ -44,10 +52,7 @@ def test_a_pyribs_cvt_archive_reads_as_our_archive_of_the_same_solutions(task, p
     centroids = np.asarray(
         archive.cvt_centroids(jax.random.key(2), 64, descriptor_bounds=task.spec.descriptor_bounds)
     )
-    cvt = ribs_archives.CVTArchive(
-        solution_dim=8, centroids=centroids, ranges=[(0.0, 1.0), (0.0, 1.0)], dtype=np.float32
-    )
-    cvt.add(*population)
+    cvt = _cvt_archive(centroids, population)
     arrays = adapters.from_pyribs(cvt)
     assert arrays.occupancy.sum() == len(cvt)
     np.testing.assert_array_equal(arrays.centroids, centroids)
@@ -101,10 +106,7 @@ def test_score_archive_is_the_corrected_metrics_in_two_lines(task, population):
     centroids = np.asarray(
         archive.cvt_centroids(jax.random.key(6), 32, descriptor_bounds=task.spec.descriptor_bounds)
     )
-    cvt = ribs_archives.CVTArchive(
-        solution_dim=8, centroids=centroids, ranges=[(0.0, 1.0), (0.0, 1.0)], dtype=np.float32
-    )
-    cvt.add(*population)
+    cvt = _cvt_archive(centroids, population)
     scores = adapters.score_archive(
         task, adapters.from_pyribs(cvt), key=jax.random.key(7), num_reevals=64
     )

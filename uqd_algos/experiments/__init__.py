@@ -15,7 +15,14 @@ checkpoint. ``uqd sweep CONFIG --out DIR`` does the same from the command line.
 from uqd_algos.experiments.config import Sweep, expand, load_config
 from uqd_algos.experiments.spec import RunSpec
 from uqd_algos.experiments.store import ResultStore, RunStore, result_arrays
-from uqd_algos.experiments.sweep import EXECUTORS, SweepOutcome, execute_run, run_sweep
+from uqd_algos.experiments.sweep import (
+    EXECUTORS,
+    SweepOutcome,
+    execute_run,
+    run_spec,
+    run_sweep,
+    state_template,
+)
 
 __all__ = [
     "EXECUTORS",
@@ -28,5 +35,7 @@ __all__ = [
     "expand",
     "load_config",
     "result_arrays",
+    "run_spec",
     "run_sweep",
+    "state_template",
 ]

@@ -24,36 +24,32 @@ from uqd_algos.experiments.config import Sweep
 from uqd_algos.experiments.spec import RunSpec
 from uqd_algos.experiments.store import ResultStore, RunStore
 
-__all__ = ["EXECUTORS", "SweepOutcome", "execute_run", "run_sweep"]
+__all__ = ["EXECUTORS", "SweepOutcome", "execute_run", "run_spec", "run_sweep", "state_template"]
 
 EXECUTORS = ("local", "ray")
 
 
-def execute_run(spec: RunSpec, root: str | os.PathLike, *, progress: bool = False) -> str:
-    """Runs (or resumes, or skips) one run into the store at ``root``.
-
-    Returns:
-        ``"skipped"`` (it had finished), ``"resumed"`` or ``"finished"``.
-    """
+def state_template(spec: RunSpec):
+    """The shapes of the run's algorithm state (see :func:`uqd_algos.runner.state_template`)."""
     from uqd_algos import runner
 
-    store = RunStore(root, spec.run_id)
-    if store.finished:
-        return "skipped"
-    store.write_spec(spec)
-    task, config = spec.make_task(), spec.make_config()
-    template = runner.state_template(
-        config,
-        task,
+    return runner.state_template(
+        spec.make_config(),
+        spec.make_task(),
         spec.sampling_size,
         spec.key(),
         num_cells=spec.num_cells,
         centroid_seed=spec.centroid_seed,
     )
-    checkpoint = store.load_checkpoint(template)
-    result = runner.run(
-        config,
-        task,
+
+
+def run_spec(spec: RunSpec, *, progress: bool = False, on_log=None, resume=None):
+    """:func:`uqd_algos.run` with every argument from the spec; returns its ``RunResult``."""
+    from uqd_algos import runner
+
+    return runner.run(
+        spec.make_config(),
+        spec.make_task(),
         spec.sampling_size,
         spec.generations,
         spec.key(),
@@ -62,9 +58,23 @@ def execute_run(spec: RunSpec, root: str | os.PathLike, *, progress: bool = Fals
         num_cells=spec.num_cells,
         centroid_seed=spec.centroid_seed,
         progress=progress,
-        on_log=store.save_checkpoint,
-        resume=checkpoint,
+        on_log=on_log,
+        resume=resume,
     )
+
+
+def execute_run(spec: RunSpec, root: str | os.PathLike, *, progress: bool = False) -> str:
+    """Runs (or resumes, or skips) one run into the store at ``root``.
+
+    Returns:
+        ``"skipped"`` (it had finished), ``"resumed"`` or ``"finished"``.
+    """
+    store = RunStore(root, spec.run_id)
+    if store.finished:
+        return "skipped"
+    store.write_spec(spec)
+    checkpoint = store.load_checkpoint(state_template(spec))
+    result = run_spec(spec, progress=progress, on_log=store.save_checkpoint, resume=checkpoint)
     store.write_result(result)
     return "finished" if checkpoint is None else "resumed"
 
