@@ -54,7 +54,7 @@ def time_interleaved(fns: dict[str, Callable[[], Any]], *, repeats: int) -> dict
 
     Returns:
         Per name, the :func:`time_call` record (``first_s``, ``median_s``, ``min_s``,
-        ``repeats``).
+        ``repeats``) with the warm ``times`` in round order.
     """
     first: dict[str, float] = {}
     for name, fn in fns.items():
@@ -73,6 +73,7 @@ def time_interleaved(fns: dict[str, Callable[[], Any]], *, repeats: int) -> dict
             "median_s": statistics.median(times),
             "min_s": min(times),
             "repeats": len(times),
+            "times": times,
         }
         for name, times in warm.items()
     }

@@ -11,7 +11,8 @@ Figures (whole seconds and rates, never asserted):
   refuses; this script patches that call inside its own process only.
 
 Both sides are compiled first, then timed in alternation (``--repeats`` rounds of one call each),
-so a slow phase of the machine falls on both alike; the figures are the medians.
+so a slow phase of the machine falls on both alike. Rates are from the median times; the
+speed-up is the median over rounds of the per-round ratio (QDax's time / ours).
 
 Every episode runs its full length here: the benchmark uses random policies, which fall early,
 and our rollout, like QDax's, keeps stepping masked states to the end of the scan.
@@ -27,6 +28,7 @@ Writes ``bench_physics.json`` and ``bench_physics.md`` into ``--out``.
 from __future__ import annotations
 
 import argparse
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -176,7 +178,10 @@ def main(argv: list[str] | None = None) -> dict:
                 }
                 if theirs is not None:
                     record["qdax_episodes_per_s"] = batch / theirs["median_s"]
-                    record["speedup"] = theirs["median_s"] / ours["median_s"]
+                    # paired within each round, so that the machine's drift cancels out
+                    record["speedup"] = statistics.median(
+                        t / o for t, o in zip(theirs["times"], ours["times"], strict=True)
+                    )
                 results.append(record)
                 rows.append(
                     [

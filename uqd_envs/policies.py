@@ -73,8 +73,14 @@ class MLPPolicy:
 
     def apply(self, params: jax.Array, observation: jax.Array) -> jax.Array:
         """The action of one genotype ``(G,)`` for one observation ``(n_0,)`` (traceable)."""
+        return self.apply_layers(self.unflatten(params), observation)
+
+    @staticmethod
+    def apply_layers(
+        layers: list[tuple[jax.Array, jax.Array]], observation: jax.Array
+    ) -> jax.Array:
+        """:meth:`apply` on already unflattened layers (unflatten once, outside a rollout loop)."""
         x = observation
-        layers = self.unflatten(params)
         for index, (weights, biases) in enumerate(layers):
             x = x @ weights + biases
             x = jnp.tanh(x) if index == len(layers) - 1 else jax.nn.relu(x)

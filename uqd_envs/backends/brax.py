@@ -138,24 +138,28 @@ def rollout(
 
     def episode(genotype, key):
         state = env.reset(key)
+        layers = policy.unflatten(genotype)  # once per episode, not once per step
 
         def step(carry, _):
-            previous, alive, total, last, summed = carry
-            state = env.step(previous, policy.apply(genotype, previous.obs))
+            previous, alive, total, descriptor = carry
+            state = env.step(previous, policy.apply_layers(layers, previous.obs))
             done = state.done if done_fn is None else done_fn(state)
             alive = alive * (1.0 - done)
             total = total + alive * reward_fn(previous, state)
             value = descriptor_fn(state)
-            last = jnp.where(alive > 0, value, last)
-            summed = summed + alive * value
-            return (state, alive, total, last, summed), alive
+            if average_descriptor:  # the sum over the unmasked steps
+                descriptor = descriptor + alive * value
+            else:  # the value at the last unmasked step
+                descriptor = jnp.where(alive > 0, value, descriptor)
+            return (state, alive, total, descriptor), alive
 
         first = descriptor_fn(state)
-        start = (state, jnp.float32(1.0), jnp.float32(0.0), first, jnp.zeros_like(first))
-        (_, _, total, last, summed), alive = jax.lax.scan(step, start, None, length=episode_length)
+        start_descriptor = jnp.zeros_like(first) if average_descriptor else first
+        start = (state, jnp.float32(1.0), jnp.float32(0.0), start_descriptor)
+        (_, _, total, descriptor), alive = jax.lax.scan(step, start, None, length=episode_length)
         if average_descriptor:
-            return total, summed / jnp.maximum(alive.sum(), 1.0)
-        return total, last
+            return total, descriptor / jnp.maximum(alive.sum(), 1.0)
+        return total, descriptor
 
     return jax.vmap(episode)(params, keys)
 
