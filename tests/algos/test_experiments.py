@@ -183,7 +183,7 @@ def test_a_checkpoint_of_another_algorithm_is_refused(tmp_path):
 
 def test_store_writes_leave_no_temporary_files_and_refuse_another_spec(tmp_path):
     spec = tiny_spec(generations=2)
-    experiments.executeexperiments.run_spec(spec, tmp_path)
+    experiments.execute_run(spec, tmp_path)
     store = RunStore(tmp_path, spec.run_id)
     assert store.status == "finished"
     assert sorted(p.name for p in store.path.iterdir()) == [
@@ -192,7 +192,7 @@ def test_store_writes_leave_no_temporary_files_and_refuse_another_spec(tmp_path)
         "rows.parquet",
         "spec.json",
     ]
-    assert experiments.executeexperiments.run_spec(spec, tmp_path) == "skipped"
+    assert experiments.execute_run(spec, tmp_path) == "skipped"
     with pytest.raises(ValueError, match="holds another run's spec"):
         store.write_spec(dataclasses.replace(spec, seed=7))
 
@@ -272,7 +272,7 @@ def test_a_killed_sweep_resumes_without_duplicate_or_lost_rows(tmp_path):
     # the resumed run is the run that was never interrupted, bar the clock
     spec = next(s for s in sweep.runs if s.run_id == resumed)
     reference = tmp_path / "reference"
-    experiments.executeexperiments.run_spec(spec, reference)
+    experiments.execute_run(spec, reference)
     left, right = RunStore(root, resumed), RunStore(reference, resumed)
     a, b = left.read_rows(), right.read_rows()
     for name in a:

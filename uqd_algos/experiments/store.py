@@ -319,36 +319,41 @@ class ResultStore:
             },
         )
 
-    def index(self) -> list[dict[str, Any]]:
-        """One record per run: its spec fields, status, last generation and final metrics."""
-        records = []
-        for store in self:
-            spec = store.read_spec()
-            record = {
-                "run_id": store.run_id,
-                **{k: v for k, v in spec.to_dict().items() if k not in ("task_options", "params")},
-                "task_options": json.dumps(dict(spec.task_options), sort_keys=True),
-                "params": json.dumps(dict(spec.params), sort_keys=True),
-                "status": store.status,
-            }
-            rows = store.read_rows()
-            record["last_generation"] = (
-                int(rows["generation"][-1]) if len(rows["generation"]) else -1
-            )
-            final = {}
-            if store.finished:
-                final = json.loads((store.path / "result.json").read_text())["final"]
-            for name in ROW_FIELDS[1:]:
-                record[f"final_{name}"] = float(final.get(name, np.nan))
-            records.append(record)
-        return records
+    def index_record(self, run_id: str) -> dict[str, Any]:
+        """The index record of one run: spec fields, status, last generation, final metrics."""
+        store = self.run(run_id)
+        spec = store.read_spec()
+        record = {
+            "run_id": run_id,
+            **{k: v for k, v in spec.to_dict().items() if k not in ("task_options", "params")},
+            "task_options": json.dumps(dict(spec.task_options), sort_keys=True),
+            "params": json.dumps(dict(spec.params), sort_keys=True),
+            "status": store.status,
+        }
+        rows = store.read_rows()
+        record["last_generation"] = int(rows["generation"][-1]) if len(rows["generation"]) else -1
+        final = {}
+        if store.finished:
+            final = json.loads((store.path / "result.json").read_text())["final"]
+        for name in ROW_FIELDS[1:]:
+            record[f"final_{name}"] = float(final.get(name, np.nan))
+        return record
 
-    def write_index(self) -> list[dict[str, Any]]:
-        """Rebuilds ``index.parquet`` and ``index.csv`` from the run directories."""
+    def index(self) -> list[dict[str, Any]]:
+        """One :meth:`index_record` per run, sorted by run id."""
+        return [self.index_record(run_id) for run_id in self.run_ids()]
+
+    def write_index(self, records: list[dict[str, Any]] | None = None) -> list[dict[str, Any]]:
+        """Writes ``index.parquet`` and ``index.csv``.
+
+        Args:
+            records: The records to write; by default :meth:`index`, rebuilt from the run
+                directories.
+        """
         import csv
         import io
 
-        records = self.index()
+        records = self.index() if records is None else records
         if not records:
             return records
         columns = {name: [r[name] for r in records] for name in records[0]}

@@ -145,7 +145,8 @@ def run_sweep(
         store.write_sweep(sweep)
     for spec in runs:  # every run is listed in the index from the start
         store.run(spec.run_id).write_spec(spec)
-    store.write_index()
+    index = {record["run_id"]: record for record in store.index()}
+    store.write_index(list(index.values()))
     outcomes: dict[str, str] = {}
     errors: dict[str, str] = {}
 
@@ -153,14 +154,17 @@ def run_sweep(
         outcomes[run_id] = outcome
         if error:
             errors[run_id] = error
-        store.write_index()
+        index[run_id] = store.index_record(run_id)  # only this run changed
+        store.write_index(list(index.values()))
         if on_done is not None:
             on_done(run_id, outcome)
 
-    pending = [spec for spec in runs if not store.run(spec.run_id).finished]
+    pending = []
     for spec in runs:
-        if spec not in pending:
+        if store.run(spec.run_id).finished:
             outcomes[spec.run_id] = "skipped"
+        else:
+            pending.append(spec)
     if executor == "ray":
         _run_on_ray(pending, root, record)
     elif workers == 1 or len(pending) <= 1:
