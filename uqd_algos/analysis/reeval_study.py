@@ -12,9 +12,7 @@ found a plateau from ``M = 512`` on and no real difference between mean and medi
 
 from __future__ import annotations
 
-import csv
 import dataclasses
-import io
 import json
 import os
 from collections.abc import Sequence
@@ -24,7 +22,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from uqd_algos.experiments.store import atomic_write
+from uqd_algos.experiments.store import write_csv, write_text
 
 __all__ = ["PAPER_M_VALUES", "ReevalStudy", "reeval_study", "write_reeval_study"]
 
@@ -187,26 +185,10 @@ def write_reeval_study(study: ReevalStudy, out: str | os.PathLike) -> list[Path]
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows = study.rows()
-    text = io.StringIO()
-    writer = csv.DictWriter(text, fieldnames=list(rows[0]))
-    writer.writeheader()
-    writer.writerows(rows)
+    summary = {"task": study.task, "m_max": study.m_max, "solutions": study.solutions, "rows": rows}
     written = [
-        atomic_write(out / "reeval_study.csv", lambda s: s.write(text.getvalue().encode())),
-        atomic_write(
-            out / "reeval_study.json",
-            lambda s: s.write(
-                json.dumps(
-                    {
-                        "task": study.task,
-                        "m_max": study.m_max,
-                        "solutions": study.solutions,
-                        "rows": rows,
-                    },
-                    indent=2,
-                ).encode()
-            ),
-        ),
+        write_csv(out / "reeval_study.csv", list(rows[0]), rows),
+        write_text(out / "reeval_study.json", json.dumps(summary, indent=2)),
     ]
     plt = _pyplot()
     figure, axes = plt.subplots(1, 2, figsize=(10, 4))

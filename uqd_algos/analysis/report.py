@@ -17,8 +17,6 @@ Time to convergence is only comparable between runs on the same hardware.
 
 from __future__ import annotations
 
-import csv
-import io
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -34,7 +32,7 @@ from uqd_algos.analysis.statistics import (
     pairwise_ranksums,
     quartiles,
 )
-from uqd_algos.experiments.store import atomic_write
+from uqd_algos.experiments.store import write_csv, write_text
 
 __all__ = ["write_report"]
 
@@ -53,18 +51,6 @@ _WILCOXON_FIELDS = (
     "p_bonferroni",
     "family_size",
 )
-
-
-def _write_text(path: Path, text: str) -> Path:
-    return atomic_write(path, lambda stream: stream.write(text.encode()))
-
-
-def _csv(path: Path, fields: Sequence[str], records: Sequence[dict]) -> Path:
-    text = io.StringIO()
-    writer = csv.DictWriter(text, fieldnames=list(fields), extrasaction="ignore")
-    writer.writeheader()
-    writer.writerows(records)
-    return _write_text(path, text.getvalue())
 
 
 def _format(value: float) -> str:
@@ -162,10 +148,10 @@ def write_report(root: str | os.PathLike, out: str | os.PathLike) -> list[Path]:
     records = summarise(runs)
     tests = _wilcoxon(records)
     written = [
-        _csv(out / "summary.csv", SUMMARY_FIELDS, records),
-        _write_text(out / "summary.md", _summary_markdown(records)),
-        _csv(out / "wilcoxon.csv", _WILCOXON_FIELDS, tests),
-        _write_text(out / "wilcoxon.md", _wilcoxon_markdown(tests)),
+        write_csv(out / "summary.csv", SUMMARY_FIELDS, records),
+        write_text(out / "summary.md", _summary_markdown(records)),
+        write_csv(out / "wilcoxon.csv", _WILCOXON_FIELDS, tests),
+        write_text(out / "wilcoxon.md", _wilcoxon_markdown(tests)),
     ]
     for task in sorted({r["task"] for r in records}):
         name = task.replace("/", "_")

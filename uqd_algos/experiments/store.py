@@ -24,7 +24,7 @@ import dataclasses
 import json
 import os
 import tempfile
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +32,14 @@ import numpy as np
 
 from uqd_algos.experiments.spec import RunSpec
 
-__all__ = ["ResultStore", "RunStore", "atomic_write", "result_arrays"]
+__all__ = [
+    "ResultStore",
+    "RunStore",
+    "atomic_write",
+    "result_arrays",
+    "write_csv",
+    "write_text",
+]
 
 ROW_FIELDS = (
     "generation",
@@ -65,9 +72,25 @@ def atomic_write(path: Path, write: Any) -> Path:
     return path
 
 
-def _write_json(path: Path, record: Any) -> Path:
-    text = json.dumps(record, indent=2, sort_keys=True, allow_nan=True) + "\n"
+def write_text(path: Path, text: str) -> Path:
+    """Writes ``text`` (UTF-8) to ``path`` atomically."""
     return atomic_write(path, lambda stream: stream.write(text.encode()))
+
+
+def write_csv(path: Path, fields: Sequence[str], records: Sequence[Mapping[str, Any]]) -> Path:
+    """Writes ``records`` as CSV with the columns ``fields`` (others ignored), atomically."""
+    import csv
+    import io
+
+    text = io.StringIO()
+    writer = csv.DictWriter(text, fieldnames=list(fields), extrasaction="ignore")
+    writer.writeheader()
+    writer.writerows(records)
+    return write_text(path, text.getvalue())
+
+
+def _write_json(path: Path, record: Any) -> Path:
+    return write_text(path, json.dumps(record, indent=2, sort_keys=True, allow_nan=True) + "\n")
 
 
 def _write_npz(path: Path, arrays: Mapping[str, np.ndarray]) -> Path:
@@ -262,7 +285,7 @@ class RunStore:
 
     def write_error(self, text: str) -> None:
         """Records a failed attempt (the checkpoint, if any, is kept for the next one)."""
-        atomic_write(self.path / "error.txt", lambda stream: stream.write(text.encode()))
+        write_text(self.path / "error.txt", text)
 
     def read_rows(self) -> dict[str, np.ndarray]:
         """The log rows as columns (empty columns before the first log point)."""
@@ -350,17 +373,10 @@ class ResultStore:
             records: The records to write; by default :meth:`index`, rebuilt from the run
                 directories.
         """
-        import csv
-        import io
-
         records = self.index() if records is None else records
         if not records:
             return records
         columns = {name: [r[name] for r in records] for name in records[0]}
         _write_parquet(self.root / "index.parquet", columns)
-        text = io.StringIO()
-        writer = csv.DictWriter(text, fieldnames=list(records[0]))
-        writer.writeheader()
-        writer.writerows(records)
-        atomic_write(self.root / "index.csv", lambda stream: stream.write(text.getvalue().encode()))
+        write_csv(self.root / "index.csv", list(records[0]), records)
         return records
