@@ -222,6 +222,29 @@ def test_results_do_not_depend_on_the_chunk_size_or_on_other_rows(centroids):
     assert np.all(np.asarray(partial.fitness)[~keep] == -np.inf)
 
 
+def test_an_archive_that_fills_up_is_scored_by_one_compiled_program(centroids):
+    from uqd_envs.metrics.reevaluation import _chunk_fn
+
+    task = uqd_envs.make("arm-v0")  # a fresh task object: its own compiled programs
+    original = _single_evaluation_archive(task, centroids)
+    filled = np.flatnonzero(np.asarray(original.occupancy))
+    assert len(filled) > 40
+    for count in (1, 3, 17, len(filled)):
+        keep = np.zeros(CELLS, bool)
+        keep[filled[:count]] = True
+        result = metrics.reevaluate(
+            task,
+            original.genotypes,
+            key=jax.random.key(8),
+            centroids=centroids,
+            occupancy=jnp.asarray(keep),
+            num_reevals=16,
+        )
+        assert np.sum(np.asarray(result.fitness) > -np.inf) == count
+    run, _ = _chunk_fn(task, 16, "median", None, task.spec.has_outcome_only_noise)
+    assert run._cache_size() == 1
+
+
 def test_same_key_same_result_different_key_different(centroids):
     task = uqd_envs.make("arm-v0")
     original = _single_evaluation_archive(task, centroids)

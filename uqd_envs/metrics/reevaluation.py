@@ -24,6 +24,12 @@ G * 4`` bytes per chunk: 77.6 MB for the default 65,536 evaluations and the Ant'
 of 621 MB for 1024 cells x 512 re-evaluations at once. The task's own working memory scales the
 same way; ``benchmarks/bench_arm.py`` measures the peak.
 
+**Compilation.** For a jittable task the chunk has one shape per archive size (``N`` rows, or
+``max_evaluations_per_chunk // M`` rows if fewer) however many rows are filled, so scoring an
+archive as it fills up compiles one program; the price is that a sparse archive evaluates a
+chunk's padding (at most one chunk of work). Host-simulated tasks size the chunk by the filled
+rows (a power of two), since for them padding costs simulations, not compilation.
+
 **Keys.** ``key`` is split into one key per row (by row index), so the samples of a row do not
 depend on the chunk size or on which other rows are filled.
 """
@@ -378,7 +384,11 @@ def reevaluate(
 
     # one key per row (by row index), plus fresh keys for the padding of the last chunk
     rows_per_chunk = max(1, max_evaluations_per_chunk // num_reevals)
-    chunk = min(rows_per_chunk, 1 << max(0, (num_filled - 1).bit_length()))
+    # jittable tasks: one chunk shape per archive size, so that an archive that fills up does
+    # not compile a new program at every power of two; host simulators pay for every padded
+    # row instead, so their chunk follows the filled rows
+    sized_by = num_rows if task.spec.jittable else num_filled
+    chunk = min(rows_per_chunk, 1 << max(0, (sized_by - 1).bit_length()))
     num_chunks = -(-num_filled // chunk)
     padding = num_chunks * chunk - num_filled
     row_root, pad_root = jax.random.split(key)
