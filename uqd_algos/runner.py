@@ -1,10 +1,18 @@
 """The experiment runner: algorithm + task + sampling-size budget, metrics outside the clock.
 
 :func:`run` builds the algorithm for the task and sampling size, draws seeded CVT centroids,
-evaluates the initial population and then runs generations of ``ask -> evaluate -> tell``. For
-jittable tasks the generations between two log points are one compiled ``lax.scan``; otherwise
-a host loop calls the task between compiled ``ask`` and ``tell``. Each generation's evaluations
-are counted from the request masks and checked against the sampling size.
+evaluates the initial population and then runs generations of ``ask -> evaluate -> tell``. Each
+generation's evaluations are counted from the request masks and checked against the sampling
+size. Two ways of running the generations draw the same keys:
+
+* **fused** (the default for tasks without a simulated episode, the Arm): the generations between
+  two log points are one compiled ``lax.scan``, so a generation costs no host round trip;
+* **staged** (the default for the physics tasks, and the only way for host-simulated ones): a
+  host loop over compiled ``ask``, ``evaluate`` and ``tell``. The simulation, which dominates
+  compile time (about 10 s for a Brax episode on a CPU), is then compiled once per task and
+  request size and shared by every algorithm and run of the process, instead of once per
+  algorithm, sampling size and segment length; a host round trip per generation is negligible
+  next to an episode.
 
 At generation 0, every ``log_every`` generations and at the end, the archive is scored: QD-Score,
 coverage and max fitness of its best solutions, the same three on the corrected archive (M
@@ -16,8 +24,6 @@ column is the algorithm's own wall-clock time. Metric computation is excluded, a
 compilation (the paper's times include it): every compiled stage of a jittable task is compiled
 ahead of the clock, so a run's times do not depend on what its process compiled before, and runs
 of one sweep compare fairly. :attr:`RunResult.compile_s` reports the compilation time apart.
-For host-simulated tasks (the MuJoCo backend), the first calls of the compiled ``ask`` and
-``tell`` still compile under the clock.
 """
 
 from __future__ import annotations
@@ -145,16 +151,16 @@ class Checkpoint:
     rows: tuple[LogRow, ...]
 
 
-def _evaluate_request(task: Task, request, key):
-    keys = jax.random.split(key, request.genotypes.shape[0])
-    fitness, descriptors = task.evaluate_fn(request.genotypes, keys)
-    return jnp.where(request.mask, fitness, -jnp.inf), descriptors
+def _masked_evaluation(task: Task, genotypes, mask, key):
+    keys = jax.random.split(key, genotypes.shape[0])
+    fitness, descriptors = task.evaluate_fn(genotypes, keys)
+    return jnp.where(mask, fitness, -jnp.inf), descriptors
 
 
 def _round(algorithm: Algorithm, task: Task, state, key):
     ask_key, eval_key, tell_key = jax.random.split(key, 3)
     request = algorithm.ask(ask_key, state)
-    fitness, descriptors = _evaluate_request(task, request, eval_key)
+    fitness, descriptors = _masked_evaluation(task, request.genotypes, request.mask, eval_key)
     state = algorithm.tell(tell_key, state, request, fitness, descriptors)
     return state, jnp.sum(request.mask, dtype=jnp.int32)
 
@@ -218,27 +224,59 @@ def _executable(jitted, *args) -> tuple[Callable, float]:
 
 
 @functools.lru_cache(maxsize=64)
-def _host_segment(algorithm: Algorithm, task: Task):
-    ask = _jitted(algorithm.ask)
-    tell = _jitted(algorithm.tell)
+def _request_evaluation(task: Task) -> Callable:
+    """``(genotypes (R, G), mask (R,), key) -> (fitness, descriptors)`` of one request.
+
+    One function per task, so every algorithm and run of a process that evaluates requests of
+    the same size shares one compiled simulation. Padding rows get fitness ``-inf``.
+    """
+    if task.spec.jittable:
+        return jax.jit(functools.partial(_masked_evaluation, task))
+
+    def evaluate(genotypes, mask, key):
+        fitness, descriptors = task.evaluate(genotypes, jax.random.split(key, genotypes.shape[0]))
+        return jnp.where(mask, fitness, -jnp.inf), descriptors
+
+    return evaluate
+
+
+def _staged_segment(algorithm: Algorithm, task: Task, state, key) -> tuple[Callable, float]:
+    """Generations as a host loop over compiled ``ask``, ``evaluate`` and ``tell``.
+
+    Every stage is compiled here, ahead of the clock; the simulation is compiled per task and
+    request size (see :func:`_request_evaluation`), not per algorithm and segment length as in
+    the fused segment. The keys are those of :func:`_compiled_segment`.
+
+    Returns:
+        ``segment(state, key, length) -> (state, used (length,))`` and the compile seconds.
+    """
+    round_key = jax.ShapeDtypeStruct((), key.dtype)  # the shape of every stage's key
+    ask, ask_s = _executable(_jitted(algorithm.ask), round_key, state)
+    request = jax.eval_shape(algorithm.ask, round_key, state)
+    evaluate = _request_evaluation(task)
+    evaluate_s = 0.0
+    if task.spec.jittable:
+        evaluate, evaluate_s = _executable(evaluate, request.genotypes, request.mask, round_key)
+    outcome = jax.eval_shape(
+        functools.partial(_masked_evaluation, task), request.genotypes, request.mask, round_key
+    )
+    tell, tell_s = _executable(_jitted(algorithm.tell), round_key, state, request, *outcome)
     rounds = algorithm.budget.requests_per_generation
 
     def segment(state, key, length):
         used = []
         for generation_key in jax.random.split(key, length):
-            total = 0
+            total = jnp.zeros((), jnp.int32)
             for round_key in jax.random.split(generation_key, rounds):
                 ask_key, eval_key, tell_key = jax.random.split(round_key, 3)
                 request = ask(ask_key, state)
-                keys = jax.random.split(eval_key, request.genotypes.shape[0])
-                fitness, descriptors = task.evaluate(request.genotypes, keys)
-                fitness = jnp.where(request.mask, fitness, -jnp.inf)
+                fitness, descriptors = evaluate(request.genotypes, request.mask, eval_key)
                 state = tell(tell_key, state, request, fitness, descriptors)
-                total += int(jnp.sum(request.mask))
+                total = total + jnp.sum(request.mask, dtype=jnp.int32)
             used.append(total)
-        return state, np.asarray(used)
+        return state, np.asarray(jnp.stack(used))
 
-    return segment
+    return segment, ask_s + evaluate_s + tell_s
 
 
 def _score(algorithm: Algorithm, task: Task, state, centroids, key, num_reevals):
@@ -365,6 +403,7 @@ def run(
     progress: bool = True,
     on_log: Callable[[Checkpoint], None] | None = None,
     resume: Checkpoint | None = None,
+    fused: bool | None = None,
 ) -> RunResult:
     """Runs one algorithm on one task under a per-generation sampling-size budget.
 
@@ -385,6 +424,12 @@ def run(
         on_log: Called with a :class:`Checkpoint` after every log point (a result store saves
             it); the time it takes is not counted.
         resume: A checkpoint of this same run (same arguments) to carry on from.
+        fused: Compile the generations between two log points into one ``lax.scan`` (True)
+            or loop over compiled ``ask``, ``evaluate`` and ``tell`` on the host (False).
+            Both draw the same keys. ``None`` fuses tasks without a simulated episode (the
+            Arm, where a generation takes microseconds) and stages the others, whose
+            simulation is then compiled once per request size and shared by every algorithm
+            of the process (see the module docstring). Fusing needs a jittable task.
 
     Returns:
         A :class:`RunResult`.
@@ -403,6 +448,12 @@ def run(
     task, config, built = _setup(algorithm, task, sampling_size, num_cells)
     spec = task.spec
     budget = built.budget
+    if fused is None:
+        fused = spec.jittable and spec.episode_length is None
+    elif not isinstance(fused, bool):
+        raise TypeError(f"fused must be a bool or None, got {type(fused).__name__}")
+    elif fused and not spec.jittable:
+        raise ValueError(f"fused=True needs a jittable task; {spec.id} simulates on the host")
     if resume is not None and not isinstance(resume, Checkpoint):
         raise TypeError(f"resume must be a Checkpoint, got {type(resume).__name__}")
     if resume is not None and not 0 <= resume.generation <= generations:
@@ -446,16 +497,13 @@ def run(
         population = task.init_params(population_key, budget.init_batch_size)
         request = built.init_request(population)
         eval_key, insert_key = jax.random.split(init_key)
-        eval_keys = jax.random.split(eval_key, request.genotypes.shape[0])
         init = _jitted(built.init)
+        evaluate = _request_evaluation(task)
         if spec.jittable:
-            evaluate, seconds = _executable(_jitted(task.evaluate_fn), request.genotypes, eval_keys)
+            evaluate, seconds = _executable(evaluate, request.genotypes, request.mask, eval_key)
             compile_s += seconds
-        else:
-            evaluate = task.evaluate
         start = time.perf_counter()
-        fitness, descriptors = evaluate(request.genotypes, eval_keys)
-        fitness = jnp.where(request.mask, fitness, -jnp.inf)
+        fitness, descriptors = evaluate(request.genotypes, request.mask, eval_key)
         jax.block_until_ready(fitness)
         clock += time.perf_counter() - start
         init, seconds = _executable(init, insert_key, lookup, request, fitness, descriptors)
@@ -475,14 +523,18 @@ def run(
         state, clock, done = resume.state, float(resume.time_s), resume.generation
         rows.extend(resume.rows)
         scored = None
-    host_segment = None if spec.jittable else _host_segment(built, task)
+    staged = None
+    if not fused and done < generations:
+        staged, seconds = _staged_segment(built, task, state, loop_key)
+        compile_s += seconds
     with _Progress(progress, f"{built.name} on {spec.id}", generations, done) as advance:
         while done < generations:
             length = min(log_every - done % log_every, generations - done)
             segment_key = jax.random.fold_in(loop_key, done)
-            if host_segment is not None:
+            if staged is not None:
                 start = time.perf_counter()
-                state, used = host_segment(state, segment_key, length)
+                state, used = staged(state, segment_key, length)
+                jax.block_until_ready(state)
             else:
                 segment, seconds = _executable(
                     _compiled_segment(built, task, length), state, segment_key

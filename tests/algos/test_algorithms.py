@@ -278,15 +278,25 @@ def test_run_accepts_configs_and_tasks_and_zero_generations():
 
 
 @pytest.mark.parametrize("name", ["map-elites", "parallel-adaptive-sampling"])
-def test_host_loop_for_non_jittable_tasks_matches_the_compiled_scan(name):
+def test_staged_and_host_loops_match_the_fused_scan(name):
     jitted = uqd_envs.make("arm-v0")
     host = uqd_envs.Task(dataclasses.replace(jitted.spec, jittable=False), jitted.simulate_fn)
     kwargs = dict(log_every=2, num_reevals=8, num_cells=32, progress=False)
     size = 128 if name == "map-elites" else 96
-    a = uqd_algos.run(name, jitted, size, 3, jax.random.key(0), **kwargs)
-    b = uqd_algos.run(name, host, size, 3, jax.random.key(0), **kwargs)
-    np.testing.assert_array_equal(a.columns()["evaluations"], b.columns()["evaluations"])
-    np.testing.assert_allclose(a.store.fitness, b.store.fitness, atol=1e-5)
-    np.testing.assert_allclose(
-        a.columns()["corrected_qd_score"], b.columns()["corrected_qd_score"], rtol=1e-5
-    )
+    fused = uqd_algos.run(name, jitted, size, 3, jax.random.key(0), **kwargs)
+    assert fused.compile_s > 0  # the fused segment is compiled (the Arm's default)
+    for other in (
+        uqd_algos.run(name, jitted, size, 3, jax.random.key(0), fused=False, **kwargs),
+        uqd_algos.run(name, host, size, 3, jax.random.key(0), **kwargs),
+    ):
+        np.testing.assert_array_equal(
+            fused.columns()["evaluations"], other.columns()["evaluations"]
+        )
+        np.testing.assert_allclose(fused.store.fitness, other.store.fitness, atol=1e-5)
+        np.testing.assert_allclose(
+            fused.columns()["corrected_qd_score"], other.columns()["corrected_qd_score"], rtol=1e-5
+        )
+    with pytest.raises(ValueError, match="fused=True needs a jittable task"):
+        uqd_algos.run(name, host, size, 1, jax.random.key(0), fused=True, **kwargs)
+    with pytest.raises(TypeError, match="fused must be a bool or None"):
+        uqd_algos.run(name, jitted, size, 1, jax.random.key(0), fused="yes", **kwargs)
