@@ -254,7 +254,12 @@ def _cmd_sweep(args) -> int:
             print(f"[{count[0]}/{len(sweep.runs)}] {outcome}: {run_id}", flush=True)
 
     outcome = experiments.run_sweep(
-        sweep, args.out, executor=args.executor, workers=args.workers, on_done=done
+        sweep,
+        args.out,
+        executor=args.executor,
+        workers=args.workers,
+        on_done=done,
+        cache=False if args.no_compilation_cache else (args.compilation_cache or True),
     )
     for run_id, error in outcome.errors.items():
         last = error.strip().splitlines()[-1]
@@ -332,6 +337,15 @@ def _parser() -> argparse.ArgumentParser:
     sweep.add_argument("--workers", type=int, default=1, help="local worker processes")
     sweep.add_argument("--executor", choices=["local", "ray"], default="local")
     sweep.add_argument("--quiet", action="store_true", help="do not list the skipped runs")
+    cache = sweep.add_mutually_exclusive_group()
+    cache.add_argument(
+        "--compilation-cache",
+        metavar="DIR",
+        help="JAX's persistent compilation cache (default: OUT/compilation-cache)",
+    )
+    cache.add_argument(
+        "--no-compilation-cache", action="store_true", help="compile in every worker"
+    )
     sweep.set_defaults(func=_cmd_sweep)
 
     report = commands.add_parser("report", help="the paper's plots and tables of a result store")

@@ -210,6 +210,15 @@ def test_a_failing_run_is_recorded_and_the_sweep_carries_on(tmp_path):
     assert index[good.run_id]["last_generation"] == 2
 
 
+def test_the_compilation_cache_setting_is_restored(tmp_path):
+    before = jax.config.jax_compilation_cache_dir
+    with experiments.compilation_cache(tmp_path):
+        assert jax.config.jax_compilation_cache_dir == str(tmp_path)
+    assert jax.config.jax_compilation_cache_dir == before
+    with pytest.raises(TypeError, match="cache must be a bool or a directory, got int"):
+        experiments.run_sweep([], tmp_path, cache=3)
+
+
 def test_run_sweep_rejects_bad_executors(tmp_path):
     with pytest.raises(ValueError, match="executor must be one of"):
         experiments.run_sweep([], tmp_path, executor="slurm")
@@ -295,10 +304,16 @@ def _results(root, specs):
     return [RunStore(root, s.run_id).read_result()["corrected_fitness"] for s in specs]
 
 
-def test_a_local_process_pool_gives_the_in_process_results(tmp_path):
+def test_a_local_process_pool_gives_the_in_process_results(tmp_path, monkeypatch):
     specs = [tiny_spec(generations=2, seed=s) for s in (0, 1)]
-    assert experiments.run_sweep(specs, tmp_path / "one").ok
+    before = jax.config.jax_compilation_cache_dir
+    assert experiments.run_sweep(specs, tmp_path / "one", cache=False).ok
+    assert not (tmp_path / "one" / "compilation-cache").exists()
+    # the spawned workers read this at import: cache even the Arm's sub-second compilations
+    monkeypatch.setenv("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
     assert experiments.run_sweep(specs, tmp_path / "two", workers=2).ok
+    assert any((tmp_path / "two" / "compilation-cache").iterdir())
+    assert jax.config.jax_compilation_cache_dir == before
     for a, b in zip(
         _results(tmp_path / "one", specs), _results(tmp_path / "two", specs), strict=True
     ):

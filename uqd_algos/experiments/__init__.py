@@ -18,6 +18,7 @@ from uqd_algos.experiments.store import ResultStore, RunStore, result_arrays
 from uqd_algos.experiments.sweep import (
     EXECUTORS,
     SweepOutcome,
+    compilation_cache,
     execute_run,
     run_spec,
     run_sweep,
@@ -31,6 +32,7 @@ __all__ = [
     "RunStore",
     "Sweep",
     "SweepOutcome",
+    "compilation_cache",
     "execute_run",
     "expand",
     "load_config",

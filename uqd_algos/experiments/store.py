@@ -10,6 +10,8 @@ Layout of a store rooted at ``ROOT``::
     ROOT/runs/<run_id>/result.npz    the final archives (written when the run finishes)
     ROOT/runs/<run_id>/result.json   the final row; its presence marks the run finished
     ROOT/runs/<run_id>/error.txt     the traceback of a failed attempt
+    ROOT/compilation-cache/          JAX's persistent compilation cache of a sweep (see
+                                     :mod:`uqd_algos.experiments.sweep`); safe to delete
 
 Every file is written to a temporary name in the same directory and moved into place with
 ``os.replace``, so a killed process leaves either the old or the new file, never half of one.

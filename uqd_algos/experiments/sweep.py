@@ -8,12 +8,20 @@ point), and the finished run's archives are written before it is marked finished
 connecting to ``RAY_ADDRESS`` or starting a local instance; ``pip install 'uqdbench[ray]'``). On
 a Ray cluster the store's directory must be on a file system every node shares.
 
+**Compilation cache.** Runs share their compiled programs through JAX's persistent compilation
+cache, by default in the store's ``compilation-cache`` directory: every worker process (and, on
+Ray, every node of a shared store) compiles a simulation once, and a resumed or repeated sweep
+compiles nothing it compiled before. JAX keys the cache by the program, the JAX version and the
+device, so a stale entry is never used. Only the runs' ``compile_s`` changes with it, never a
+result.
+
 A run that raises is recorded (``error.txt``, status ``failed``) and the sweep carries on; its
 checkpoint is kept, so running the sweep again retries it from there.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import traceback
@@ -24,7 +32,16 @@ from uqd_algos.experiments.config import Sweep
 from uqd_algos.experiments.spec import RunSpec
 from uqd_algos.experiments.store import ResultStore, RunStore
 
-__all__ = ["EXECUTORS", "SweepOutcome", "execute_run", "run_spec", "run_sweep", "state_template"]
+__all__ = [
+    "COMPILATION_CACHE",
+    "EXECUTORS",
+    "SweepOutcome",
+    "compilation_cache",
+    "execute_run",
+    "run_spec",
+    "run_sweep",
+    "state_template",
+]
 
 EXECUTORS = ("local", "ray")
 
@@ -79,10 +96,36 @@ def execute_run(spec: RunSpec, root: str | os.PathLike, *, progress: bool = Fals
     return "finished" if checkpoint is None else "resumed"
 
 
-def _attempt(spec: RunSpec, root: str, progress: bool = False) -> tuple[str, str, str]:
+COMPILATION_CACHE = "compilation-cache"
+
+
+@contextlib.contextmanager
+def compilation_cache(directory: str | os.PathLike | None):
+    """Uses JAX's persistent compilation cache in ``directory`` (``None``: leaves it as it is).
+
+    The previous setting is restored on exit, so an in-process sweep leaves the caller's JAX
+    configuration as it found it.
+    """
+    if directory is None:
+        yield
+        return
+    import jax
+
+    previous = jax.config.jax_compilation_cache_dir
+    jax.config.update("jax_compilation_cache_dir", str(directory))
+    try:
+        yield
+    finally:
+        jax.config.update("jax_compilation_cache_dir", previous)
+
+
+def _attempt(
+    spec: RunSpec, root: str, cache: str | None = None, progress: bool = False
+) -> tuple[str, str, str]:
     """``(run_id, outcome, error)``: a worker's call, which never raises."""
     try:
-        return spec.run_id, execute_run(spec, root, progress=progress), ""
+        with compilation_cache(cache):
+            return spec.run_id, execute_run(spec, root, progress=progress), ""
     except Exception:  # recorded, so that one bad run does not stop a sweep
         text = traceback.format_exc()
         RunStore(root, spec.run_id).write_error(text)
@@ -119,6 +162,7 @@ def run_sweep(
     executor: str = "local",
     workers: int = 1,
     on_done: Callable[[str, str], None] | None = None,
+    cache: str | os.PathLike | bool = True,
 ) -> SweepOutcome:
     """Runs every unfinished run of a sweep into the store at ``root``.
 
@@ -129,6 +173,8 @@ def run_sweep(
         workers: Local worker processes (``1``: this process); ignored by Ray, which schedules
             one CPU per run.
         on_done: Called with ``(run_id, outcome)`` as each run ends.
+        cache: The persistent compilation cache's directory; ``True`` (the default) is
+            ``root/compilation-cache``, ``False`` uses none (see the module docstring).
 
     Raises:
         ValueError: For an unknown executor or a bad worker count.
@@ -140,6 +186,14 @@ def run_sweep(
         raise ValueError(f"workers must be a positive int, got {workers!r}")
     runs = tuple(sweep.runs) if isinstance(sweep, Sweep) else tuple(sweep)
     root = str(Path(root))
+    if cache is True:
+        cache = str(Path(root) / COMPILATION_CACHE)
+    elif cache is False:
+        cache = None
+    elif isinstance(cache, str | os.PathLike):
+        cache = str(Path(cache))
+    else:
+        raise TypeError(f"cache must be a bool or a directory, got {type(cache).__name__}")
     store = ResultStore(root)
     if isinstance(sweep, Sweep):
         store.write_sweep(sweep)
@@ -166,10 +220,10 @@ def run_sweep(
         else:
             pending.append(spec)
     if executor == "ray":
-        _run_on_ray(pending, root, record)
+        _run_on_ray(pending, root, cache, record)
     elif workers == 1 or len(pending) <= 1:
         for spec in pending:
-            record(*_attempt(spec, root))
+            record(*_attempt(spec, root, cache))
     else:
         import concurrent.futures
         import multiprocessing
@@ -178,13 +232,13 @@ def run_sweep(
         with concurrent.futures.ProcessPoolExecutor(
             workers, mp_context=context, initializer=_init_worker
         ) as pool:
-            futures = [pool.submit(_attempt, spec, root) for spec in pending]
+            futures = [pool.submit(_attempt, spec, root, cache) for spec in pending]
             for future in concurrent.futures.as_completed(futures):
                 record(*future.result())
     return SweepOutcome(outcomes, errors)
 
 
-def _run_on_ray(pending: Sequence[RunSpec], root: str, record) -> None:
+def _run_on_ray(pending: Sequence[RunSpec], root: str, cache: str | None, record) -> None:
     try:
         import ray
     except ImportError as error:
@@ -195,7 +249,7 @@ def _run_on_ray(pending: Sequence[RunSpec], root: str, record) -> None:
     # runs sharing a GPU must not each reserve most of its memory
     environment = {"env_vars": {"XLA_PYTHON_CLIENT_PREALLOCATE": "false"}}
     attempt = ray.remote(num_cpus=1, runtime_env=environment)(_attempt)
-    waiting = {attempt.remote(spec, root): spec for spec in pending}
+    waiting = {attempt.remote(spec, root, cache): spec for spec in pending}
     while waiting:
         done, _ = ray.wait(list(waiting), num_returns=1)
         for reference in done:
