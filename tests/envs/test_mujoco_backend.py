@@ -130,3 +130,49 @@ def test_noisy_ant_distributions_agree_with_brax_mjx():
     brax_f, brax_d = brax.evaluate(params, jax.random.split(jax.random.key(4), draws))
     assert stats.ks_2samp(np.asarray(host_f), np.asarray(brax_f)).pvalue > 1e-3
     assert stats.ks_2samp(np.asarray(host_d[:, 0]), np.asarray(brax_d[:, 0])).pvalue > 1e-3
+
+
+@pytest.mark.parametrize(
+    "task_id", ["hexapod-deterministic-v0", "walker-deterministic-v0", "ant-deterministic-v0"]
+)
+def test_non_finite_controls_on_mujoco_c_make_that_individual_invalid_only(task_id):
+    # MuJoCo would zero a NaN control and carry on; the backend scores it invalid, as Brax does
+    task = uqd_envs.make(task_id, episode_length=10, backend="mujoco", threads=1)
+    params = task.init_params(jax.random.key(1), 3)
+    keys = jax.random.split(jax.random.key(2), 3)
+    clean = task.evaluate_fn(params, keys)
+    fitness, descriptor = task.evaluate_fn(params.at[1].set(jnp.nan), keys)  # past the check
+    assert float(fitness[1]) == -np.inf
+    low, high = (np.asarray(b, np.float32) for b in task.spec.descriptor_bounds)
+    np.testing.assert_array_equal(descriptor[1], (low + high) / 2)
+    others = np.asarray([0, 2])
+    np.testing.assert_array_equal(np.asarray(fitness)[others], np.asarray(clean[0])[others])
+    np.testing.assert_array_equal(np.asarray(descriptor)[others], np.asarray(clean[1])[others])
+
+
+def test_a_diverging_state_on_mujoco_c_is_nan_for_that_individual_only():
+    walker = WalkerModel()
+    simulator = mujoco_backend.BatchSimulator(walker.model, 1)
+    rng = np.random.default_rng(0)
+    qpos, qvel = (
+        np.stack(x)
+        for x in zip(*(walker.reset_qpos_qvel(rng, 0.005) for _ in range(3)), strict=True)
+    )
+    qvel[1, 2] = 1e200  # a velocity no integrator survives: the state turns inf/NaN
+    episode = dict(
+        episode_length=5,
+        substeps=walker.substeps,
+        controller=lambda step, states, rows: np.zeros((len(rows), walker.model.nu)),
+        reward_fn=lambda before, after, controls: np.ones(len(after)),
+        done_fn=lambda states: np.zeros(len(states), bool),
+        descriptor_fn=lambda states, sensors: states[:, 1:3],
+    )
+    result = mujoco_backend.run_episodes(simulator, simulator.initial_states(qpos, qvel), **episode)
+    clean = mujoco_backend.run_episodes(
+        simulator, simulator.initial_states(qpos[::2], qvel[::2]), **episode
+    )
+    simulator.close()
+    assert np.isnan(result.fitness[1]) and np.isnan(result.descriptor[1]).all()
+    np.testing.assert_array_equal(result.fitness[::2], clean.fitness)
+    np.testing.assert_array_equal(result.fitness[::2], [5.0, 5.0])
+    np.testing.assert_array_equal(result.descriptor[::2], clean.descriptor)

@@ -195,7 +195,8 @@ def run_episodes(
             instead of keeping the last unmasked one.
 
     Returns:
-        The fitness and descriptors (NaN where the physics blew up).
+        The fitness and descriptors; both are NaN for an individual whose state turned NaN or
+        infinite, or whose controller returned a non-finite control, at any step.
     """
     states = np.array(states, np.float64)  # updated in place below
     batch = len(states)
@@ -213,9 +214,13 @@ def run_episodes(
             break
         before = states[rows]
         controls = np.asarray(controller(step, before, rows), np.float64)
+        # MuJoCo replaces a non-finite control by zero (with a warning); on Brax it makes the
+        # state NaN: here, as there, the individual is invalid (and is stepped with zeros)
+        finite_controls = np.isfinite(controls).all(axis=1)
+        controls = np.where(finite_controls[:, None], controls, 0.0)
         after, sensors = simulator.step(before, controls, substeps)
         states[rows] = after  # ``before`` is a copy (fancy indexing); the caller's array is kept
-        finite = np.isfinite(after).all(axis=1)
+        finite = np.isfinite(after).all(axis=1) & finite_controls
         blew_up[rows] |= ~finite
         keeps = finite & ~done_fn(after).astype(bool)
         alive[rows] = keeps
