@@ -150,7 +150,8 @@ def test_non_finite_controls_on_mujoco_c_make_that_individual_invalid_only(task_
     np.testing.assert_array_equal(np.asarray(descriptor)[others], np.asarray(clean[1])[others])
 
 
-def test_a_diverging_state_on_mujoco_c_is_nan_for_that_individual_only():
+def test_a_diverging_state_on_mujoco_c_is_nan_for_that_individual_only(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo appends its warning to ./MUJOCO_LOG.TXT
     walker = WalkerModel()
     simulator = mujoco_backend.BatchSimulator(walker.model, 1)
     rng = np.random.default_rng(0)
@@ -176,3 +177,4 @@ def test_a_diverging_state_on_mujoco_c_is_nan_for_that_individual_only():
     np.testing.assert_array_equal(result.fitness[::2], clean.fitness)
     np.testing.assert_array_equal(result.fitness[::2], [5.0, 5.0])
     np.testing.assert_array_equal(result.descriptor[::2], clean.descriptor)
+    assert "QVEL" in (tmp_path / "MUJOCO_LOG.TXT").read_text()  # MuJoCo saw it diverge

@@ -15,7 +15,8 @@ Solver: the models keep Brax's integration settings for the MJX pipeline (timest
 integrator, disabled features), but MuJoCo's default iteration limits (100 solver iterations,
 50 line-search steps), so each control step reaches a converged constraint solution from a
 zero warm start; MuJoCo's automatic reset on a diverging state is disabled, so a blow-up shows
-as NaN and the task scores it as invalid.
+as NaN and the task scores it as invalid. (MuJoCo still reports it: a warning on stderr, appended
+to ``MUJOCO_LOG.TXT`` in the working directory.)
 """
 
 from __future__ import annotations
