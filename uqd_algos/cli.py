@@ -325,6 +325,17 @@ def _parser() -> argparse.ArgumentParser:
         sub.add_argument("--num-cells", type=int, default=1024)
         sub.add_argument("--out", default=out)
         sub.add_argument("--quiet", action="store_true", help="no progress bar")
+        devices(sub)
+
+    def devices(sub):
+        sub.add_argument(
+            "--cpu-devices",
+            type=int,
+            default=None,
+            metavar="N",
+            help="CPU devices to shard evaluations over (default: one per core; see "
+            "uqd_envs.sharding)",
+        )
 
     run = commands.add_parser("run", help="run one algorithm on one task")
     common(run, sampling_size=4096, generations=500, log_every=50, out="uqd-run")
@@ -371,6 +382,7 @@ def _parser() -> argparse.ArgumentParser:
     study.add_argument("--episode-length", type=int, default=None, help="physics tasks only")
     study.add_argument("--seed", type=int, default=0)
     study.add_argument("--out", default="uqd-reeval-study")
+    devices(study)
     study.set_defaults(func=_cmd_reeval_study)
 
     demo = commands.add_parser("demo", help="compare every algorithm on the noisy Arm")
@@ -379,10 +391,32 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _use_cpu_devices(args) -> None:
+    """One CPU device per core (or ``--cpu-devices``) for the single-process commands.
+
+    ``uqd sweep`` keeps one device per run whatever its executor, so that a sweep's results do
+    not depend on ``--workers`` (sharded re-evaluation statistics can differ in the last float32
+    bit from unsharded ones). Called from Python after JAX has started, it leaves the devices as
+    they are.
+    """
+    import warnings
+
+    from uqd_envs import sharding
+
+    if not hasattr(args, "cpu_devices"):
+        return
+    try:
+        sharding.use_cpu_cores(args.cpu_devices)
+    except RuntimeError as error:
+        if args.cpu_devices is not None:
+            warnings.warn(f"--cpu-devices ignored: {error}", RuntimeWarning, stacklevel=2)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``uqd``; returns the exit status (2 for a bad argument)."""
     args = _parser().parse_args(argv)
     try:
+        _use_cpu_devices(args)
         return args.func(args)
     except (ValueError, TypeError, FileNotFoundError) as error:
         print(f"uqd {args.command}: error: {error}", file=sys.stderr)

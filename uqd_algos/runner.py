@@ -42,7 +42,7 @@ import numpy as np
 from uqd_algos.algorithms import make_config
 from uqd_algos.containers import CellStore, top_layer
 from uqd_algos.core import Algorithm, Problem
-from uqd_envs import _validation, archive, metrics
+from uqd_envs import _validation, archive, metrics, sharding
 from uqd_envs.archive import Archive
 from uqd_envs.task import Task
 
@@ -151,8 +151,7 @@ class Checkpoint:
     rows: tuple[LogRow, ...]
 
 
-def _masked_evaluation(task: Task, genotypes, mask, key):
-    keys = jax.random.split(key, genotypes.shape[0])
+def _masked_evaluation(task: Task, genotypes, mask, keys):
     fitness, descriptors = task.evaluate_fn(genotypes, keys)
     return jnp.where(mask, fitness, -jnp.inf), descriptors
 
@@ -160,7 +159,8 @@ def _masked_evaluation(task: Task, genotypes, mask, key):
 def _round(algorithm: Algorithm, task: Task, state, key):
     ask_key, eval_key, tell_key = jax.random.split(key, 3)
     request = algorithm.ask(ask_key, state)
-    fitness, descriptors = _masked_evaluation(task, request.genotypes, request.mask, eval_key)
+    keys = jax.random.split(eval_key, request.genotypes.shape[0])
+    fitness, descriptors = _masked_evaluation(task, request.genotypes, request.mask, keys)
     state = algorithm.tell(tell_key, state, request, fitness, descriptors)
     return state, jnp.sum(request.mask, dtype=jnp.int32)
 
@@ -225,19 +225,45 @@ def _executable(jitted, *args) -> tuple[Callable, float]:
 
 @functools.lru_cache(maxsize=64)
 def _request_evaluation(task: Task) -> Callable:
-    """``(genotypes (R, G), mask (R,), key) -> (fitness, descriptors)`` of one request.
+    """The jitted ``(genotypes (R, G), mask (R,), keys (R,)) -> (fitness, descriptors)``.
 
     One function per task, so every algorithm and run of a process that evaluates requests of
     the same size shares one compiled simulation. Padding rows get fitness ``-inf``.
     """
-    if task.spec.jittable:
-        return jax.jit(functools.partial(_masked_evaluation, task))
+    return jax.jit(functools.partial(_masked_evaluation, task))
+
+
+def _compiled_evaluation(task: Task, genotypes, mask, key) -> tuple[Callable, float]:
+    """``evaluate(genotypes, mask, key) -> (fitness, descriptors)`` for requests of this shape.
+
+    ``key`` is split into one key per row. For a jittable task the simulation is compiled here,
+    ahead of the clock, and each call shards the rows over the local devices (when there are
+    several, see :mod:`uqd_envs.sharding`), returning the outcomes to the default device.
+    Host-simulated tasks are called directly.
+
+    Returns:
+        The function and the compile seconds.
+    """
+    rows = genotypes.shape[0]
+    if not task.spec.jittable:
+
+        def host(genotypes, mask, key):
+            keys = jax.random.split(key, genotypes.shape[0])
+            fitness, descriptors = task.evaluate(genotypes, keys)
+            return jnp.where(mask, fitness, -jnp.inf), descriptors
+
+        return host, 0.0
+    inputs = (genotypes, mask, jax.eval_shape(lambda k: jax.random.split(k, rows), key))
+    placement = sharding.batch_sharding(rows)
+    if placement is not None:
+        inputs = tuple(jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=placement) for x in inputs)
+    compiled, seconds = _executable(_request_evaluation(task), *inputs)
 
     def evaluate(genotypes, mask, key):
-        fitness, descriptors = task.evaluate(genotypes, jax.random.split(key, genotypes.shape[0]))
-        return jnp.where(mask, fitness, -jnp.inf), descriptors
+        outcome = compiled(*sharding.shard_batch(genotypes, mask, jax.random.split(key, rows)))
+        return outcome if placement is None else sharding.gather(*outcome)
 
-    return evaluate
+    return evaluate, seconds
 
 
 def _staged_segment(algorithm: Algorithm, task: Task, state, key) -> tuple[Callable, float]:
@@ -253,12 +279,10 @@ def _staged_segment(algorithm: Algorithm, task: Task, state, key) -> tuple[Calla
     round_key = jax.ShapeDtypeStruct((), key.dtype)  # the shape of every stage's key
     ask, ask_s = _executable(_jitted(algorithm.ask), round_key, state)
     request = jax.eval_shape(algorithm.ask, round_key, state)
-    evaluate = _request_evaluation(task)
-    evaluate_s = 0.0
-    if task.spec.jittable:
-        evaluate, evaluate_s = _executable(evaluate, request.genotypes, request.mask, round_key)
+    evaluate, evaluate_s = _compiled_evaluation(task, request.genotypes, request.mask, round_key)
+    row_keys = jax.eval_shape(lambda k: jax.random.split(k, request.mask.shape[0]), round_key)
     outcome = jax.eval_shape(
-        functools.partial(_masked_evaluation, task), request.genotypes, request.mask, round_key
+        functools.partial(_masked_evaluation, task), request.genotypes, request.mask, row_keys
     )
     tell, tell_s = _executable(_jitted(algorithm.tell), round_key, state, request, *outcome)
     rounds = algorithm.budget.requests_per_generation
@@ -498,10 +522,8 @@ def run(
         request = built.init_request(population)
         eval_key, insert_key = jax.random.split(init_key)
         init = _jitted(built.init)
-        evaluate = _request_evaluation(task)
-        if spec.jittable:
-            evaluate, seconds = _executable(evaluate, request.genotypes, request.mask, eval_key)
-            compile_s += seconds
+        evaluate, seconds = _compiled_evaluation(task, request.genotypes, request.mask, eval_key)
+        compile_s += seconds
         start = time.perf_counter()
         fitness, descriptors = evaluate(request.genotypes, request.mask, eval_key)
         jax.block_until_ready(fitness)

@@ -11,7 +11,8 @@ Quick use::
 
 Public surface: :func:`make`, :func:`list_tasks`, :func:`register`, :func:`get_spec`,
 :class:`Task`, :class:`TaskSpec`, :class:`Registry`, and the submodules :mod:`archive`,
-:mod:`metrics`, :mod:`noise`, :mod:`policies` and :mod:`testing`.
+:mod:`metrics`, :mod:`noise`, :mod:`policies`, :mod:`sharding` (every core of a CPU) and
+:mod:`testing`.
 """
 
 import os
@@ -22,7 +23,7 @@ if sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
     # headless rgb_array rendering of the Gymnasium environments (read when mujoco is imported)
     os.environ.setdefault("MUJOCO_GL", "egl")
 
-from uqd_envs import archive, metrics, noise, policies
+from uqd_envs import archive, metrics, noise, policies, sharding
 from uqd_envs.catalog import register_builtin_tasks
 from uqd_envs.registry import Registry, TaskFactory
 from uqd_envs.spec import TaskSpec
@@ -42,6 +43,7 @@ __all__ = [
     "policies",
     "register",
     "registry",
+    "sharding",
 ]
 
 __version__ = "0.1.0"

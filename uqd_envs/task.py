@@ -26,7 +26,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from uqd_envs import _validation
+from uqd_envs import _validation, sharding
 from uqd_envs.spec import TaskSpec
 
 __all__ = [
@@ -149,6 +149,8 @@ class Task:
         Returns:
             ``fitness`` float32 ``(B,)`` and ``descriptor`` float32 ``(B, d)``. Invalid
             simulations give fitness ``-inf`` and the box centre (see the module docstring).
+            With several local devices the batch is sharded across them (see
+            :mod:`uqd_envs.sharding`), and so are the outputs.
 
         Raises:
             TypeError: If ``params`` is not floating-point or ``keys`` are not PRNG keys.
@@ -158,7 +160,7 @@ class Task:
         params = _validation.as_genotypes("params", params, self._spec.genotype_size)
         keys = _validation.as_keys("keys", keys, params.shape[0], count_name="params.shape[0]")
         if self._jitted_evaluate is not None:
-            return self._jitted_evaluate(params, keys)
+            return self._jitted_evaluate(*sharding.shard_batch(params, keys))
         return self._traced_evaluate(params, keys)
 
     @property

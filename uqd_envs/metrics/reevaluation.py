@@ -45,7 +45,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from uqd_envs import _validation
+from uqd_envs import _validation, sharding
 from uqd_envs.archive import Archive, fill_archive
 from uqd_envs.task import OUTCOME_STREAM, Task, subkeys
 
@@ -423,7 +423,10 @@ def reevaluate(
     pending = None
     for start in range(0, num_filled, chunk):
         block = slice(start, start + chunk)
-        samples = run(block_genotypes[block], block_fitness[block], keys[block])
+        inputs = (block_genotypes[block], block_fitness[block], keys[block])
+        if task.spec.jittable:  # each device re-evaluates its own rows
+            inputs = sharding.shard_batch(*inputs)
+        samples = run(*inputs)
         if pending is not None:
             store(*pending)
         pending = (start, samples)

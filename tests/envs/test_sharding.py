@@ -1,0 +1,119 @@
+"""Sharding a batch over several local devices changes where rows run, not their results.
+
+This process has one CPU device (JAX fixes the count at its first computation), so the sharded
+side runs in a child process with two CPU devices and sends its outputs back as ``.npz``.
+"""
+
+import subprocess
+import sys
+import textwrap
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import uqd_algos
+import uqd_envs
+from uqd_envs import metrics, sharding
+
+CHILD = textwrap.dedent(
+    """
+    import sys
+    import uqd_envs
+    assert uqd_envs.sharding.use_cpu_cores(2) == 2
+    import jax, numpy as np, uqd_algos
+    from uqd_envs import metrics
+    jax.config.update("jax_debug_key_reuse", True)
+    sys.path.insert(0, {here!r})
+    from test_sharding import cases
+    out = {{}}
+    for name, (fitness, descriptor) in cases().items():
+        devices = len(fitness.sharding.device_set)
+        out[name + "/devices"] = np.asarray(devices)
+        out[name + "/fitness"] = np.asarray(fitness)
+        out[name + "/descriptor"] = np.asarray(descriptor)
+    try:
+        uqd_envs.sharding.use_cpu_cores(1)
+    except RuntimeError as error:
+        out["late_error"] = np.asarray(str(error))
+    np.savez({path!r}, **out)
+    """
+)
+
+
+def cases() -> dict:
+    """The computations compared, as ``name -> (fitness, descriptor)``; run in both processes."""
+    results = {}
+    arm, walker = uqd_envs.make("arm-v0"), uqd_envs.make("walker-v0", episode_length=3)
+    for task, batch in ((arm, 64), (arm, 5), (walker, 8)):
+        params = task.init_params(jax.random.key(0), batch)
+        keys = jax.random.split(jax.random.key(1), batch)
+        results[f"{task.id}/evaluate/{batch}"] = task.evaluate(params, keys)
+    run = uqd_algos.run(
+        "map-elites",
+        arm,
+        64,
+        2,
+        jax.random.key(2),
+        log_every=1,
+        num_reevals=8,
+        num_cells=32,
+        progress=False,
+        fused=False,
+    )
+    results["run/store"] = (run.store.fitness[:, 0], run.store.descriptors[:, 0])
+    results["run/corrected"] = (run.corrected.fitness, run.corrected.descriptors)
+    archive = run.archive
+    reevaluated = metrics.reevaluate(
+        arm,
+        archive.genotypes,
+        key=jax.random.key(3),
+        centroids=jnp.asarray(run.centroids),
+        occupancy=archive.occupancy,
+        num_reevals=16,
+    )
+    results["reevaluate"] = (reevaluated.fitness, reevaluated.descriptors)
+    return results
+
+
+@pytest.fixture(scope="module")
+def two_devices(tmp_path_factory):
+    path = tmp_path_factory.mktemp("sharding") / "two.npz"
+    here = str(__import__("pathlib").Path(__file__).parent)
+    subprocess.run(
+        [sys.executable, "-c", CHILD.format(here=here, path=str(path))], check=True, timeout=600
+    )
+    with np.load(path) as data:
+        return dict(data)
+
+
+def test_batches_are_sharded_over_both_devices_when_they_divide(two_devices):
+    assert two_devices["arm-v0/evaluate/64/devices"] == 2
+    assert two_devices["walker-v0/evaluate/8/devices"] == 2
+    assert two_devices["arm-v0/evaluate/5/devices"] == 1  # 5 rows: not split, still computed
+
+
+def test_sharded_results_equal_the_single_device_results(two_devices):
+    assert len(jax.devices()) == 1
+    for name, (fitness, descriptor) in cases().items():
+        # exact for evaluations and the run; re-evaluation statistics to float32 rounding
+        tolerance = 0 if "evaluate" in name or name == "run/store" else 1e-6
+        np.testing.assert_allclose(two_devices[name + "/fitness"], fitness, rtol=tolerance)
+        np.testing.assert_allclose(
+            two_devices[name + "/descriptor"], descriptor, rtol=tolerance, atol=tolerance
+        )
+
+
+def test_cpu_devices_are_fixed_once_jax_has_started(two_devices):
+    assert "must run before JAX's first computation" in str(two_devices["late_error"])
+    assert "2 CPU device(s)" in str(two_devices["late_error"])
+    assert sharding.use_cpu_cores(len(jax.devices("cpu"))) == 1  # the current count: a no-op
+    with pytest.raises(ValueError, match="count must be a positive int"):
+        sharding.use_cpu_cores(0)
+
+
+def test_one_device_leaves_batches_alone():
+    assert sharding.batch_sharding(64) is None
+    x = jnp.ones((4, 3))
+    assert sharding.shard_batch(x)[0] is x
