@@ -14,13 +14,20 @@ Both sides are compiled first, then timed in alternation (``--repeats`` rounds o
 so a slow phase of the machine falls on both alike. Rates are from the median times; the
 speed-up is the median over rounds of the per-round ratio (QDax's time / ours).
 
+Devices: ``--cpu-devices N`` makes JAX's CPU backend N devices (``uqd_envs.sharding``), over
+which our ``task.evaluate`` shards its batch; QDax's scoring function is then timed twice: as it
+runs by default (on one device) and with its policy parameters sharded by hand over the same
+devices ("QDax sharded"), so that the table separates what sharding gives from what the code
+gives.
+
 Every episode runs its full length here: the benchmark uses random policies, which fall early,
 and our rollout, like QDax's, keeps stepping masked states to the end of the scan.
 
 Usage::
 
     python benchmarks/bench_physics.py [--out benchmarks/results] [--episode-length 100]
-        [--batches 64 256 1024] [--pipelines spring mjx positional generalized] [--quick]
+        [--batches 64 256 1024] [--pipelines spring mjx positional generalized]
+        [--cpu-devices 1] [--quick]
 
 Writes ``bench_physics.json`` and ``bench_physics.md`` into ``--out``.
 """
@@ -69,8 +76,12 @@ def _patch_qdax_clip() -> None:
     locomotion_wrappers.jnp = shim
 
 
-def qdax_fn(task_id: str, pipeline: str, batch: int, episode_length: int):
-    """A call of QDax's jitted scoring function for the same task, batch and episode length."""
+def qdax_fn(task_id: str, pipeline: str, batch: int, episode_length: int, shard: bool = False):
+    """A call of QDax's jitted scoring function for the same task, batch and episode length.
+
+    ``shard``: place the policy parameters over the local devices along the batch, so that
+    ``jit`` partitions QDax's rollout as ``task.evaluate`` partitions ours.
+    """
     import qdax.tasks.brax.v2 as environments
     from qdax.core.neuroevolution.networks.networks import MLP
     from qdax.tasks.brax.v2.env_creators import create_brax_scoring_fn
@@ -95,6 +106,9 @@ def qdax_fn(task_id: str, pipeline: str, batch: int, episode_length: int):
     )
     scoring = jax.jit(scoring)
     key = jax.random.key(1)
+    placement = uqd_envs.sharding.batch_sharding(batch)
+    if shard and placement is not None:
+        params = jax.device_put(params, placement)
     return lambda: scoring(params, key)[:2]
 
 
@@ -107,6 +121,8 @@ HEADERS = [
     "uqd compile s",
     "QDax episodes/s",
     "speed-up vs QDax",
+    "QDax sharded episodes/s",
+    "speed-up vs QDax sharded",
 ]
 
 
@@ -137,9 +153,13 @@ def main(argv: list[str] | None = None) -> dict:
         default=None,
         help="pipelines to time QDax on (default: all of --pipelines)",
     )
+    parser.add_argument(
+        "--cpu-devices", type=int, default=1, help="JAX CPU devices (uqd_envs.sharding)"
+    )
     parser.add_argument("--quick", action="store_true", help="tiny settings (smoke test)")
     parser.add_argument("--name", default="bench_physics", help="output file name (no suffix)")
     args = parser.parse_args(argv)
+    devices = uqd_envs.sharding.use_cpu_cores(args.cpu_devices)
     if args.quick:
         args.episode_length, args.batches, args.repeats = 5, [4], 1
         args.pipelines = ["spring"]
@@ -164,24 +184,35 @@ def main(argv: list[str] | None = None) -> dict:
                 qdax_pipelines = args.qdax_pipelines or args.pipelines
                 if have_qdax and task_id in QDAX_NAMES and pipeline in qdax_pipelines:
                     fns["qdax"] = qdax_fn(task_id, pipeline, batch, args.episode_length)
+                    if devices > 1:
+                        fns["qdax_sharded"] = qdax_fn(
+                            task_id, pipeline, batch, args.episode_length, shard=True
+                        )
                 timings = time_interleaved(fns, repeats=args.repeats)
-                ours, theirs = timings["uqd"], timings.get("qdax")
+                ours = timings["uqd"]
                 record = {
                     "task": task_id,
                     "pipeline": pipeline,
                     "batch": batch,
                     "episode_length": args.episode_length,
+                    "cpu_devices": devices,
                     "uqd": ours,
                     "uqd_episodes_per_s": batch / ours["median_s"],
                     "uqd_compile_s": ours["first_s"] - ours["median_s"],
-                    "qdax": theirs,
                 }
-                if theirs is not None:
-                    record["qdax_episodes_per_s"] = batch / theirs["median_s"]
+                cells = []
+                for side in ("qdax", "qdax_sharded"):
+                    theirs = record[side] = timings.get(side)
+                    if theirs is None:
+                        cells += ["-", "-"]
+                        continue
+                    record[f"{side}_episodes_per_s"] = batch / theirs["median_s"]
                     # paired within each round, so that the machine's drift cancels out
-                    record["speedup"] = statistics.median(
+                    speedup = "speedup" if side == "qdax" else f"{side}_speedup"
+                    record[speedup] = statistics.median(
                         t / o for t, o in zip(theirs["times"], ours["times"], strict=True)
                     )
+                    cells += [f"{record[f'{side}_episodes_per_s']:.1f}", f"{record[speedup]:.2f}x"]
                 results.append(record)
                 rows.append(
                     [
@@ -191,8 +222,7 @@ def main(argv: list[str] | None = None) -> dict:
                         f"{record['uqd_episodes_per_s']:.1f}",
                         f"{record['uqd_episodes_per_s'] * args.episode_length / 1000:.1f}k",
                         f"{record['uqd_compile_s']:.1f}",
-                        f"{record['qdax_episodes_per_s']:.1f}" if theirs else "-",
-                        f"{record['speedup']:.2f}x" if theirs else "-",
+                        *cells,
                     ]
                 )
                 print(" | ".join(map(str, rows[-1])), f"({time.perf_counter() - started:.0f} s)")
