@@ -85,11 +85,35 @@ def bench_raw(task_id, batch, threads, length, repeats):
         mujoco_backend.BatchSimulator.step = original
     model = _task_model(task_id)
     data = [mujoco.MjData(model) for _ in range(threads)]
+    size = mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    # outputs allocated and shapes checked ahead: the replay is rollout's C++ calls alone, with
+    # the backend's chunk size
+    calls = [
+        (
+            [model] * len(states),
+            states,
+            control,
+            np.empty((len(states), control.shape[1], size)),
+            np.empty((len(states), control.shape[1], model.nsensordata)),
+            max(1, -(-len(states) // (4 * threads))),
+        )
+        for states, control in calls
+    ]
     with mujoco.rollout.Rollout(nthread=threads if threads > 1 else 0) as pool:
 
         def replay():
-            for states, control in calls:
-                pool.rollout(model, data, states, control)
+            for models, states, control, state, sensors, chunk in calls:
+                pool.rollout(
+                    models,
+                    data,
+                    states,
+                    control,
+                    skip_checks=True,
+                    nstep=control.shape[1],
+                    state=state,
+                    sensordata=sensors,
+                    chunk_size=chunk,
+                )
 
         return time_call(replay, repeats=repeats, min_seconds=0.0)
 

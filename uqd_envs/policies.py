@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -102,13 +103,19 @@ class MLPPolicy:
             layers.append((weights, params[:, offset : offset + fan_out]))
             offset += fan_out
 
+        gathered: dict[str, Any] = {"rows": None, "layers": layers}
+
         def act(observations: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
             x = np.asarray(observations, np.float32)
-            for index, (weights, biases) in enumerate(layers):
-                if rows is not None:
-                    weights, biases = weights[rows], biases[rows]
-                x = np.einsum("bi,bio->bo", x, weights) + biases
-                x = np.tanh(x) if index == len(layers) - 1 else np.maximum(x, 0.0)
+            chosen = layers
+            if rows is not None:  # the rows' weights, gathered again only for a new rows array
+                if gathered["rows"] is not rows:
+                    gathered["rows"] = rows
+                    gathered["layers"] = [(w[rows], b[rows]) for w, b in layers]
+                chosen = gathered["layers"]
+            for index, (weights, biases) in enumerate(chosen):
+                x = np.matmul(x[:, None, :], weights)[:, 0] + biases
+                x = np.tanh(x) if index == len(chosen) - 1 else np.maximum(x, 0.0)
             return x
 
         return act

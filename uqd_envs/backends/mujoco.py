@@ -135,14 +135,27 @@ class BatchSimulator:
             link poses on the ``mjx`` pipeline), sensors are evaluated at the start of that
             physics step, before its integration.
         """
-        control = np.ascontiguousarray(np.repeat(controls[:, None, :], substeps, axis=1))
-        state, sensors = self._pool.rollout(
-            self.model,
+        batch = len(states)
+        states = np.ascontiguousarray(states, dtype=np.float64)
+        control = np.repeat(np.asarray(controls, np.float64)[:, None, :], substeps, axis=1)
+        if states.shape != (batch, self.state_size) or control.shape[2] != self.model.nu:
+            raise ValueError(
+                f"states must be (B, {self.state_size}) and controls (B, {self.model.nu}); got "
+                f"{states.shape} and {np.shape(controls)}"
+            )
+        state = np.empty((batch, substeps, self.state_size))
+        sensors = np.empty((batch, substeps, self.model.nsensordata))
+        # shapes and dtypes are checked above: skip rollout's own per-call checks and tiling
+        self._pool.rollout(
+            [self.model] * batch,
             self._datas,
-            np.ascontiguousarray(states),
+            states,
             control,
+            skip_checks=True,
             nstep=substeps,
-            chunk_size=max(1, -(-len(states) // (4 * self.threads))),
+            state=state,
+            sensordata=sensors,
+            chunk_size=max(1, -(-batch // (4 * self.threads))),
         )
         return state[:, -1], sensors[:, -1]
 
@@ -186,7 +199,8 @@ def run_episodes(
         episode_length: Control steps.
         substeps: Physics steps per control step.
         controller: ``(step, states (n, S), rows (n,)) -> controls (n, nu)`` for the rows
-            ``rows`` of the batch that are still running.
+            ``rows`` of the batch that are still running. ``rows`` is the same array object
+            from one step to the next until a row stops, so a controller may cache by it.
         reward_fn: ``(states_before, states_after, controls) -> (n,)`` per-step rewards.
         done_fn: ``states_after -> (n,)`` booleans: the episode terminates at this step.
         descriptor_fn: ``(states (n, S), sensors (n, m)) -> (n, d)`` the state descriptor;
@@ -199,38 +213,52 @@ def run_episodes(
         The fitness and descriptors; both are NaN for an individual whose state turned NaN or
         infinite, or whose controller returned a non-finite control, at any step.
     """
-    states = np.array(states, np.float64)  # updated in place below
-    batch = len(states)
-    alive = np.ones(batch)
-    total = np.zeros(batch)
+    current = np.array(states, np.float64)  # the running rows' states (the caller's are kept)
+    batch = len(current)
+    rows = np.arange(batch)  # the batch rows of ``current``; a new array only when rows stop
     blew_up = np.zeros(batch, dtype=bool)
-    last = np.array(descriptor_fn(states, simulator.sensors(states)), np.float64)
-    summed = np.zeros_like(last)
-    count = np.zeros(batch)
+    last = np.array(descriptor_fn(current, simulator.sensors(current)), np.float64)
+    # per running row, in the order of ``rows``; written into the batch's arrays as rows stop
+    running = [np.zeros(batch), last.copy(), np.zeros_like(last), np.zeros(batch)]
+    outcome = [np.zeros(batch), last, np.zeros_like(last), np.zeros(batch)]
+
+    def add(values, where=slice(None)):  # this step's reward and descriptor for the kept rows
+        reward, descriptor = values
+        running[0][where] += reward[where]
+        running[1][where] = descriptor[where]
+        running[2][where] += descriptor[where]
+        running[3][where] += 1
+
+    def stop(which):  # rows that no longer run: their totals into the batch's arrays
+        for total, part in zip(outcome, running, strict=True):
+            total[rows[which]] = part[which]
+
     for step in range(episode_length):
         # only the running episodes are simulated and scored: a terminated or blown-up one is
         # masked from here on anyway, so its state is frozen (the Brax backend steps it, masked)
-        rows = np.flatnonzero((alive > 0) & ~blew_up)
         if not len(rows):
             break
-        before = states[rows]
-        controls = np.asarray(controller(step, before, rows), np.float64)
+        controls = np.asarray(controller(step, current, rows), np.float64)
         # MuJoCo replaces a non-finite control by zero (with a warning); on Brax it makes the
         # state NaN: here, as there, the individual is invalid (and is stepped with zeros)
         finite_controls = np.isfinite(controls).all(axis=1)
-        controls = np.where(finite_controls[:, None], controls, 0.0)
-        after, sensors = simulator.step(before, controls, substeps)
-        states[rows] = after  # ``before`` is a copy (fancy indexing); the caller's array is kept
+        if not finite_controls.all():
+            controls = np.where(finite_controls[:, None], controls, 0.0)
+        after, sensors = simulator.step(current, controls, substeps)
         finite = np.isfinite(after).all(axis=1) & finite_controls
-        blew_up[rows] |= ~finite
         keeps = finite & ~done_fn(after).astype(bool)
-        alive[rows] = keeps
-        live = rows[keeps]
-        total[live] += reward_fn(before, after, controls)[keeps]
-        value = descriptor_fn(after[keeps], sensors[keeps])
-        last[live] = value
-        summed[live] += value
-        count[live] += 1
+        values = reward_fn(current, after, controls), descriptor_fn(after, sensors)
+        if keeps.all():  # the usual step: nobody stops, nothing to gather or scatter
+            add(values)
+            current = after
+            continue
+        add(values, keeps)
+        blew_up[rows[~finite]] = True
+        stop(~keeps)
+        rows, current = rows[keeps], after[keeps]
+        running = [part[keeps] for part in running]
+    stop(np.ones(len(rows), dtype=bool))
+    total, last, summed, count = outcome
     # as on the Brax backend, a state that ever turns NaN or inf makes the individual invalid
     total = np.where(blew_up, np.nan, total)
     descriptor = summed / np.maximum(count, 1.0)[:, None] if average_descriptor else last
