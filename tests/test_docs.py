@@ -2,7 +2,8 @@
 
 Each page's snippets run in order in one fresh directory (python snippets share one namespace,
 bash snippets run with this interpreter's ``uqd`` first on ``PATH``), with the repository's
-``configs/`` copied in. ``text`` blocks are terminal transcripts for a cluster and are not run.
+``configs/`` copied in. ``text`` blocks are commands for a cluster of several machines and are
+not run.
 """
 
 import os
@@ -51,7 +52,15 @@ def test_the_task_catalogue_is_generated_from_the_registry(capsys):
         assert f"`{task_id}`" in (ROOT / "docs" / "tasks.md").read_text()
 
 
-@pytest.mark.parametrize("page", [p.name for p in DOCS if snippets(p)])
+@pytest.mark.parametrize(
+    "page",
+    [
+        # the Ray page starts (and stops) a Ray cluster: never beside the other Ray test
+        pytest.param(p.name, marks=pytest.mark.xdist_group("ray")) if p.name == "ray.md" else p.name
+        for p in DOCS
+        if snippets(p)
+    ],
+)
 def test_every_snippet_of_a_page_runs(page, tmp_path, monkeypatch):
     if page == "tutorial-pyribs.md":
         pytest.importorskip("ribs", reason="the tutorial needs pyribs, the 'adapters' extra")

@@ -320,11 +320,12 @@ def test_a_local_process_pool_gives_the_in_process_results(tmp_path, monkeypatch
         np.testing.assert_array_equal(a, b)
 
 
+@pytest.mark.xdist_group("ray")
 def test_ray_gives_the_in_process_results(tmp_path):
     ray = pytest.importorskip("ray", reason="Ray is the optional 'ray' extra")
     specs = [tiny_spec(generations=2, seed=s) for s in (0, 1)]
     assert experiments.run_sweep(specs, tmp_path / "one").ok
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         assert experiments.run_sweep(specs, tmp_path / "ray", executor="ray").ok
     finally:
