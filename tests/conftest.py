@@ -5,6 +5,9 @@ import pytest
 from hypothesis import HealthCheck, settings
 
 jax.config.update("jax_debug_key_reuse", True)
+# start JAX now, with its default single CPU device, so that no test's order decides the device
+# count (tests/envs/test_sharding.py runs the several-device side in a child process)
+jax.devices()
 
 settings.register_profile(
     "uqd",

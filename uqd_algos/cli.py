@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["main", "write_run"]
+__all__ = ["console", "main", "write_run"]
 
 
 def _jax_key(seed: int):
@@ -42,6 +42,7 @@ def write_run(result, out: Path) -> list[Path]:
     import pyarrow.parquet as pq
 
     from uqd_algos.experiments.store import result_arrays
+    from uqd_envs import sharding
 
     out.mkdir(parents=True, exist_ok=True)
     columns = result.columns()
@@ -64,6 +65,9 @@ def write_run(result, out: Path) -> list[Path]:
                 "sampling_size": result.sampling_size,
                 "generations": result.generations,
                 "final": dataclasses.asdict(result.final),
+                # evaluations are sharded over these; re-evaluation statistics can differ in
+                # the last float32 bit between device counts
+                "devices": sharding.device_names(),
             },
             indent=2,
         )
@@ -391,37 +395,51 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _use_cpu_devices(args) -> None:
+def _use_cpu_devices(args, default: bool) -> None:
     """One CPU device per core (or ``--cpu-devices``) for the single-process commands.
 
-    ``uqd sweep`` keeps one device per run whatever its executor, so that a sweep's results do
-    not depend on ``--workers`` (sharded re-evaluation statistics can differ in the last float32
-    bit from unsharded ones). Called from Python after JAX has started, it leaves the devices as
-    they are.
+    ``default``: apply the one-per-core default (the ``uqd`` executable); otherwise only an
+    explicit ``--cpu-devices``, so that :func:`main` called from Python leaves the process's JAX
+    devices alone. ``uqd sweep`` keeps one device per run whatever its executor, so that a
+    sweep's results do not depend on ``--workers`` (sharded re-evaluation statistics can differ
+    in the last float32 bit from unsharded ones).
     """
     import warnings
 
     from uqd_envs import sharding
 
-    if not hasattr(args, "cpu_devices"):
+    count = getattr(args, "cpu_devices", None)
+    if count is None and not (default and hasattr(args, "cpu_devices")):
         return
     try:
-        sharding.use_cpu_cores(args.cpu_devices)
-    except RuntimeError as error:
-        if args.cpu_devices is not None:
+        sharding.use_cpu_cores(count)
+    except RuntimeError as error:  # JAX already runs in this process: keep its devices
+        if count is not None:
             warnings.warn(f"--cpu-devices ignored: {error}", RuntimeWarning, stacklevel=2)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``uqd``; returns the exit status (2 for a bad argument)."""
+def main(argv: Sequence[str] | None = None, *, default_devices: bool = False) -> int:
+    """Runs a ``uqd`` command; returns the exit status (2 for a bad argument).
+
+    Args:
+        argv: The arguments (``sys.argv[1:]`` by default).
+        default_devices: Give JAX one CPU device per core unless ``--cpu-devices`` says
+            otherwise (what the ``uqd`` executable does, see :func:`console`). From Python the
+            process's devices are left alone unless ``--cpu-devices`` is given.
+    """
     args = _parser().parse_args(argv)
     try:
-        _use_cpu_devices(args)
+        _use_cpu_devices(args, default_devices)
         return args.func(args)
     except (ValueError, TypeError, FileNotFoundError) as error:
         print(f"uqd {args.command}: error: {error}", file=sys.stderr)
         return 2
 
 
+def console() -> int:
+    """The ``uqd`` executable (and ``python -m uqd_algos.cli``)."""
+    return main(default_devices=True)
+
+
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(console())

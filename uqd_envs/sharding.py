@@ -32,7 +32,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from uqd_envs import _validation
 
-__all__ = ["batch_sharding", "gather", "shard_batch", "use_cpu_cores"]
+__all__ = ["batch_sharding", "device_names", "gather", "shard_batch", "use_cpu_cores"]
 
 _AXIS = "batch"
 
@@ -101,3 +101,8 @@ def gather(*arrays: Any) -> tuple[Any, ...]:
     """The arrays on the default device (for stages compiled for one device)."""
     device = jax.local_devices()[0]
     return tuple(jax.device_put(array, device) for array in arrays)
+
+
+def device_names() -> list[str]:
+    """The local devices, as ``"platform:id"`` (for a run's provenance)."""
+    return [f"{device.platform}:{device.id}" for device in jax.local_devices()]

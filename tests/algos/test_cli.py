@@ -54,6 +54,7 @@ def test_run_writes_rows_and_archives(tmp_path, capsys):
         assert archives["store_genotypes"].shape == (32, 1, 8)
     meta = json.loads((out / "run.json").read_text())
     assert meta["algorithm"] == "map-elites" and meta["final"]["generation"] == 4
+    assert meta["devices"] == ["cpu:0"]  # this process: one CPU device
 
 
 def test_run_reports_bad_arguments_with_exit_status_2(tmp_path, capsys):

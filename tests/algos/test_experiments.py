@@ -170,6 +170,30 @@ def test_a_run_resumed_from_a_stored_checkpoint_equals_the_uninterrupted_run(nam
     assert resumed.rows[:2] == whole.rows[:2]  # the stored rows, times included
 
 
+@pytest.mark.parametrize("name", ["map-elites", "deep-grid-sampling"])
+def test_a_staged_run_resumes_from_a_stored_checkpoint(name, tmp_path):
+    # the staged loop (the physics tasks' default), on the Arm: compiled stages restart from a
+    # restored state and carry on exactly as the uninterrupted run
+    spec = tiny_spec(name)
+    args = (spec.make_config(), spec.make_task(), spec.sampling_size, spec.generations)
+    kwargs = dict(
+        log_every=spec.log_every,
+        num_reevals=spec.num_reevals,
+        num_cells=spec.num_cells,
+        centroid_seed=spec.centroid_seed,
+        progress=False,
+        fused=False,
+    )
+    checkpoints = []
+    whole = uqd_algos.run(*args, spec.key(), on_log=checkpoints.append, **kwargs)
+    store = RunStore(tmp_path, spec.run_id)
+    store.write_spec(spec)
+    store.save_checkpoint(checkpoints[1])
+    restored = store.load_checkpoint(experiments.state_template(spec))
+    resumed = uqd_algos.run(*args, spec.key(), resume=restored, **kwargs)
+    _same_outcome(whole, resumed)
+
+
 def test_a_checkpoint_of_another_algorithm_is_refused(tmp_path):
     spec = tiny_spec("map-elites")
     checkpoints = []

@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from uqd_algos.experiments.spec import RunSpec
+from uqd_envs import sharding
 
 __all__ = [
     "ResultStore",
@@ -280,7 +281,11 @@ class RunStore:
         _write_npz(self.path / "result.npz", result_arrays(result))
         _write_json(
             self.path / "result.json",
-            {"final": dataclasses.asdict(result.final), "compile_s": result.compile_s},
+            {
+                "final": dataclasses.asdict(result.final),
+                "compile_s": result.compile_s,
+                "devices": sharding.device_names(),  # see uqd_envs.sharding
+            },
         )
         (self.path / "checkpoint.npz").unlink(missing_ok=True)
         (self.path / "error.txt").unlink(missing_ok=True)
