@@ -175,23 +175,13 @@ def test_a_staged_run_resumes_from_a_stored_checkpoint(name, tmp_path):
     # the staged loop (the physics tasks' default), on the Arm: compiled stages restart from a
     # restored state and carry on exactly as the uninterrupted run
     spec = tiny_spec(name)
-    args = (spec.make_config(), spec.make_task(), spec.sampling_size, spec.generations)
-    kwargs = dict(
-        log_every=spec.log_every,
-        num_reevals=spec.num_reevals,
-        num_cells=spec.num_cells,
-        centroid_seed=spec.centroid_seed,
-        progress=False,
-        fused=False,
-    )
     checkpoints = []
-    whole = uqd_algos.run(*args, spec.key(), on_log=checkpoints.append, **kwargs)
+    whole = experiments.run_spec(spec, on_log=checkpoints.append, fused=False)
     store = RunStore(tmp_path, spec.run_id)
     store.write_spec(spec)
     store.save_checkpoint(checkpoints[1])
     restored = store.load_checkpoint(experiments.state_template(spec))
-    resumed = uqd_algos.run(*args, spec.key(), resume=restored, **kwargs)
-    _same_outcome(whole, resumed)
+    _same_outcome(whole, experiments.run_spec(spec, resume=restored, fused=False))
 
 
 def test_a_checkpoint_of_another_algorithm_is_refused(tmp_path):

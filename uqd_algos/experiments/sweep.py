@@ -60,8 +60,12 @@ def state_template(spec: RunSpec):
     )
 
 
-def run_spec(spec: RunSpec, *, progress: bool = False, on_log=None, resume=None):
-    """:func:`uqd_algos.run` with every argument from the spec; returns its ``RunResult``."""
+def run_spec(spec: RunSpec, *, progress: bool = False, on_log=None, resume=None, **options):
+    """:func:`uqd_algos.run` with every argument from the spec; returns its ``RunResult``.
+
+    ``options`` go to :func:`uqd_algos.run` as they are (those that are not part of a run's
+    definition, such as ``fused``).
+    """
     from uqd_algos import runner
 
     return runner.run(
@@ -77,6 +81,7 @@ def run_spec(spec: RunSpec, *, progress: bool = False, on_log=None, resume=None)
         progress=progress,
         on_log=on_log,
         resume=resume,
+        **options,
     )
 
 
