@@ -409,6 +409,8 @@ def _use_cpu_devices(args, default: bool) -> None:
     from uqd_envs import sharding
 
     count = getattr(args, "cpu_devices", None)
+    if count is not None and count < 1:
+        raise ValueError(f"--cpu-devices must be a positive int, got {count}")
     if count is None and not (default and hasattr(args, "cpu_devices")):
         return
     try:

@@ -74,6 +74,9 @@ def test_run_reports_bad_arguments_with_exit_status_2(tmp_path, capsys):
     assert "smallest valid sampling_size is 2049" in capsys.readouterr().err
     assert main(["run", "--algorithm", "nope", "--out", str(tmp_path / "y"), "--quiet"]) == 2
     assert "unknown algorithm 'nope'" in capsys.readouterr().err
+    out = str(tmp_path / "z")
+    assert main(["run", "--algorithm", "map-elites", "--cpu-devices", "0", "--out", out]) == 2
+    assert "--cpu-devices must be a positive int, got 0" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["run"])  # --algorithm is required: argparse exits
 
