@@ -95,7 +95,7 @@ def bench_raw(task_id, batch, threads, length, repeats):
             control,
             np.empty((len(states), control.shape[1], size)),
             np.empty((len(states), control.shape[1], model.nsensordata)),
-            max(1, -(-len(states) // (4 * threads))),
+            mujoco_backend.rollout_chunk_size(len(states), threads),
         )
         for states, control in calls
     ]

@@ -33,6 +33,7 @@ __all__ = [
     "BatchSimulator",
     "EpisodeResult",
     "configure_model",
+    "rollout_chunk_size",
     "run_episodes",
     "seeds_from_keys",
     "state_slices",
@@ -82,6 +83,11 @@ def seeds_from_keys(keys) -> np.ndarray:
 
     data = np.asarray(jax.random.key_data(keys)).astype(np.uint64).reshape(len(keys), -1)
     return np.array([int(row[0]) << 32 | int(row[-1]) for row in data], dtype=object)
+
+
+def rollout_chunk_size(batch: int, threads: int) -> int:
+    """Simulations per task of the rollout thread pool: about four tasks per thread."""
+    return max(1, -(-batch // (4 * threads)))
 
 
 class BatchSimulator:
@@ -155,7 +161,7 @@ class BatchSimulator:
             nstep=substeps,
             state=state,
             sensordata=sensors,
-            chunk_size=max(1, -(-batch // (4 * self.threads))),
+            chunk_size=rollout_chunk_size(batch, self.threads),
         )
         return state[:, -1], sensors[:, -1]
 
