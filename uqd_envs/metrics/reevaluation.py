@@ -24,11 +24,12 @@ G * 4`` bytes per chunk: 77.6 MB for the default 65,536 evaluations and the Ant'
 of 621 MB for 1024 cells x 512 re-evaluations at once. The task's own working memory scales the
 same way; ``benchmarks/bench_arm.py`` measures the peak.
 
-**Compilation.** For a jittable task the chunk has one shape per archive size (``N`` rows, or
-``max_evaluations_per_chunk // M`` rows if fewer) however many rows are filled, so scoring an
-archive as it fills up compiles one program; the price is that a sparse archive evaluates a
-chunk's padding (at most one chunk of work). Host-simulated tasks size the chunk by the filled
-rows (a power of two), since for them padding costs simulations, not compilation.
+**Compilation.** For a jittable task the chunk has one shape per archive size (the power of two
+at or above ``N`` rows, at most ``max_evaluations_per_chunk // M``) however many rows are
+filled, so scoring an archive as it fills up compiles one program; the price is that a sparse
+archive evaluates a chunk's padding (at most one chunk of work). Host-simulated tasks size the
+chunk by the filled rows (a power of two), since for them padding costs simulations, not
+compilation.
 
 **Keys.** ``key`` is split into one key per row (by row index), so the samples of a row do not
 depend on the chunk size or on which other rows are filled.
