@@ -97,20 +97,21 @@ def raw_replay(task, params, keys, threads):
     """
     calls: list[tuple[np.ndarray, np.ndarray]] = []
     models = []  # the task's own compiled model, replayed as it is
-    original = mujoco_backend.BatchSimulator.step
+    original = mujoco_backend.BatchSimulator._step
 
-    def recording_step(self, states, controls, substeps):
+    def recording_step(self, states, controls, buffers):
         models[:] = [self.model]
-        if substeps > 1:
-            control = np.repeat(controls[:, None], substeps, axis=1)
-            calls.append((np.ascontiguousarray(states), np.ascontiguousarray(control)))
-        return original(self, states, controls, substeps)
+        substeps = buffers[0].shape[1]
+        if substeps > 1:  # not the one-step sensor readings
+            control = np.repeat(np.asarray(controls, np.float64)[:, None], substeps, axis=1)
+            calls.append((np.ascontiguousarray(states), control))
+        return original(self, states, controls, buffers)
 
-    mujoco_backend.BatchSimulator.step = recording_step
+    mujoco_backend.BatchSimulator._step = recording_step
     try:
         task.evaluate(params, keys)
     finally:
-        mujoco_backend.BatchSimulator.step = original
+        mujoco_backend.BatchSimulator._step = original
     (model,) = models
     data = [mujoco.MjData(model) for _ in range(threads)]
     size = mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_FULLPHYSICS)

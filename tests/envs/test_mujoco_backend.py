@@ -286,3 +286,87 @@ def test_run_episodes_rejects_an_empty_batch_and_a_bad_length():
     with pytest.raises(ValueError, match="episode_length must be a positive int, got 0"):
         mujoco_backend.run_episodes(simulator, start, episode_length=0, **episode)
     simulator.close()
+
+
+def test_run_episodes_rejects_controls_and_terminations_of_the_wrong_shape():
+    # a (1, nu) control or a scalar termination would broadcast over the rows: refused
+    walker = WalkerModel()
+    simulator = mujoco_backend.BatchSimulator(walker.model, 1)
+    start = simulator.initial_states(np.tile(walker.init_q, (3, 1)), np.zeros((3, walker.nv)))
+    episode = dict(
+        episode_length=2,
+        substeps=walker.substeps,
+        controller=lambda step, states, rows: np.zeros((len(rows), walker.model.nu)),
+        reward_fn=walker.reward,
+        done_fn=walker.done,
+        descriptor_fn=walker.feet_contact,
+    )
+    one_row = dict(episode, controller=lambda step, states, rows: np.zeros((1, walker.model.nu)))
+    with pytest.raises(ValueError, match=r"the controller must return \(3, 6\), got \(1, 6\)"):
+        mujoco_backend.run_episodes(simulator, start, **one_row)
+    scalar = dict(episode, done_fn=lambda states: np.False_)
+    with pytest.raises(ValueError, match=r"done_fn must return \(3,\), got \(\)"):
+        mujoco_backend.run_episodes(simulator, start, **scalar)
+    simulator.close()
+
+
+@pytest.mark.parametrize("average_descriptor", [False, True])
+def test_an_episode_that_ends_at_once_keeps_its_initial_descriptor_or_averages_none(
+    average_descriptor,
+):
+    # row 1 starts out of bounds, so its first step terminates it (and is masked): its fitness
+    # is zero and its descriptor its initial state's (or, averaged over no step, zero)
+    walker = WalkerModel()
+    simulator = mujoco_backend.BatchSimulator(walker.model, 1)
+    qpos = np.tile(walker.init_q, (3, 1))
+    qpos[1, 0] = 5.0  # rootx
+    start = simulator.initial_states(qpos, np.zeros((3, walker.nv)))
+    x = simulator.qpos.start
+    result = mujoco_backend.run_episodes(
+        simulator,
+        start,
+        episode_length=3,
+        substeps=walker.substeps,
+        controller=lambda step, states, rows: np.zeros((len(rows), walker.model.nu)),
+        reward_fn=lambda before, after, controls: np.ones(len(after)),
+        done_fn=lambda states: states[:, x] > 2.0,
+        descriptor_fn=lambda states, sensors: np.stack([states[:, x], sensors[:, 2]], axis=1),
+        average_descriptor=average_descriptor,
+    )
+    initial = [5.0, simulator.sensors(start[1:2])[0, 2]]
+    simulator.close()
+    np.testing.assert_array_equal(result.fitness, [3.0, 0.0, 3.0])
+    expected = [0.0, 0.0] if average_descriptor else initial
+    np.testing.assert_array_equal(result.descriptor[1], expected)
+    assert result.descriptor[1, 1] != 0.0 or average_descriptor  # a real sensor reading
+    np.testing.assert_array_equal(result.descriptor[0], result.descriptor[2])
+
+
+def test_float32_controls_are_scored_in_float64():
+    # the MLP gives float32 controls; the control cost is summed in float64 as before
+    walker = WalkerModel()
+    simulator = mujoco_backend.BatchSimulator(walker.model, 1)
+    rng = np.random.default_rng(4)
+    qpos, qvel = _resets(walker, [rng] * 4, 0.005)
+    table = rng.uniform(-1.0, 1.0, (4, 6, walker.model.nu)).astype(np.float32)
+    episode = dict(
+        episode_length=6,
+        substeps=walker.substeps,
+        reward_fn=walker.reward,
+        done_fn=walker.done,
+        descriptor_fn=walker.feet_contact,
+        average_descriptor=True,
+    )
+    start = simulator.initial_states(qpos, qvel)
+    single = mujoco_backend.run_episodes(
+        simulator, start, controller=lambda step, states, rows: table[rows, step], **episode
+    )
+    double = mujoco_backend.run_episodes(
+        simulator,
+        start,
+        controller=lambda step, states, rows: table[rows, step].astype(np.float64),
+        **episode,
+    )
+    simulator.close()
+    np.testing.assert_array_equal(single.fitness, double.fitness)
+    np.testing.assert_array_equal(single.descriptor, double.descriptor)

@@ -23,6 +23,7 @@ to ``MUJOCO_LOG.TXT`` in the working directory.)
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -114,6 +115,8 @@ class BatchSimulator:
     Args:
         model: A compiled MuJoCo model (see :func:`configure_model`).
         threads: Worker threads; ``None`` uses every CPU. One thread steps on the calling thread.
+
+    A simulator is not thread-safe: its calls share one ``MjData`` per thread.
     """
 
     def __init__(self, model: mujoco.MjModel, threads: int | None = None) -> None:
@@ -174,29 +177,46 @@ class BatchSimulator:
         """
         batch = len(states)
         states = np.ascontiguousarray(states, dtype=np.float64)
-        if states.shape != (batch, self.state_size) or np.shape(controls) != (batch, self.model.nu):
+        controls = np.asarray(controls)
+        if states.shape != (batch, self.state_size) or controls.shape != (batch, self.model.nu):
             raise ValueError(
                 f"states must be (B, {self.state_size}) and controls (B, {self.model.nu}); got "
-                f"{states.shape} and {np.shape(controls)}"
+                f"{states.shape} and {controls.shape}"
             )
-        control = np.empty((batch, substeps, self.model.nu))
-        control[:] = np.asarray(controls)[:, None, :]  # held for every physics step
-        state = np.empty((batch, substeps, self.state_size))
-        sensors = np.empty((batch, substeps, self.model.nsensordata))
+        return self._step(states, controls, self._buffers(batch, substeps))
+
+    def _buffers(self, capacity: int, substeps: int) -> tuple[np.ndarray, ...]:
+        """Rollout's control input and state and sensor outputs for up to ``capacity`` rows."""
+        return (
+            np.empty((capacity, substeps, self.model.nu)),
+            np.empty((capacity, substeps, self.state_size)),
+            np.empty((capacity, substeps, self.model.nsensordata)),
+        )
+
+    def _step(self, states, controls, buffers) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`step` without its checks, into ``buffers`` (:meth:`_buffers`, reused).
+
+        ``states`` must be C-contiguous float64 ``(n, state_size)`` and ``controls`` numeric
+        ``(n, nu)`` with ``n`` at most the buffers' capacity.
+        """
+        batch = len(states)
+        # the first rows of C-contiguous buffers are C-contiguous, as rollout requires
+        control, state, sensors = (buffer[:batch] for buffer in buffers)
+        control[:] = controls[:, None, :]  # held for every physics step (and made float64)
         threads, chunk_size = rollout_plan(batch, self.threads)
-        # shapes and dtypes are checked above: skip rollout's own per-call checks and tiling
+        # shapes and dtypes are known: skip rollout's own per-call checks and tiling
         (self._pool if threads > 1 else self._serial).rollout(
             [self.model] * batch,
             self._datas[:threads],
             states,
             control,
             skip_checks=True,
-            nstep=substeps,
+            nstep=control.shape[1],
             state=state,
             sensordata=sensors,
             chunk_size=chunk_size,
         )
-        # contiguous copies, so that the (B, substeps, ...) outputs are freed
+        # copies: the buffers are overwritten by the next step
         return state[:, -1].copy(), sensors[:, -1].copy()
 
     def sensors(self, states: np.ndarray) -> np.ndarray:
@@ -237,20 +257,31 @@ class _EpisodeScores:
         batch: Rows of the batch.
         reward_fn: As for :func:`run_episodes`.
         descriptor_fn: As for :func:`run_episodes`.
-        initial_descriptor: ``(B, d)``: keep each row's last descriptor, starting from this one
-            (an episode that ends at once keeps it). ``None``: average the descriptors over
-            the scored steps (zero where there are none).
+        average: Average the descriptors over the scored steps (zero where there are none);
+            otherwise keep each row's last one (NaN where there is none, until
+            :meth:`set_descriptor`).
     """
 
-    def __init__(self, batch: int, reward_fn, descriptor_fn, initial_descriptor=None) -> None:
+    def __init__(self, batch: int, reward_fn, descriptor_fn, average: bool) -> None:
         self.reward_fn, self.descriptor_fn = reward_fn, descriptor_fn
         self.total = np.zeros(batch)
-        self._average = initial_descriptor is None
+        self._average = bool(average)
         # the last descriptors, or the descriptor sums, (B, d) (allocated when d is known)
-        self._descriptor = None if self._average else initial_descriptor.copy()
-        self._count = np.zeros(batch) if self._average else None
+        self._descriptor = None
+        self._count = np.zeros(batch, dtype=np.int64)  # scored steps per row
         self._steps: list[tuple[np.ndarray, ...]] = []
         self._buffered = 0
+
+    @property
+    def scored(self) -> np.ndarray:
+        """``(B,)`` booleans: the rows with at least one scored step."""
+        return self._count > 0
+
+    def _descriptors(self, size: int) -> np.ndarray:
+        if self._descriptor is None:
+            fill = 0.0 if self._average else np.nan
+            self._descriptor = np.full((len(self.total), size), fill)
+        return self._descriptor
 
     def add(self, rows, before, after, controls, sensors) -> None:
         """Buffers one step of the rows ``rows`` (in the order of the other arrays)."""
@@ -266,6 +297,7 @@ class _EpisodeScores:
         steps = zip(*self._steps, strict=True)
         rows, before, after, controls, sensors = (np.concatenate(x) for x in steps)
         self._steps, self._buffered = [], 0
+        controls = controls.astype(np.float64, copy=False)  # as the controller gave them
         reward = np.asarray(self.reward_fn(before, after, controls), np.float64)
         descriptor = np.asarray(self.descriptor_fn(after, sensors), np.float64)
         batch = len(self.total)
@@ -276,21 +308,25 @@ class _EpisodeScores:
             return np.bincount(index, np.concatenate([old, values]), minlength=batch)
 
         self.total = sums(self.total, reward)
+        self._count += np.bincount(rows, minlength=batch)
+        descriptors = self._descriptors(descriptor.shape[1])
         if self._average:
-            if self._descriptor is None:
-                self._descriptor = np.zeros((batch, descriptor.shape[1]))
             for j in range(descriptor.shape[1]):
-                self._descriptor[:, j] = sums(self._descriptor[:, j], descriptor[:, j])
-            self._count += np.bincount(rows, minlength=batch)
+                descriptors[:, j] = sums(descriptors[:, j], descriptor[:, j])
         else:  # each row's last scored step: its first occurrence in the reversed order
             reached, first_reversed = np.unique(rows[::-1], return_index=True)
-            self._descriptor[reached] = descriptor[len(rows) - 1 - first_reversed]
+            descriptors[reached] = descriptor[len(rows) - 1 - first_reversed]
+
+    def set_descriptor(self, rows: np.ndarray, descriptor: np.ndarray) -> None:
+        """Sets the last descriptors ``(n, d)`` of the rows ``rows`` (which have none)."""
+        descriptor = np.asarray(descriptor, np.float64)
+        self._descriptors(descriptor.shape[1])[rows] = descriptor
 
     def descriptor(self) -> np.ndarray:
         """``(B, d)``: the last descriptors, or their means, of what has been scored."""
         if not self._average:
             return self._descriptor
-        return self._descriptor / np.maximum(self._count, 1.0)[:, None]
+        return self._descriptor / np.maximum(self._count, 1)[:, None]
 
 
 def run_episodes(
@@ -336,40 +372,53 @@ def run_episodes(
     if current.ndim != 2 or batch == 0:
         raise ValueError(f"states must be (B, state_size) with B >= 1, got shape {current.shape}")
     episode_length = _validation.as_positive_int("episode_length", episode_length)
+    initial = current  # the batch's initial states, for the episodes that end at once
     rows = np.arange(batch)  # the batch rows of ``current``; a new array only when rows stop
     blew_up = np.zeros(batch, dtype=bool)
-    # the last descriptor of an episode that terminates at once is its initial state's; an
-    # average over no step is zero and needs none
-    initial = None
-    if not average_descriptor:
-        initial = np.array(descriptor_fn(current, simulator.sensors(current)), np.float64)
-    scores = _EpisodeScores(batch, reward_fn, descriptor_fn, initial)
+    scores = _EpisodeScores(batch, reward_fn, descriptor_fn, average_descriptor)
+    buffers = simulator._buffers(batch, substeps)  # reused by every step (rows only shrink)
+    nu = simulator.model.nu
     for step in range(episode_length):
         # only the running episodes are simulated and scored: a terminated or blown-up one is
         # masked from here on anyway, so its state is frozen (the Brax backend steps it, masked)
         if not len(rows):
             break
-        controls = np.asarray(controller(step, current, rows), np.float64)
+        controls = np.asarray(controller(step, current, rows))
+        if controls.shape != (len(rows), nu):
+            raise ValueError(
+                f"the controller must return ({len(rows)}, {nu}), got {controls.shape}"
+            )
         # MuJoCo replaces a non-finite control by zero (with a warning); on Brax it makes the
-        # state NaN: here, as there, the individual is invalid (and is stepped with zeros)
-        finite_controls = None  # all finite: the usual case, checked in one pass
-        if not np.isfinite(controls).all():
+        # state NaN: here, as there, the individual is invalid (and is stepped with zeros).
+        # A sum is finite only if every term is: one reduction checks the usual, finite case
+        finite_controls = None
+        if not math.isfinite(controls.sum()):
             finite_controls = np.isfinite(controls).all(axis=1)
             controls = np.where(finite_controls[:, None], controls, 0.0)
-        after, sensors = simulator.step(current, controls, substeps)
-        finite = np.isfinite(after).all(axis=1)
-        if finite_controls is not None:
-            finite &= finite_controls
-        keeps = finite & ~np.asarray(done_fn(after), bool)
-        if keeps.all():  # the usual step: nobody stops, nothing to gather
+        after, sensors = simulator._step(current, controls, buffers)
+        done = np.asarray(done_fn(after), bool)
+        if done.shape != rows.shape:
+            raise ValueError(f"done_fn must return ({len(rows)},), got {done.shape}")
+        if finite_controls is None and math.isfinite(after.sum()) and not done.any():
+            # the usual step: nobody stops, nothing to gather
             scores.add(rows, current, after, controls, sensors)
             current = after
             continue
+        finite = np.isfinite(after).all(axis=1)
+        if finite_controls is not None:
+            finite &= finite_controls
+        keeps = finite & ~done
         # the step that terminates an episode is masked, as on the Brax backend
         blew_up[rows[~finite]] = True
         before, rows, current = current[keeps], rows[keeps], after[keeps]
         scores.add(rows, before, current, controls[keeps], sensors[keeps])
     scores.score()
+    # the last descriptor of an episode that ended at once (no step counted) is its initial
+    # state's; an average over no step is zero and needs none
+    unscored = np.flatnonzero(~scores.scored)
+    if len(unscored) and not average_descriptor:
+        states0 = initial[unscored]
+        scores.set_descriptor(unscored, descriptor_fn(states0, simulator.sensors(states0)))
     # as on the Brax backend, a state that ever turns NaN or inf makes the individual invalid
     total = np.where(blew_up, np.nan, scores.total)
     return EpisodeResult(total, np.where(blew_up[:, None], np.nan, scores.descriptor()))

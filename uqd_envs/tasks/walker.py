@@ -103,6 +103,9 @@ class WalkerModel:
         self.init_q = np.asarray(env.sys.init_q, np.float64)
         self.nq, self.nv = self.model.nq, self.model.nv
         self._q, self._v = mujoco_backend.state_slices(self.model)
+        # the observation's bounds: q[1:] unbounded, qd within +-10
+        bound = np.concatenate([np.full(self.nq - 1, np.inf), np.full(self.nv, 10.0)])
+        self._clip = (-bound, bound)
         if float(self.model.body("torso").pos[2]) != TORSO_HEIGHT:
             raise RuntimeError("brax's walker2d.xml moved the torso; update TORSO_HEIGHT")
         geoms = [self.model.geom(name).id for name in FEET]
@@ -121,11 +124,9 @@ class WalkerModel:
 
     def observe(self, states: np.ndarray) -> np.ndarray:
         """``(B, 17)``: torso height, pitch and joint angles, then ``clip(qd, -10, 10)``."""
-        # q[1:] then qd lie side by side in the state
-        observation = states[:, self._q.start + 1 : self._v.stop].copy()
+        # q[1:] then qd lie side by side in the state: one clip (unbounded on q) copies them
+        observation = np.clip(states[:, self._q.start + 1 : self._v.stop], *self._clip)
         observation[:, 0] += TORSO_HEIGHT
-        velocities = observation[:, self.nq - 1 :]
-        np.minimum(np.maximum(velocities, -10.0, out=velocities), 10.0, out=velocities)
         return observation
 
     def reward(self, before, after, actions) -> np.ndarray:
