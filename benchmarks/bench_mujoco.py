@@ -4,12 +4,12 @@ Figures (whole seconds and rates, never asserted), per task (Walker, Ant, Hexapo
 256) and thread count (1, 2):
 
 * ``backend``: episodes per second of ``uqd_envs.make(task, backend="mujoco", threads=T)``
-  (closed loop: one ``mujoco.rollout`` call per control step for the whole batch, the batched
-  numpy MLP in between).
-* ``raw``: the backend's own ``mujoco.rollout`` calls (the same states and controls, recorded)
-  replayed back to back, each on the threads the backend used for it (``T``, or the calling
-  thread alone for a small batch: ``rollout_plan``): the same physics work with no Python
-  between the calls, the limit of this machine for that work.
+  (closed loop: one ``mujoco.batch`` step of the running simulations per control step, on
+  ``T`` threads, the batched numpy MLP in between).
+* ``raw``: the backend's own batch steps (the same initial states, the same simulations and
+  controls at every step, recorded) replayed back to back on a ``mujoco.batch.Batch`` of ``T``
+  threads: the same physics work with nothing between the steps but writing the recorded
+  controls, the limit of this machine for that work.
 * ``gymnasium``: a plain loop over ``gymnasium.make("Uncertain...-v0")`` episodes, one
   ``env.step`` per individual per step (single thread), with the same policies.
 
@@ -35,7 +35,7 @@ from pathlib import Path
 
 import jax
 import mujoco
-import mujoco.rollout
+import mujoco.batch
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -72,14 +72,11 @@ def bench_cell(task_id, batch, threads, length, repeats):
     keys = jax.random.split(jax.random.key(1), batch)
     gym_batch = min(batch, 32)
     gym = gymnasium_loop(task_id, env_id, policy, gym_batch, length)
-    replay, close = raw_replay(task, params, keys, threads)
-    try:
-        timings = time_interleaved(
-            {"backend": lambda: task.evaluate(params, keys), "raw": replay, "gymnasium": gym},
-            repeats=repeats,
-        )
-    finally:
-        close()
+    replay = raw_replay(task, params, keys, threads)
+    timings = time_interleaved(
+        {"backend": lambda: task.evaluate(params, keys), "raw": replay, "gymnasium": gym},
+        repeats=repeats,
+    )
     rounds = zip(*(timings[name]["times"] for name in ("backend", "raw", "gymnasium")), strict=True)
     of_raw, of_gym = [], []
     for ours, raw, loop in rounds:
@@ -89,67 +86,50 @@ def bench_cell(task_id, batch, threads, length, repeats):
 
 
 def raw_replay(task, params, keys, threads):
-    """The backend's own physics calls (same states, same controls), to replay back to back.
+    """The backend's own physics steps (same states, same controls), to replay back to back.
 
-    The calls are recorded during one backend evaluation; the replay runs only the
-    ``mujoco.rollout`` calls, with no Python between them: the same physics work at the
-    machine's limit.
+    The simulator's calls are recorded during one backend evaluation; the replay loads the
+    same initial states into a bare ``mujoco.batch.Batch`` and runs the same steps (the same
+    simulations, the recorded controls), with no Python between them but the control writes.
     """
-    calls: list[tuple[np.ndarray, np.ndarray]] = []
+    loads: list[np.ndarray] = []
+    steps: list[tuple[np.ndarray | None, np.ndarray, int]] = []
     models = []  # the task's own compiled model, replayed as it is
-    original = mujoco_backend.BatchSimulator._step
+    simulator_class = mujoco_backend.BatchSimulator
+    load, step = simulator_class.load, simulator_class.step
 
-    def recording_step(self, states, controls, buffers):
+    def recording_load(self, states, rows=None):
         models[:] = [self.model]
-        substeps = buffers[0].shape[1]
-        if substeps > 1:  # not the one-step sensor readings
-            control = np.repeat(np.asarray(controls, np.float64)[:, None], substeps, axis=1)
-            calls.append((np.ascontiguousarray(states), control))
-        return original(self, states, controls, buffers)
+        if rows is None:
+            loads.append(np.array(states, np.float64))
+        return load(self, states, rows)
 
-    mujoco_backend.BatchSimulator._step = recording_step
+    def recording_step(self, controls, substeps, rows=None):
+        copied = None if rows is None else rows.copy()
+        steps.append((copied, np.array(controls, np.float64), substeps))
+        return step(self, controls, substeps, rows)
+
+    simulator_class.load, simulator_class.step = recording_load, recording_step
     try:
         task.evaluate(params, keys)
     finally:
-        mujoco_backend.BatchSimulator._step = original
+        simulator_class.load, simulator_class.step = load, step
     (model,) = models
-    data = [mujoco.MjData(model) for _ in range(threads)]
-    size = mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_FULLPHYSICS)
-    # outputs allocated and shapes checked ahead: the replay is rollout's C++ calls alone, on
-    # the threads and with the chunk size that the backend uses for each call
-    calls = [
-        (
-            [model] * len(states),
-            states,
-            control,
-            np.empty((len(states), control.shape[1], size)),
-            np.empty((len(states), control.shape[1], model.nsensordata)),
-            *mujoco_backend.rollout_plan(len(states), threads),
-        )
-        for states, control in calls
-    ]
-    serial = mujoco.rollout.Rollout(nthread=0)
-    pools = {1: serial, threads: mujoco.rollout.Rollout(nthread=threads) if threads > 1 else serial}
+    (states,) = loads  # one episode batch
+    batch = mujoco.batch.Batch(model, nsim=len(states), nthread=threads)
+    ctrl, size = batch.bind("ctrl"), states.shape[1]
 
     def replay():
-        for models, states, control, state, sensors, used, chunk in calls:
-            pools[used].rollout(
-                models,
-                data[:used],
-                states,
-                control,
-                skip_checks=True,
-                nstep=control.shape[1],
-                state=state,
-                sensordata=sensors,
-                chunk_size=chunk,
-            )
+        batch.reset(stage=mujoco.mjtStage.mjSTAGE_NONE)
+        batch.state[:, :size] = states
+        for rows, controls, substeps in steps:
+            if rows is None:
+                ctrl[:] = controls
+            else:
+                ctrl[rows] = controls
+            batch.step(rows, nstep=substeps)
 
-    def close():
-        for pool in set(pools.values()):
-            pool.close()
-
-    return replay, close
+    return replay  # the batch and its threads go with it
 
 
 def gymnasium_loop(task_id, env_id, policy, batch, length):

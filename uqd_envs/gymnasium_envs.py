@@ -139,8 +139,9 @@ class _PhysicsEnv(_RenderMixin, gymnasium.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         self._state = self._initial_state()
+        self._simulator.load(self._state)
         self._alive, self._fitness, self._steps = True, 0.0, 0
-        self._last = self._state_descriptor(self._state, self._simulator.sensors(self._state))[0]
+        self._last = self._state_descriptor(self._state, self._simulator.sensors())[0]
         self._summed, self._counted = np.zeros_like(self._last), 0
         obs = self._observe(self._state)[0].astype(np.float32)
         return obs, {"state_descriptor": self._last.copy()}
@@ -154,7 +155,7 @@ class _PhysicsEnv(_RenderMixin, gymnasium.Env):
                 f"action must have {self.action_space.shape[0]} values, got {action.shape[1]}"
             )
         model = self._task_model
-        after, sensors = self._simulator.step(self._state, action, model.substeps)
+        after, sensors = self._simulator.step(action, model.substeps)
         reward = float(self._reward(self._state, after, action)[0])
         terminated = bool(self._done(after)[0]) or not np.isfinite(after).all()
         value = self._state_descriptor(after, sensors)[0]

@@ -257,13 +257,14 @@ def test_scoring_in_small_batches_of_steps_gives_the_same_bits(average_descripto
         np.testing.assert_array_equal(once.fitness, often.fitness)
         np.testing.assert_array_equal(once.descriptor, often.descriptor)
     # and one step at a time, as the sums are defined
+    simulator.load(start)  # every simulation steps on; the stopped ones are masked
     current, total, running = start, np.zeros(9), np.ones(9, bool)
     for step in range(40):
-        after, _ = simulator.step(current, table[:, step], walker.substeps)
+        after, _ = simulator.step(table[:, step], walker.substeps)
         running &= ~walker.done(after)
         total = np.where(running, total + walker.reward(current, after, table[:, step]), total)
         lengths.add(int(running.sum()))
-        current = np.where(running[:, None], after, current)
+        current = after
     simulator.close()
     np.testing.assert_array_equal(once.fitness, total)
     assert len(lengths) > 3  # the episodes did end at different steps
@@ -333,7 +334,8 @@ def test_an_episode_that_ends_at_once_keeps_its_initial_descriptor_or_averages_n
         descriptor_fn=lambda states, sensors: np.stack([states[:, x], sensors[:, 2]], axis=1),
         average_descriptor=average_descriptor,
     )
-    initial = [5.0, simulator.sensors(start[1:2])[0, 2]]
+    simulator.load(start[1:2])
+    initial = [5.0, simulator.sensors()[0, 2]]
     simulator.close()
     np.testing.assert_array_equal(result.fitness, [3.0, 0.0, 3.0])
     expected = [0.0, 0.0] if average_descriptor else initial
@@ -370,3 +372,99 @@ def test_float32_controls_are_scored_in_float64():
     simulator.close()
     np.testing.assert_array_equal(single.fitness, double.fitness)
     np.testing.assert_array_equal(single.descriptor, double.descriptor)
+
+
+def _plain_mujoco_loop(model, states, controls, substeps):
+    """Each simulation on its own ``MjData``: ``mj_setState``, then ``mj_step`` per substep."""
+    import mujoco  # after uqd_envs, which chooses MuJoCo's headless GL for the render tests
+
+    full = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    trajectories = []
+    for state, per_step in zip(states, controls, strict=True):
+        data = mujoco.MjData(model)
+        mujoco.mj_setState(model, data, state, full)
+        rows = []
+        for control in per_step:
+            data.ctrl[:] = control
+            for _ in range(substeps):
+                mujoco.mj_step(model, data)
+            row = np.empty(len(state))
+            mujoco.mj_getState(model, data, row, full)
+            rows.append((row, data.sensordata.copy()))
+        trajectories.append(rows)
+    return trajectories
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_the_simulator_is_bit_identical_to_a_plain_mj_step_loop(threads):
+    # what makes the Gymnasium environment a plain MuJoCo environment and the backend its
+    # batched twin: each simulation is an MjData stepped by mj_step, whatever the threads,
+    # with the rows that stop left out of later steps
+    walker = WalkerModel()
+    simulator = mujoco_backend.BatchSimulator(walker.model, threads)
+    rng = np.random.default_rng(5)
+    qpos, qvel = _resets(walker, [rng] * 5, 0.05)
+    start = simulator.initial_states(qpos, qvel)
+    controls = rng.uniform(-1.0, 1.0, (5, 6, walker.model.nu))
+    expected = _plain_mujoco_loop(walker.model, start, controls, walker.substeps)
+    simulator.load(start)
+    subset = np.array([0, 2, 3], np.int32)
+    for step in range(6):
+        rows = None if step < 3 else subset  # rows 1 and 4 stop after three steps
+        chosen = np.arange(5) if rows is None else subset
+        after, sensors = simulator.step(controls[chosen, step], walker.substeps, rows)
+        for k, row in enumerate(chosen):
+            np.testing.assert_array_equal(after[k], expected[row][step][0])
+            np.testing.assert_array_equal(sensors[k], expected[row][step][1])
+    # the stopped simulations kept their state (warm start included) of step 3: one more step
+    # of them is a plain loop's fourth step
+    stopped = np.array([1, 4], np.int32)
+    zeros = np.zeros((2, 1, walker.model.nu))
+    resumed = np.concatenate([controls[stopped, :3], zeros], axis=1)
+    check = _plain_mujoco_loop(walker.model, start[stopped], resumed, walker.substeps)
+    after, _ = simulator.step(zeros[:, 0], walker.substeps, stopped)
+    for k in range(2):
+        np.testing.assert_array_equal(after[k], check[k][3][0])
+    simulator.close()
+
+
+def test_reading_sensors_leaves_the_dynamics_as_they_were():
+    # sensors() runs mj_forward: it must not touch the state (the warm start included), so
+    # that a Gymnasium reset, which reads the sensors, steps as the backend does
+    walker = WalkerModel()
+    simulator = mujoco_backend.BatchSimulator(walker.model, 1)
+    rng = np.random.default_rng(6)
+    qpos, qvel = _resets(walker, [rng] * 3, 0.05)
+    start = simulator.initial_states(qpos, qvel)
+    controls = rng.uniform(-1.0, 1.0, (3, walker.model.nu))
+    simulator.load(start)
+    plain, _ = simulator.step(controls, walker.substeps)
+    simulator.load(start)
+    read = simulator.sensors()
+    sub = simulator.sensors(np.array([1], np.int32))
+    after, _ = simulator.step(controls, walker.substeps)
+    np.testing.assert_array_equal(after, plain)
+    np.testing.assert_array_equal(sub[0], read[1])
+    simulator.close()
+
+
+def test_simulator_errors_name_what_was_expected():
+    walker = WalkerModel()
+    simulator = mujoco_backend.BatchSimulator(walker.model, 1)
+    with pytest.raises(RuntimeError, match=r"load\(\) the simulations before step\(\)"):
+        simulator.step(np.zeros((1, 6)), 4)
+    with pytest.raises(
+        ValueError, match=r"states must be \(B, 19\) with B >= 1 .*got shape \(2, 18\)"
+    ):
+        simulator.load(np.zeros((2, 18)))
+    start = simulator.initial_states(np.tile(walker.init_q, (2, 1)), np.zeros((2, walker.nv)))
+    simulator.load(start)
+    assert simulator.size == 2
+    with pytest.raises(ValueError, match=r"controls must be \(2, 6\), got \(1, 6\)"):
+        simulator.step(np.zeros((1, 6)), 4)  # would broadcast over both simulations
+    with pytest.raises(ValueError, match=r"controls must be \(1, 6\), got \(2, 6\)"):
+        simulator.step(np.zeros((2, 6)), 4, np.array([1], np.int32))
+    with pytest.raises(ValueError, match="sorted and unique"):
+        simulator.step(np.zeros((2, 6)), 4, np.array([1, 0], np.int32))
+    simulator.close()
+    assert simulator.size == 0

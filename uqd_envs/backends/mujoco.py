@@ -1,13 +1,17 @@
 """The MuJoCo backend: batched host-side episodes on MuJoCo C, with no JAX compilation.
 
-The batch advances one control step at a time: :func:`mujoco.rollout.rollout` steps every
-running individual's simulation ``substeps`` physics steps on a pool of threads (with the GIL
-released), and the controller (a batched numpy MLP, or the Hexapod's target table) computes the
-next controls of the whole batch between two calls. There is never a Python call per individual
-per step. Individuals whose episode has terminated are no longer simulated (their later steps
-are masked anyway); once few are left, they are stepped on the calling thread alone
-(:func:`rollout_plan`). The per-step rewards and descriptors are computed for many buffered
-steps at once, since numpy's per-call cost would otherwise outweigh the work on small batches.
+The batch advances one control step at a time: a :class:`mujoco.batch.Batch` holds every
+individual's simulation and steps the running ones ``substeps`` physics steps on a pool of
+threads that includes the calling one (with the GIL released), and the controller (a batched
+numpy MLP, or the Hexapod's target table) computes the next controls of the whole batch
+between two calls. There is never a Python call per individual per step. Individuals whose
+episode has terminated are no longer simulated (their later steps are masked anyway). The
+per-step rewards and descriptors are computed for many buffered steps at once, since numpy's
+per-call cost would otherwise outweigh the work on small batches.
+
+Each simulation runs as one ``MjData`` stepped by ``mj_step`` would: MuJoCo's batch is
+bit-identical to such a loop at any thread count, so the Gymnasium environments, which step
+their one simulation with the same :class:`BatchSimulator`, reproduce the backend exactly.
 
 Conventions shared with the Brax backend (:mod:`uqd_envs.backends.brax`): the fitness is the sum
 of the per-step rewards of the steps before the first termination, every later step is masked,
@@ -15,10 +19,10 @@ and a state descriptor is read at (or averaged over) the unmasked steps.
 
 Solver: the models keep Brax's integration settings for the MJX pipeline (timestep, solver,
 integrator, disabled features), but MuJoCo's default iteration limits (100 solver iterations,
-50 line-search steps), so each control step reaches a converged constraint solution from a
-zero warm start; MuJoCo's automatic reset on a diverging state is disabled, so a blow-up shows
-as NaN and the task scores it as invalid. (MuJoCo still reports it: a warning on stderr, appended
-to ``MUJOCO_LOG.TXT`` in the working directory.)
+50 line-search steps), so each physics step reaches a converged constraint solution; MuJoCo's
+automatic reset on a diverging state is disabled, so a blow-up shows as NaN and the task scores
+it as invalid. (MuJoCo still reports it: a warning on stderr, appended to ``MUJOCO_LOG.TXT`` in
+the working directory.)
 """
 
 from __future__ import annotations
@@ -29,7 +33,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import mujoco
-import mujoco.rollout
+import mujoco.batch
 import numpy as np
 
 from uqd_envs import _validation
@@ -38,7 +42,6 @@ __all__ = [
     "BatchSimulator",
     "EpisodeResult",
     "configure_model",
-    "rollout_plan",
     "run_episodes",
     "seeds_from_keys",
     "state_slices",
@@ -90,33 +93,34 @@ def seeds_from_keys(keys) -> np.ndarray:
     return np.array([int(row[0]) << 32 | int(row[-1]) for row in data], dtype=object)
 
 
-# below this many simulations per thread, a step runs on the calling thread: waking the pool
-# costs more than it saves (measured on the Walker, whose batches shrink as episodes end:
-# 2 threads at batch 64 went from 1700 to 2120 episodes/s)
-SERIAL_ROWS_PER_THREAD = 8
-
-
-def rollout_plan(batch: int, threads: int) -> tuple[int, int]:
-    """How :class:`BatchSimulator` steps ``batch`` simulations with ``threads`` threads.
-
-    Returns:
-        ``(threads used, simulations per pool task)``: every thread, with about four tasks per
-        thread; or, for fewer than ``SERIAL_ROWS_PER_THREAD`` simulations per thread, only the
-        calling thread, in one task.
-    """
-    if threads == 1 or batch < SERIAL_ROWS_PER_THREAD * threads:
-        return 1, max(batch, 1)
-    return threads, -(-batch // (4 * threads))
+# the components of the full physics state, in the order of mjSTATE_INTEGRATION: the first
+# columns of a batch's state rows when the model has no plugin or plastic state
+_LEADING_STATE = (
+    mujoco.mjtState.mjSTATE_TIME
+    | mujoco.mjtState.mjSTATE_QPOS
+    | mujoco.mjtState.mjSTATE_QVEL
+    | mujoco.mjtState.mjSTATE_ACT
+    | mujoco.mjtState.mjSTATE_HISTORY
+)
 
 
 class BatchSimulator:
-    """Steps a batch of simulations of one model on a pool of threads.
+    """Many simulations of one model, stepped together on a pool of threads.
+
+    A thin layer over :class:`mujoco.batch.Batch`: :meth:`load` starts a batch of simulations
+    from full physics states, and :meth:`step` advances all of them, or the rows given, under
+    controls held for ``substeps`` physics steps, returning their new states and sensors.
+    States are MuJoCo's full physics states (``mjSTATE_FULLPHYSICS``: time, ``qpos``, ``qvel``,
+    ...); everything else a simulation carries from one step to the next (the solver's warm
+    start, applied forces) is kept in the batch, as in an ``MjData``.
 
     Args:
-        model: A compiled MuJoCo model (see :func:`configure_model`).
-        threads: Worker threads; ``None`` uses every CPU. One thread steps on the calling thread.
+        model: A compiled MuJoCo model (see :func:`configure_model`), without plugin or plastic
+            state.
+        threads: Threads, the calling one included; ``None`` uses every CPU. One thread steps on
+            the calling thread.
 
-    A simulator is not thread-safe: its calls share one ``MjData`` per thread.
+    A simulator is not thread-safe: use one per Python thread.
     """
 
     def __init__(self, model: mujoco.MjModel, threads: int | None = None) -> None:
@@ -126,21 +130,24 @@ class BatchSimulator:
             raise ValueError(f"threads must be a positive int, got {threads!r}")
         self.model = model
         self.threads = threads
-        self._datas = [mujoco.MjData(model) for _ in range(threads)]
-        self._spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
-        self.state_size = mujoco.mj_stateSize(model, self._spec)
+        full = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        self.state_size = mujoco.mj_stateSize(model, full)
+        if mujoco.mj_stateSize(model, _LEADING_STATE) != self.state_size:
+            raise ValueError("models with plugin or plastic state are not supported")
         self.qpos, self.qvel = state_slices(model)
         data = mujoco.MjData(model)  # the reset state, which initial states start from
         self._reset_state = np.empty(self.state_size)
-        mujoco.mj_getState(model, data, self._reset_state, self._spec)
-        self._serial = mujoco.rollout.Rollout(nthread=0)  # on the calling thread
-        self._pool = mujoco.rollout.Rollout(nthread=threads) if threads > 1 else self._serial
+        mujoco.mj_getState(model, data, self._reset_state, full)
+        self._batch: mujoco.batch.Batch | None = None
 
     def close(self) -> None:
-        """Stops the worker threads."""
-        if self._pool is not self._serial:
-            self._pool.close()
-        self._serial.close()
+        """Frees the loaded batch and its threads."""
+        self._batch = None
+
+    @property
+    def size(self) -> int:
+        """The number of simulations loaded (0 before :meth:`load`)."""
+        return 0 if self._batch is None else self._batch.nsim
 
     def initial_states(self, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
         """Full physics states ``(B, state_size)`` from ``qpos (B, nq)`` and ``qvel (B, nv)``.
@@ -159,70 +166,83 @@ class BatchSimulator:
         states[:, self.qpos], states[:, self.qvel] = qpos, qvel
         return states
 
-    def step(
-        self, states: np.ndarray, controls: np.ndarray, substeps: int
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Advances every state ``substeps`` physics steps under constant controls.
+    def load(self, states: np.ndarray, rows: np.ndarray | None = None) -> None:
+        """Starts simulations from full physics states ``(n, state_size)``.
+
+        Each starts as an ``MjData`` after ``mj_resetData`` and ``mj_setState``: no controls,
+        no applied forces, a zero warm start.
 
         Args:
-            states: ``(B, state_size)`` full physics states.
-            controls: ``(B, nu)`` controls held for the whole control step.
+            states: The states.
+            rows: ``None`` loads a new batch of ``n`` simulations; ``(n,)`` sorted, distinct
+                int32 indices restart those simulations of the loaded batch.
+        """
+        states = np.asarray(states, np.float64)
+        count = len(states) if rows is None else len(rows)
+        if states.shape != (count, self.state_size) or count == 0:
+            raise ValueError(
+                f"states must be (B, {self.state_size}) with B >= 1 (one per row), got shape "
+                f"{states.shape}"
+            )
+        if rows is None and self.size != count:  # a batch of the last size is reused
+            self._batch = mujoco.batch.Batch(self.model, nsim=count, nthread=self.threads)
+            self._ctrl = self._batch.bind("ctrl")
+            self._sensordata = self._batch.bind("sensordata")
+        if self._batch is None:
+            raise RuntimeError("load() a batch before restarting rows of it")
+        self._batch.reset(rows, stage=mujoco.mjtStage.mjSTAGE_NONE)
+        if rows is None:
+            self._batch.state[:, : self.state_size] = states
+        else:
+            self._batch.state[rows, : self.state_size] = states
+
+    def step(
+        self, controls: np.ndarray, substeps: int, rows: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Advances the loaded simulations ``substeps`` physics steps under constant controls.
+
+        Args:
+            controls: ``(n, nu)`` controls held for the whole control step.
             substeps: Physics steps.
+            rows: ``(n,)`` sorted, distinct int32 indices of the simulations to step; ``None``
+                steps all of them. The others keep their state.
 
         Returns:
-            The next states ``(B, state_size)`` and the sensor data ``(B, nsensordata)`` of the
-            last physics step. As MuJoCo's ``xpos`` and contacts after ``mj_step`` (and Brax's
-            link poses on the ``mjx`` pipeline), sensors are evaluated at the start of that
-            physics step, before its integration.
+            The ``n`` new states ``(n, state_size)`` and the sensor data ``(n, nsensordata)``
+            of the last physics step. As MuJoCo's ``xpos`` and contacts after ``mj_step`` (and
+            Brax's link poses on the ``mjx`` pipeline), sensors are evaluated at the start of
+            that physics step, before its integration.
         """
-        batch = len(states)
-        states = np.ascontiguousarray(states, dtype=np.float64)
-        controls = np.asarray(controls)
-        if states.shape != (batch, self.state_size) or controls.shape != (batch, self.model.nu):
+        if self._batch is None:
+            raise RuntimeError("load() the simulations before step()")
+        count = self.size if rows is None else len(rows)
+        if np.shape(controls) != (count, self.model.nu):
             raise ValueError(
-                f"states must be (B, {self.state_size}) and controls (B, {self.model.nu}); got "
-                f"{states.shape} and {controls.shape}"
+                f"controls must be ({count}, {self.model.nu}), got {np.shape(controls)}"
             )
-        return self._step(states, controls, self._buffers(batch, substeps))
+        if rows is None:
+            self._ctrl[:] = controls
+        else:
+            self._ctrl[rows] = controls
+        self._batch.step(rows, nstep=substeps)
+        return self._rows(rows)
 
-    def _buffers(self, capacity: int, substeps: int) -> tuple[np.ndarray, ...]:
-        """Rollout's control input and state and sensor outputs for up to ``capacity`` rows."""
-        return (
-            np.empty((capacity, substeps, self.model.nu)),
-            np.empty((capacity, substeps, self.state_size)),
-            np.empty((capacity, substeps, self.model.nsensordata)),
-        )
+    def sensors(self, rows: np.ndarray | None = None) -> np.ndarray:
+        """Sensor data ``(n, nsensordata)`` at the current states of the rows (all by default).
 
-    def _step(self, states, controls, buffers) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`step` without its checks, into ``buffers`` (:meth:`_buffers`, reused).
-
-        ``states`` must be C-contiguous float64 ``(n, state_size)`` and ``controls`` numeric
-        ``(n, nu)`` with ``n`` at most the buffers' capacity.
+        Computed by ``mj_forward``, which leaves the simulations' states (warm start included)
+        as they were.
         """
-        batch = len(states)
-        # the first rows of C-contiguous buffers are C-contiguous, as rollout requires
-        control, state, sensors = (buffer[:batch] for buffer in buffers)
-        control[:] = controls[:, None, :]  # held for every physics step (and made float64)
-        threads, chunk_size = rollout_plan(batch, self.threads)
-        # shapes and dtypes are known: skip rollout's own per-call checks and tiling
-        (self._pool if threads > 1 else self._serial).rollout(
-            [self.model] * batch,
-            self._datas[:threads],
-            states,
-            control,
-            skip_checks=True,
-            nstep=control.shape[1],
-            state=state,
-            sensordata=sensors,
-            chunk_size=chunk_size,
-        )
-        # copies: the buffers are overwritten by the next step
-        return state[:, -1].copy(), sensors[:, -1].copy()
+        if self._batch is None:
+            raise RuntimeError("load() the simulations before sensors()")
+        self._batch.forward(rows)
+        return self._sensordata.copy() if rows is None else self._sensordata[rows]
 
-    def sensors(self, states: np.ndarray) -> np.ndarray:
-        """Sensor data ``(B, nsensordata)`` at the given states (one throw-away physics step)."""
-        zeros = np.zeros((len(states), self.model.nu))
-        return self.step(states, zeros, 1)[1]
+    def _rows(self, rows) -> tuple[np.ndarray, np.ndarray]:
+        """Copies of the rows' states and sensors (all rows for ``None``)."""
+        if rows is None:
+            return self._batch.state[:, : self.state_size].copy(), self._sensordata.copy()
+        return self._batch.state[rows, : self.state_size], self._sensordata[rows]
 
 
 @dataclass(frozen=True)
@@ -344,12 +364,12 @@ def run_episodes(
     """Closed- or open-loop episodes of a batch, one control step at a time.
 
     Args:
-        simulator: The batch simulator.
+        simulator: The batch simulator; the episodes replace whatever it had loaded.
         states: ``(B, state_size)`` initial states.
         episode_length: Control steps.
         substeps: Physics steps per control step.
         controller: ``(step, states (n, S), rows (n,)) -> controls (n, nu)`` for the rows
-            ``rows`` of the batch that are still running. ``rows`` is the same array object
+            ``rows`` (int32) of the batch that are still running. ``rows`` is the same array object
             from one step to the next until a row stops, so a controller may cache by it.
         reward_fn: ``(states_before, states_after, controls) -> (n,)`` per-step rewards.
         done_fn: ``states_after -> (n,)`` booleans: the episode terminates at this step.
@@ -372,11 +392,12 @@ def run_episodes(
     if current.ndim != 2 or batch == 0:
         raise ValueError(f"states must be (B, state_size) with B >= 1, got shape {current.shape}")
     episode_length = _validation.as_positive_int("episode_length", episode_length)
-    initial = current  # the batch's initial states, for the episodes that end at once
-    rows = np.arange(batch)  # the batch rows of ``current``; a new array only when rows stop
+    simulator.load(current)
+    initial = current  # for the episodes that end at once
+    rows = np.arange(batch, dtype=np.int32)  # the running simulations; a new array when one stops
+    every = None  # ``rows`` as the simulator takes it: None while every simulation runs
     blew_up = np.zeros(batch, dtype=bool)
     scores = _EpisodeScores(batch, reward_fn, descriptor_fn, average_descriptor)
-    buffers = simulator._buffers(batch, substeps)  # reused by every step (rows only shrink)
     nu = simulator.model.nu
     for step in range(episode_length):
         # only the running episodes are simulated and scored: a terminated or blown-up one is
@@ -395,7 +416,7 @@ def run_episodes(
         if not math.isfinite(controls.sum()):
             finite_controls = np.isfinite(controls).all(axis=1)
             controls = np.where(finite_controls[:, None], controls, 0.0)
-        after, sensors = simulator._step(current, controls, buffers)
+        after, sensors = simulator.step(controls, substeps, every)
         done = np.asarray(done_fn(after), bool)
         if done.shape != rows.shape:
             raise ValueError(f"done_fn must return ({len(rows)},), got {done.shape}")
@@ -411,14 +432,17 @@ def run_episodes(
         # the step that terminates an episode is masked, as on the Brax backend
         blew_up[rows[~finite]] = True
         before, rows, current = current[keeps], rows[keeps], after[keeps]
+        every = rows
         scores.add(rows, before, current, controls[keeps], sensors[keeps])
     scores.score()
     # the last descriptor of an episode that ended at once (no step counted) is its initial
     # state's; an average over no step is zero and needs none
     unscored = np.flatnonzero(~scores.scored)
     if len(unscored) and not average_descriptor:
-        states0 = initial[unscored]
-        scores.set_descriptor(unscored, descriptor_fn(states0, simulator.sensors(states0)))
+        unscored = unscored.astype(np.int32)
+        simulator.load(initial[unscored], unscored)  # back to their initial states
+        sensors = simulator.sensors(unscored)
+        scores.set_descriptor(unscored, descriptor_fn(initial[unscored], sensors))
     # as on the Brax backend, a state that ever turns NaN or inf makes the individual invalid
     total = np.where(blew_up, np.nan, scores.total)
     return EpisodeResult(total, np.where(blew_up[:, None], np.nan, scores.descriptor()))
