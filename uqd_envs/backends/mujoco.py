@@ -188,13 +188,19 @@ class BatchSimulator:
             self._batch = mujoco.batch.Batch(self.model, nsim=count, nthread=self.threads)
             self._ctrl = self._batch.bind("ctrl")
             self._sensordata = self._batch.bind("sensordata")
+            # a simulation is its state row: writing a reset row is mj_resetData, without
+            # running it for every simulation of every load
+            self._batch.reset([0], stage=mujoco.mjtStage.mjSTAGE_NONE)
+            self._reset_row = self._batch.state[0].copy()
         if self._batch is None:
             raise RuntimeError("load() a batch before restarting rows of it")
-        self._batch.reset(rows, stage=mujoco.mjtStage.mjSTAGE_NONE)
+        state = self._batch.state
         if rows is None:
-            self._batch.state[:, : self.state_size] = states
+            state[:] = self._reset_row
+            state[:, : self.state_size] = states
         else:
-            self._batch.state[rows, : self.state_size] = states
+            state[rows] = self._reset_row
+            state[rows, : self.state_size] = states
 
     def step(
         self, controls: np.ndarray, substeps: int, rows: np.ndarray | None = None
