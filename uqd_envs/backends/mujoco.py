@@ -132,8 +132,12 @@ class BatchSimulator:
         self.threads = threads
         full = mujoco.mjtState.mjSTATE_FULLPHYSICS
         self.state_size = mujoco.mj_stateSize(model, full)
-        if mujoco.mj_stateSize(model, _LEADING_STATE) != self.state_size:
-            raise ValueError("models with plugin or plastic state are not supported")
+        leading = mujoco.mj_stateSize(model, _LEADING_STATE)
+        if leading != self.state_size:
+            raise ValueError(
+                "model must have no plugin or plastic state: its full physics state holds "
+                f"{self.state_size - leading} values beyond time, qpos, qvel, act and history"
+            )
         self.qpos, self.qvel = state_slices(model)
         data = mujoco.MjData(model)  # the reset state, which initial states start from
         self._reset_state = np.empty(self.state_size)
