@@ -468,3 +468,18 @@ def test_simulator_errors_name_what_was_expected():
         simulator.step(np.zeros((2, 6)), 4, np.array([1, 0], np.int32))
     simulator.close()
     assert simulator.size == 0
+
+
+def test_a_model_with_state_beyond_the_leading_components_is_refused(monkeypatch):
+    # the simulator reads states as the first columns of mujoco.batch's state rows, which
+    # holds only while the full physics state is time, qpos, qvel, act and history. No model
+    # of ours has plugin or plastic state, so the check is tripped by narrowing what counts
+    import mujoco  # after uqd_envs, which chooses MuJoCo's headless GL for the render tests
+
+    model = WalkerModel().model
+    narrowed = mujoco.mjtState.mjSTATE_TIME | mujoco.mjtState.mjSTATE_QPOS
+    monkeypatch.setattr(mujoco_backend, "_LEADING_STATE", narrowed)
+    with pytest.raises(
+        ValueError, match=r"model must have no plugin or plastic state: .* 9 values"
+    ):
+        mujoco_backend.BatchSimulator(model, 1)
