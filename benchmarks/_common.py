@@ -82,7 +82,7 @@ def time_interleaved(fns: dict[str, Callable[[], Any]], *, repeats: int) -> dict
 def machine() -> dict:
     """Facts about the machine and the library versions."""
     versions = {}
-    for name in ("jax", "jaxlib", "numpy", "scipy", "qdax"):
+    for name in ("jax", "jaxlib", "numpy", "scipy", "qdax", "mujoco", "brax", "gymnasium"):
         try:
             versions[name] = __import__(name).__version__
         except ImportError:
@@ -109,8 +109,13 @@ def write_results(
         f"# {name}",
         "",
         f"Machine: {payload['machine']['processor']}, {payload['machine']['cpu_count']} cores, "
-        f"backend {payload['machine']['jax_backend']}; jax {payload['machine']['versions']['jax']}"
-        f", qdax {payload['machine']['versions']['qdax']}.",
+        f"backend {payload['machine']['jax_backend']}; "
+        + ", ".join(
+            f"{package} {version}"
+            for package, version in payload["machine"]["versions"].items()
+            if package in ("jax", "qdax", "mujoco") and version is not None
+        )
+        + ".",
         "",
         "| " + " | ".join(headers) + " |",
         "|" + "---|" * len(headers),
