@@ -143,10 +143,11 @@ class BatchSimulator:
         self._reset_state = np.empty(self.state_size)
         mujoco.mj_getState(model, data, self._reset_state, full)
         self._batch: mujoco.batch.Batch | None = None
+        self._ctrl = self._sensordata = None  # live views of the batch's controls and sensors
 
     def close(self) -> None:
         """Frees the loaded batch and its threads."""
-        self._batch = None
+        self._batch = self._ctrl = self._sensordata = None  # the views keep the batch alive
 
     @property
     def size(self) -> int:
