@@ -466,8 +466,13 @@ def test_simulator_errors_name_what_was_expected():
         simulator.step(np.zeros((2, 6)), 4, np.array([1], np.int32))
     with pytest.raises(ValueError, match="sorted and unique"):
         simulator.step(np.zeros((2, 6)), 4, np.array([1, 0], np.int32))
+    import gc
+    import weakref
+
+    batch = weakref.ref(simulator._batch._b)  # the C++ batch, which its bound views keep alive
     simulator.close()
-    assert simulator.size == 0
+    gc.collect()
+    assert simulator.size == 0 and batch() is None  # its threads and memory are freed
 
 
 def test_a_model_with_state_beyond_the_leading_components_is_refused(monkeypatch):
