@@ -47,7 +47,7 @@ FEET = ("foot_geom", "foot_left_geom")
 RESET_NOISE_SCALE = 0.005
 OFFSET_PER_STEP = 1.413  # QDax's reward offset for walker2d_uni
 HEALTHY_Z = (0.8, 2.0)
-HEALTHY_ANGLE = (-1.0, 1.0)  # symmetric (see _unhealthy_on_host)
+HEALTHY_ANGLE = (-1.0, 1.0)  # symmetric (see _unhealthy)
 CTRL_COST = 1e-3
 
 
@@ -59,20 +59,17 @@ def _height_pitch(q):
     return TORSO_HEIGHT + q[1], q[2]
 
 
-def _unhealthy(height, pitch):
-    healthy = (height > HEALTHY_Z[0]) & (height < HEALTHY_Z[1])
-    return ~(healthy & (pitch > HEALTHY_ANGLE[0]) & (pitch < HEALTHY_ANGLE[1]))
-
-
 if HEALTHY_ANGLE[0] != -HEALTHY_ANGLE[1]:
-    raise RuntimeError("_unhealthy_on_host assumes a symmetric HEALTHY_ANGLE")
+    raise RuntimeError("_unhealthy assumes a symmetric HEALTHY_ANGLE")
 
 
-def _unhealthy_on_host(height: np.ndarray, pitch: np.ndarray) -> np.ndarray:
-    """:func:`_unhealthy` in numpy with fewer passes (the pitch range is symmetric)."""
+def _unhealthy(height, pitch):
+    """Whether the torso left its healthy range (jax or numpy arrays alike).
+
+    The pitch range is symmetric, so one ``abs`` tests both of its ends.
+    """
     healthy = (height > HEALTHY_Z[0]) & (height < HEALTHY_Z[1])
-    healthy &= np.abs(pitch) < HEALTHY_ANGLE[1]
-    return ~healthy
+    return ~(healthy & (abs(pitch) < HEALTHY_ANGLE[1]))
 
 
 class WalkerModel:
@@ -118,10 +115,6 @@ class WalkerModel:
         qvel = rng.uniform(-noise_scale, noise_scale, self.nv)
         return qpos, qvel
 
-    def _height_pitch(self, states):
-        first = self._q.start
-        return TORSO_HEIGHT + states[:, first + 1], states[:, first + 2]
-
     def observe(self, states: np.ndarray) -> np.ndarray:
         """``(B, 17)``: torso height, pitch and joint angles, then ``clip(qd, -10, 10)``."""
         # q[1:] then qd lie side by side in the state: one clip (unbounded on q) copies them
@@ -136,7 +129,7 @@ class WalkerModel:
 
     def done(self, states: np.ndarray) -> np.ndarray:
         """The torso height leaves ``(0.8, 2.0)`` or its pitch ``(-1, 1)``."""
-        return _unhealthy_on_host(*self._height_pitch(states))
+        return _unhealthy(*_height_pitch(states[:, self._q].T))
 
     def feet_contact(self, states, sensors: np.ndarray) -> np.ndarray:
         """``(B, 2)`` 1.0 where a foot capsule's signed distance to the floor is at most 0."""
