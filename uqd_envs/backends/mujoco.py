@@ -406,7 +406,6 @@ def run_episodes(
     simulator.load(current)
     initial = current  # for the episodes that end at once
     rows = np.arange(batch, dtype=np.int32)  # the running simulations; a new array when one stops
-    every = None  # ``rows`` as the simulator takes it: None while every simulation runs
     blew_up = np.zeros(batch, dtype=bool)
     scores = _EpisodeScores(batch, reward_fn, descriptor_fn, average_descriptor)
     nu = simulator.model.nu
@@ -427,7 +426,8 @@ def run_episodes(
         if not math.isfinite(controls.sum()):
             finite_controls = np.isfinite(controls).all(axis=1)
             controls = np.where(finite_controls[:, None], controls, 0.0)
-        after, sensors = simulator.step(controls, substeps, every)
+        # while every simulation runs (rows only shrink), the simulator steps them all
+        after, sensors = simulator.step(controls, substeps, None if len(rows) == batch else rows)
         done = np.asarray(done_fn(after), bool)
         if done.shape != rows.shape:
             raise ValueError(f"done_fn must return ({len(rows)},), got {done.shape}")
@@ -443,17 +443,15 @@ def run_episodes(
         # the step that terminates an episode is masked, as on the Brax backend
         blew_up[rows[~finite]] = True
         before, rows, current = current[keeps], rows[keeps], after[keeps]
-        every = rows
         scores.add(rows, before, current, controls[keeps], sensors[keeps])
     scores.score()
     # the last descriptor of an episode that ended at once (no step counted) is its initial
     # state's; an average over no step is zero and needs none
     unscored = np.flatnonzero(~scores.scored)
     if len(unscored) and not average_descriptor:
-        unscored = unscored.astype(np.int32)
-        simulator.load(initial[unscored], unscored)  # back to their initial states
-        sensors = simulator.sensors(unscored)
-        scores.set_descriptor(unscored, descriptor_fn(initial[unscored], sensors))
+        unscored, states0 = unscored.astype(np.int32), initial[unscored]
+        simulator.load(states0, unscored)  # back to their initial states
+        scores.set_descriptor(unscored, descriptor_fn(states0, simulator.sensors(unscored)))
     # as on the Brax backend, a state that ever turns NaN or inf makes the individual invalid
     total = np.where(blew_up, np.nan, scores.total)
     return EpisodeResult(total, np.where(blew_up[:, None], np.nan, scores.descriptor()))
