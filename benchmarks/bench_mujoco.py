@@ -118,9 +118,12 @@ def raw_replay(task, params, keys, threads):
     (states,) = loads  # one episode batch
     batch = mujoco.batch.Batch(model, nsim=len(states), nthread=threads)
     ctrl, size = batch.bind("ctrl"), states.shape[1]
+    # loaded as the simulator loads: a reset state row written under the initial states
+    batch.reset(stage=mujoco.mjtStage.mjSTAGE_NONE)
+    reset_row = batch.state[0].copy()
 
     def replay():
-        batch.reset(stage=mujoco.mjtStage.mjSTAGE_NONE)
+        batch.state[:] = reset_row
         batch.state[:, :size] = states
         for rows, controls, substeps in steps:
             if rows is None:
