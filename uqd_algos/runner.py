@@ -233,75 +233,173 @@ def _request_evaluation(task: Task) -> Callable:
     return jax.jit(functools.partial(_masked_evaluation, task))
 
 
+def _split_rows(key, rows: int):
+    return jax.random.split(key, rows)
+
+
+@functools.lru_cache(maxsize=256)
+def _row_splitter(rows: int) -> Callable:
+    """The jitted ``key -> (rows,) keys`` (one function per row count, compiled once)."""
+    return jax.jit(functools.partial(_split_rows, rows=rows))
+
+
+def _outcome_shapes(task: Task, rows: int) -> tuple[jax.ShapeDtypeStruct, jax.ShapeDtypeStruct]:
+    """The fitness ``(R,)`` and descriptors ``(R, d)`` of a request, from the declared spec.
+
+    Never from tracing the task: a host-simulated task cannot be traced.
+    """
+    return (
+        jax.ShapeDtypeStruct((rows,), jnp.float32),
+        jax.ShapeDtypeStruct((rows, task.spec.descriptor_size), jnp.float32),
+    )
+
+
+@functools.lru_cache(maxsize=64)
+def _host_stages(task: Task) -> tuple[Callable, Callable]:
+    """The jitted JAX halves around a host simulation: its inputs, and its masked outcomes."""
+
+    def inputs(genotypes, key):
+        keys = jax.random.split(key, genotypes.shape[0])
+        return task.simulation_inputs(genotypes, keys)
+
+    def outcomes(outcome_keys, genotypes, mask, fitness, descriptors):
+        fitness, descriptors = task.apply_outcome_noise(
+            outcome_keys, genotypes, fitness, descriptors
+        )
+        return jnp.where(mask, fitness, -jnp.inf), descriptors
+
+    return jax.jit(inputs), jax.jit(outcomes)
+
+
 def _compiled_evaluation(task: Task, genotypes, mask, key) -> tuple[Callable, float]:
     """``evaluate(genotypes, mask, key) -> (fitness, descriptors)`` for requests of this shape.
 
-    ``key`` is split into one key per row. For a jittable task the simulation is compiled here,
-    ahead of the clock, and each call shards the rows over the local devices (when there are
-    several, see :mod:`uqd_envs.sharding`), returning the outcomes to the default device.
-    Host-simulated tasks are called directly.
+    ``key`` is split into one key per row. Everything JAX computes is compiled here, ahead of
+    the clock: for a jittable task the simulation, sharded over the local devices when there
+    are several (see :mod:`uqd_envs.sharding`) and returning the outcomes to the default device;
+    for a host-simulated task the key derivation and outcome noise around its simulation, whose
+    shapes come from the declared spec.
 
     Returns:
         The function and the compile seconds.
     """
     rows = genotypes.shape[0]
+    key = jax.ShapeDtypeStruct(key.shape, key.dtype)
     if not task.spec.jittable:
+        inputs, outcomes = _host_stages(task)
+        genotype_shape = jax.ShapeDtypeStruct(genotypes.shape, jnp.float32)
+        prepare, prepare_s = _executable(inputs, genotype_shape, key)
+        *_, outcome_keys = jax.eval_shape(inputs, genotype_shape, key)
+        finish, finish_s = _executable(
+            outcomes,
+            outcome_keys,
+            genotype_shape,
+            jax.ShapeDtypeStruct(mask.shape, mask.dtype),
+            *_outcome_shapes(task, rows),
+        )
 
         def host(genotypes, mask, key):
-            keys = jax.random.split(key, genotypes.shape[0])
-            fitness, descriptors = task.evaluate(genotypes, keys)
-            return jnp.where(mask, fitness, -jnp.inf), descriptors
+            simulated, simulation_keys, outcome_keys = prepare(genotypes, key)
+            fitness, descriptors = task.simulate_fn(simulated, simulation_keys)
+            return finish(outcome_keys, genotypes, mask, fitness, descriptors)
 
-        return host, 0.0
-    inputs = (genotypes, mask, jax.eval_shape(lambda k: jax.random.split(k, rows), key))
+        return host, prepare_s + finish_s
+    split, split_s = _executable(_row_splitter(rows), key)
+    inputs = (genotypes, mask, jax.ShapeDtypeStruct((rows,), key.dtype))
     placement = sharding.batch_sharding(rows, on_cpu=task.shards_on_cpu)
     if placement is not None:
         inputs = tuple(jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=placement) for x in inputs)
     compiled, seconds = _executable(_request_evaluation(task), *inputs)
 
     def evaluate(genotypes, mask, key):
-        inputs = (genotypes, mask, jax.random.split(key, rows))
+        inputs = (genotypes, mask, split(key))
         outcome = compiled(*sharding.shard_batch(*inputs, on_cpu=task.shards_on_cpu))
         return outcome if placement is None else sharding.gather(*outcome)
 
-    return evaluate, seconds
+    return evaluate, split_s + seconds
 
 
-def _staged_segment(algorithm: Algorithm, task: Task, state, key) -> tuple[Callable, float]:
+@functools.lru_cache(maxsize=256)
+def _round_keys(length: int, rounds: int) -> Callable:
+    """The jitted ``segment key -> length * rounds round keys``, those of the fused segment.
+
+    ``split(key, length)``, then ``split(generation_key, rounds)``: the keys the scans of
+    :func:`_compiled_segment` draw, as one flat tuple in generation order.
+    """
+
+    def keys(key):
+        generation_keys = jax.random.split(key, length)
+        round_keys = jax.vmap(lambda k: jax.random.split(k, rounds))(generation_keys)
+        return tuple(round_keys.reshape(-1))
+
+    return jax.jit(keys)
+
+
+@functools.lru_cache(maxsize=64)
+def _round_stages(algorithm: Algorithm) -> tuple[Callable, Callable]:
+    """The jitted halves of :func:`_round` around the evaluation.
+
+    ``ask(round_key, state) -> (request, eval_key, tell_key)`` and
+    ``tell(tell_key, state, request, fitness, descriptors) -> (state, evaluations used)``.
+    """
+
+    def ask(round_key, state):
+        ask_key, eval_key, tell_key = jax.random.split(round_key, 3)
+        return algorithm.ask(ask_key, state), eval_key, tell_key
+
+    def tell(tell_key, state, request, fitness, descriptors):
+        state = algorithm.tell(tell_key, state, request, fitness, descriptors)
+        return state, jnp.sum(request.mask, dtype=jnp.int32)
+
+    return jax.jit(ask), jax.jit(tell)
+
+
+class _StagedSegment:
     """Generations as a host loop over compiled ``ask``, ``evaluate`` and ``tell``.
 
-    Every stage is compiled here, ahead of the clock; the simulation is compiled per task and
-    request size (see :func:`_request_evaluation`), not per algorithm and segment length as in
-    the fused segment. The keys are those of :func:`_compiled_segment`.
+    Every stage is compiled ahead of the clock: the round stages and the simulation when the
+    segment is made, the key derivation of a segment length by :meth:`keys`. The simulation is
+    compiled per task and request size (see :func:`_request_evaluation`), not per algorithm and
+    segment length as in the fused segment. The keys are those of :func:`_compiled_segment`.
 
-    Returns:
-        ``segment(state, key, length) -> (state, used (length,))`` and the compile seconds.
+    Attributes:
+        compile_s: Seconds spent compiling so far.
     """
-    round_key = jax.ShapeDtypeStruct((), key.dtype)  # the shape of every stage's key
-    ask, ask_s = _executable(_jitted(algorithm.ask), round_key, state)
-    request = jax.eval_shape(algorithm.ask, round_key, state)
-    evaluate, evaluate_s = _compiled_evaluation(task, request.genotypes, request.mask, round_key)
-    row_keys = jax.eval_shape(lambda k: jax.random.split(k, request.mask.shape[0]), round_key)
-    outcome = jax.eval_shape(
-        functools.partial(_masked_evaluation, task), request.genotypes, request.mask, row_keys
-    )
-    tell, tell_s = _executable(_jitted(algorithm.tell), round_key, state, request, *outcome)
-    rounds = algorithm.budget.requests_per_generation
 
-    def segment(state, key, length):
-        used = []
-        for generation_key in jax.random.split(key, length):
-            total = jnp.zeros((), jnp.int32)
-            for round_key in jax.random.split(generation_key, rounds):
-                ask_key, eval_key, tell_key = jax.random.split(round_key, 3)
-                request = ask(ask_key, state)
-                fitness, descriptors = evaluate(request.genotypes, request.mask, eval_key)
-                state = tell(tell_key, state, request, fitness, descriptors)
-                total = total + jnp.sum(request.mask, dtype=jnp.int32)
-            used.append(total)
-        return state, np.asarray(jnp.stack(used))
+    def __init__(self, algorithm: Algorithm, task: Task, state, key) -> None:
+        round_key = jax.ShapeDtypeStruct((), key.dtype)  # the shape of every stage's key
+        ask, tell = _round_stages(algorithm)
+        self._ask, ask_s = _executable(ask, round_key, state)
+        request, eval_key, tell_key = jax.eval_shape(ask, round_key, state)
+        self._evaluate, evaluate_s = _compiled_evaluation(
+            task, request.genotypes, request.mask, eval_key
+        )
+        outcome = _outcome_shapes(task, request.mask.shape[0])
+        self._tell, tell_s = _executable(tell, tell_key, state, request, *outcome)
+        self._rounds = algorithm.budget.requests_per_generation
+        self._key = key
+        self.compile_s = ask_s + evaluate_s + tell_s
 
-    return segment, ask_s + evaluate_s + tell_s
+    def keys(self, length: int) -> Callable:
+        """``segment_key -> round keys`` for ``length`` generations, compiled now."""
+        keys, seconds = _executable(_round_keys(length, self._rounds), self._key)
+        self.compile_s += seconds
+        return keys
+
+    def __call__(self, state, round_keys) -> tuple[Any, np.ndarray]:
+        """Runs the generations of ``round_keys``.
+
+        Returns:
+            The state and the evaluations used in each generation.
+        """
+        counts = []
+        for round_key in round_keys:
+            request, eval_key, tell_key = self._ask(round_key, state)
+            fitness, descriptors = self._evaluate(request.genotypes, request.mask, eval_key)
+            state, used = self._tell(tell_key, state, request, fitness, descriptors)
+            counts.append(used)
+        used = np.asarray([np.asarray(count) for count in counts], np.int64)
+        return state, used.reshape(-1, self._rounds).sum(axis=1)
 
 
 def _score(algorithm: Algorithm, task: Task, state, centroids, key, num_reevals):
@@ -548,15 +646,15 @@ def run(
         scored = None
     staged = None
     if not fused and done < generations:
-        staged, seconds = _staged_segment(built, task, state, loop_key)
-        compile_s += seconds
+        staged = _StagedSegment(built, task, state, loop_key)
     with _Progress(progress, f"{built.name} on {spec.id}", generations, done) as advance:
         while done < generations:
             length = min(log_every - done % log_every, generations - done)
             segment_key = jax.random.fold_in(loop_key, done)
             if staged is not None:
+                round_keys = staged.keys(length)
                 start = time.perf_counter()
-                state, used = staged(state, segment_key, length)
+                state, used = staged(state, round_keys(segment_key))
                 jax.block_until_ready(state)
             else:
                 segment, seconds = _executable(
@@ -578,6 +676,8 @@ def run(
             advance(length)
             if done % log_every == 0 or done == generations:
                 scored = log(done, state)
+    if staged is not None:
+        compile_s += staged.compile_s
     if scored is None:  # resumed at the end: the last row exists; score the archive again
         scored = _score(
             built, task, state, centroids, jax.random.fold_in(metric_key, done), num_reevals

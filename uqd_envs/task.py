@@ -117,7 +117,7 @@ class Task:
         self._jitted_evaluate = jax.jit(self._traced_evaluate) if spec.jittable else None
         # a host-simulated task compiles the JAX around its simulation: the key derivation and
         # the outcome half (op by op, they would cost milliseconds per call)
-        self._host_inputs = None if spec.jittable else jax.jit(self._simulation_inputs)
+        self._host_inputs = None if spec.jittable else jax.jit(self.simulation_inputs)
         self._host_outcome = None if spec.jittable else jax.jit(self.apply_outcome_noise)
 
     # -- metadata -------------------------------------------------------------------------------
@@ -196,15 +196,27 @@ class Task:
 
     def _traced_evaluate(self, params: jax.Array, keys: jax.Array) -> tuple[jax.Array, jax.Array]:
         self._num_traces += 1
-        simulated, simulation_keys, outcome_keys = self._simulation_inputs(params, keys)
+        simulated, simulation_keys, outcome_keys = self.simulation_inputs(params, keys)
         fitness, descriptor = self._simulate(simulated, simulation_keys)
         return self.apply_outcome_noise(outcome_keys, params, fitness, descriptor)
 
-    def _simulation_inputs(self, params: jax.Array, keys: jax.Array):
-        """The simulated genotypes, the simulation keys and the outcome keys of a batch.
+    def simulation_inputs(
+        self, params: jax.Array, keys: jax.Array
+    ) -> tuple[jax.Array, jax.Array | None, jax.Array | None]:
+        """The first half of :meth:`evaluate`: what the simulator is given, and the outcome keys.
 
-        The keys are ``None`` where the spec draws nothing from them (deterministic simulation,
-        deterministic outcome noise).
+        Pure and traceable, so that a runner can compile the JAX around a host simulation
+        (``simulation_inputs``, then :attr:`simulate_fn`, then :meth:`apply_outcome_noise`).
+
+        Args:
+            params: ``(B, G)`` genotypes.
+            keys: ``(B,)`` typed keys, one per individual.
+
+        Returns:
+            The simulated genotypes ``(B, G)`` (perturbed when the noise model perturbs
+            parameters), the simulation keys ``(B,)`` and the outcome keys ``(B,)``; each key
+            array is ``None`` where the spec draws nothing from it (deterministic simulation,
+            deterministic outcome noise).
         """
         noise = self._spec.noise
         simulated = params

@@ -300,3 +300,22 @@ def test_staged_and_host_loops_match_the_fused_scan(name):
         uqd_algos.run(name, host, size, 1, jax.random.key(0), fused=True, **kwargs)
     with pytest.raises(TypeError, match="fused must be a bool or None"):
         uqd_algos.run(name, jitted, size, 1, jax.random.key(0), fused="yes", **kwargs)
+
+
+@pytest.mark.parametrize("path", ["fused", "staged", "host"])
+def test_times_do_not_depend_on_what_the_process_compiled_before(path):
+    # the first run compiles everything (a sampling size no other test uses), the second finds
+    # it compiled: with compilation outside the clock their times agree within a small factor
+    # (before, the first run's key derivation compiled under the clock: ~0.25 s against ~1 ms)
+    task = "arm-v0"
+    if path == "host":
+        task = uqd_envs.make("walker-v0", backend="mujoco", episode_length=3)
+    kwargs = dict(log_every=2, num_reevals=4, num_cells=16, progress=False)
+    if path != "host":
+        kwargs["fused"] = path == "fused"
+    first = uqd_algos.run("map-elites", task, 200, 4, jax.random.key(0), **kwargs)
+    second = uqd_algos.run("map-elites", task, 200, 4, jax.random.key(1), **kwargs)
+    assert first.compile_s > 0 and second.compile_s == 0
+    for a, b in zip(first.rows, second.rows, strict=True):
+        # a factor of 10 and 50 ms of slack for a busy machine; compilation costs far more
+        assert a.time_s <= 10 * b.time_s + 0.05, (a.generation, a.time_s, b.time_s)

@@ -1,0 +1,62 @@
+"""Every registered task on every backend it offers runs under the runner, with the real backends.
+
+Generated from the task registry: a task whose factory takes a ``backend`` option is run on each
+of :data:`uqd_envs._validation.BACKENDS`, the others on their one backend. Each pair runs one
+single-depth algorithm (MAP-Elites) and one deep one (Deep-Grid) for two generations on short
+episodes, through the same task object, so that the two share its compiled simulation.
+"""
+
+import jax
+import numpy as np
+import pytest
+
+import uqd_algos
+import uqd_envs
+from uqd_envs import _validation
+
+SHORT_EPISODE = 3
+SETTINGS = dict(log_every=1, num_reevals=2, num_cells=8, progress=False)
+SAMPLING_SIZE = 16
+GENERATIONS = 2
+
+
+def _pairs():
+    for task_id in uqd_envs.list_tasks():
+        if "backend" in uqd_envs.registry.entry(task_id).option_names:
+            for backend in _validation.BACKENDS:
+                yield pytest.param(task_id, backend, id=f"{task_id}-{backend}")
+        else:
+            yield pytest.param(task_id, None, id=task_id)
+
+
+@pytest.mark.parametrize(("task_id", "backend"), list(_pairs()))
+def test_single_depth_and_deep_algorithms_run_on_every_task_and_backend(task_id, backend):
+    options = {}
+    if uqd_envs.get_spec(task_id).episode_length is not None:
+        options["episode_length"] = SHORT_EPISODE
+    if backend is not None:
+        options["backend"] = backend
+    task = uqd_envs.make(task_id, **options)
+    assert task.spec.jittable == (backend != "mujoco")
+    for name in ("map-elites", "deep-grid"):
+        result = uqd_algos.run(
+            name, task, SAMPLING_SIZE, GENERATIONS, jax.random.key(0), **SETTINGS
+        )
+        assert [row.generation for row in result.rows] == [0, 1, 2]
+        evaluations = result.columns()["evaluations"]
+        assert 0 < evaluations[0] <= SAMPLING_SIZE
+        assert np.all(np.diff(evaluations) > 0)
+        assert evaluations[-1] <= evaluations[0] + GENERATIONS * SAMPLING_SIZE
+        assert result.archive.fitness.shape == (SETTINGS["num_cells"],)
+        assert result.corrected.fitness.shape == (SETTINGS["num_cells"],)
+        assert result.final.coverage > 0, (name, result.final)
+        assert np.all(np.isfinite(result.columns()["time_s"]))
+        if task.spec.is_deterministic:  # noisy descriptors may leave the box
+            filled = np.asarray(result.archive.fitness) > -np.inf
+            low, high = (np.asarray(side) for side in task.spec.descriptor_bounds)
+            descriptors = np.asarray(result.archive.descriptors)[filled]
+            assert np.all((descriptors >= low) & (descriptors <= high)), (name, descriptors)
+            # exactly zero up to the float32 difference between batch sizes, which physics
+            # integrates (see test_conformance.py)
+            tolerance = 1e-6 if task.spec.episode_length is None else 1e-4
+            assert abs(result.final.qd_score_loss) <= tolerance, result.final
