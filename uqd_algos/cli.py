@@ -36,8 +36,72 @@ def _jax_key(seed: int):
     return jax.random.key(seed)
 
 
-def write_run(result, out: Path) -> list[Path]:
-    """Writes a :class:`~uqd_algos.RunResult` into ``out`` (created); returns the files."""
+def _positive_int(text: str) -> int:
+    """An argparse type: an int >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive int, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive int, got {value}")
+    return value
+
+
+def _non_negative_int(text: str) -> int:
+    """An argparse type: an int >= 0."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an int >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected an int >= 0, got {value}")
+    return value
+
+
+def _seed(text: str) -> int:
+    """An argparse type: a seed in [0, 2**32)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an int in [0, 2**32), got {text!r}") from None
+    if not 0 <= value < 2**32:
+        raise argparse.ArgumentTypeError(f"expected an int in [0, 2**32), got {value}")
+    return value
+
+
+def _task_option(text: str) -> tuple[str, object]:
+    """An argparse type: ``KEY=VALUE``, its value read as YAML (``100`` is an int)."""
+    import yaml
+
+    key, separator, value = text.partition("=")
+    if not separator or not key.strip():
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
+    try:
+        parsed = yaml.safe_load(value) if value.strip() else None
+    except yaml.YAMLError:
+        parsed = value
+    if not isinstance(parsed, bool | int | float | str) or parsed is None:
+        parsed = value  # a YAML list or mapping is not an option value: keep the text
+    return key.strip(), parsed
+
+
+def _task_options(args) -> dict[str, object]:
+    """The ``--task-option`` pairs as a dict (the last of a repeated key wins)."""
+    return dict(getattr(args, "task_option", None) or [])
+
+
+def _make_task(args):
+    """The task of ``--task`` with its ``--task-option``s (validated by the task itself)."""
+    import uqd_envs
+
+    return uqd_envs.make(args.task, **_task_options(args))
+
+
+def write_run(result, out: Path, task_options=None) -> list[Path]:
+    """Writes a :class:`~uqd_algos.RunResult` into ``out`` (created); returns the files.
+
+    ``task_options`` (the options the task was made with) are recorded in ``run.json``.
+    """
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -62,6 +126,7 @@ def write_run(result, out: Path) -> list[Path]:
                 "algorithm": result.algorithm,
                 "config": dataclasses.asdict(result.config),
                 "task": result.task_id,
+                "task_options": dict(task_options or {}),
                 "sampling_size": result.sampling_size,
                 "generations": result.generations,
                 "final": dataclasses.asdict(result.final),
@@ -125,13 +190,13 @@ def _cmd_algorithms(args) -> int:
     return 0
 
 
-def _run(args, algorithm: str):
+def _run(args, algorithm: str, task):
     """One run with the options shared by ``uqd run`` and ``uqd demo``."""
     import uqd_algos
 
     return uqd_algos.run(
         algorithm,
-        args.task,
+        task,
         args.sampling_size,
         args.generations,
         _jax_key(args.seed),
@@ -143,8 +208,9 @@ def _run(args, algorithm: str):
 
 
 def _cmd_run(args) -> int:
-    result = _run(args, args.algorithm)
-    files = write_run(result, Path(args.out))
+    task = _make_task(args)
+    result = _run(args, args.algorithm, task)
+    files = write_run(result, Path(args.out), task.options)
     final = result.final
     print(
         f"{result.algorithm} on {result.task_id}, S={result.sampling_size}, "
@@ -197,26 +263,34 @@ def _cmd_demo(args) -> int:
 
     import uqd_algos
 
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    results, seconds = [], []
-    names = []
+    task = _make_task(args)
+    names, undefined = [], []
     for name in uqd_algos.list_algorithms():
         try:
             uqd_algos.make_config(name).budget(args.sampling_size, args.num_cells)
             names.append(name)
         except ValueError as error:
-            print(f"skipped {name}: {error}")
+            undefined.append(f"{name}: {error}")
+    if not names:
+        raise ValueError(
+            f"--sampling-size {args.sampling_size} defines no algorithm at --num-cells "
+            f"{args.num_cells}: " + "; ".join(undefined)
+        )
+    for line in undefined:
+        print(f"skipped {line}")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    results, seconds = [], []
     print(
         f"uqd demo: {len(names)} algorithms on {args.task}, sampling size {args.sampling_size}, "
         f"{args.generations} generations, corrected metrics from M = {args.num_reevals}"
     )
     for name in names:
         start = time.perf_counter()
-        result = _run(args, name)
+        result = _run(args, name, task)
         seconds.append(time.perf_counter() - start)
         results.append(result)
-        write_run(result, out / name)
+        write_run(result, out / name, task.options)
     table = Table(title=f"{args.task}, S = {args.sampling_size}, {args.generations} generations")
     for column in ("algorithm", "QD-Score", "corrected QD", "QD loss", "coverage", "time"):
         table.add_column(column, justify="right" if column != "algorithm" else "left")
@@ -285,7 +359,9 @@ def _cmd_report(args) -> int:
 def _cmd_reeval_study(args) -> int:
     from uqd_algos.analysis.reeval_study import reeval_study, write_reeval_study
 
-    options = {} if args.episode_length is None else {"episode_length": args.episode_length}
+    options = _task_options(args)
+    if args.episode_length is not None:
+        options["episode_length"] = args.episode_length
     study = reeval_study(
         args.task,
         replications=args.replications,
@@ -310,24 +386,64 @@ def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="uqd", description="Uncertain Quality-Diversity")
     commands = parser.add_subparsers(dest="command", required=True)
 
-    tasks = commands.add_parser("tasks", help="list the registered tasks")
-    tasks.add_argument("--markdown", action="store_true", help="the docs/tasks.md catalogue")
+    def command(name: str, help: str) -> argparse.ArgumentParser:
+        return commands.add_parser(
+            name,
+            help=help,
+            description=help,
+            formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        )
+
+    tasks = command("tasks", "list the registered tasks")
+    tasks.add_argument("--markdown", action="store_true", help="print the docs/tasks.md catalogue")
     tasks.set_defaults(func=_cmd_tasks)
 
-    algorithms = commands.add_parser("algorithms", help="list the registered algorithms")
-    algorithms.add_argument("--sampling-size", type=int, default=4096)
-    algorithms.add_argument("--num-cells", type=int, default=1024)
+    algorithms = command("algorithms", "list the registered algorithms")
+    algorithms.add_argument(
+        "--sampling-size", type=_positive_int, default=4096, help="S, for the budget columns"
+    )
+    algorithms.add_argument(
+        "--num-cells", type=_positive_int, default=1024, help="archive cells, for the budgets"
+    )
     algorithms.set_defaults(func=_cmd_algorithms)
 
+    def task_arguments(sub):
+        sub.add_argument("--task", default="arm-v0", help="a registered task id (uqd tasks)")
+        sub.add_argument(
+            "--task-option",
+            type=_task_option,
+            action="append",
+            metavar="KEY=VALUE",
+            help="a task option, repeatable: episode_length=100, backend=mujoco, threads=2, "
+            "pipeline=mjx (the task checks them)",
+        )
+
     def common(sub, *, sampling_size, generations, log_every, out):
-        sub.add_argument("--task", default="arm-v0")
-        sub.add_argument("--sampling-size", type=int, default=sampling_size)
-        sub.add_argument("--generations", type=int, default=generations)
-        sub.add_argument("--seed", type=int, default=0)
-        sub.add_argument("--log-every", type=int, default=log_every)
-        sub.add_argument("--num-reevals", type=int, default=512)
-        sub.add_argument("--num-cells", type=int, default=1024)
-        sub.add_argument("--out", default=out)
+        task_arguments(sub)
+        sub.add_argument(
+            "--sampling-size",
+            type=_positive_int,
+            default=sampling_size,
+            help="S, evaluations per generation",
+        )
+        sub.add_argument(
+            "--generations",
+            type=_non_negative_int,
+            default=generations,
+            help="generations after the initial population",
+        )
+        sub.add_argument("--seed", type=_seed, default=0, help="the run's seed, in [0, 2**32)")
+        sub.add_argument(
+            "--log-every", type=_positive_int, default=log_every, help="generations between logs"
+        )
+        sub.add_argument(
+            "--num-reevals",
+            type=_positive_int,
+            default=512,
+            help="M, the corrected metrics' re-evaluations per cell",
+        )
+        sub.add_argument("--num-cells", type=_positive_int, default=1024, help="CVT cells")
+        sub.add_argument("--out", default=out, help="the output directory")
         sub.add_argument("--quiet", action="store_true", help="no progress bar")
         devices(sub)
 
@@ -337,59 +453,73 @@ def _parser() -> argparse.ArgumentParser:
             type=int,
             default=None,
             metavar="N",
-            help="CPU devices to shard evaluations over (default: one per core; see "
+            help="CPU devices to shard evaluations over (None: one per core; see "
             "uqd_envs.sharding)",
         )
 
-    run = commands.add_parser("run", help="run one algorithm on one task")
+    run = command("run", "run one algorithm on one task")
     common(run, sampling_size=4096, generations=500, log_every=50, out="uqd-run")
-    run.add_argument("--algorithm", required=True)
+    run.add_argument("--algorithm", required=True, help="a registered algorithm (uqd algorithms)")
     run.set_defaults(func=_cmd_run)
 
-    sweep = commands.add_parser("sweep", help="run (or resume) every run of a config")
+    sweep = command("sweep", "run (or resume) every run of a config")
     sweep.add_argument("config", help="a .yaml or .toml sweep config, e.g. configs/smoke.yaml")
     sweep.add_argument("--out", required=True, help="the result store's directory")
-    sweep.add_argument("--workers", type=int, default=1, help="local worker processes")
-    sweep.add_argument("--executor", choices=["local", "ray"], default="local")
+    sweep.add_argument("--workers", type=_positive_int, default=1, help="local worker processes")
+    sweep.add_argument(
+        "--executor", choices=["local", "ray"], default="local", help="where the runs run"
+    )
     sweep.add_argument("--quiet", action="store_true", help="do not list the skipped runs")
     cache = sweep.add_mutually_exclusive_group()
     cache.add_argument(
         "--compilation-cache",
         metavar="DIR",
-        help="JAX's persistent compilation cache (default: OUT/compilation-cache)",
+        help="JAX's persistent compilation cache (None: OUT/compilation-cache)",
     )
     cache.add_argument(
         "--no-compilation-cache", action="store_true", help="compile in every worker"
     )
     sweep.set_defaults(func=_cmd_sweep)
 
-    report = commands.add_parser("report", help="the paper's plots and tables of a result store")
+    report = command("report", "the paper's plots and tables of a result store")
     report.add_argument("results", help="a result store (the --out of uqd sweep)")
     report.add_argument("--out", required=True, help="the report's directory")
     report.set_defaults(func=_cmd_report)
 
-    study = commands.add_parser(
-        "reeval-study", help="the paper's Appendix-B study of the re-evaluation count M"
+    study = command("reeval-study", "the paper's Appendix-B study of the re-evaluation count M")
+    task_arguments(study)
+    study.add_argument(
+        "--replications", type=_positive_int, default=3, help="archives (runs) studied"
     )
-    study.add_argument("--task", default="arm-v0")
-    study.add_argument("--replications", type=int, default=3)
-    study.add_argument("--sampling-size", type=int, default=1024)
-    study.add_argument("--generations", type=int, default=100)
-    study.add_argument("--num-cells", type=int, default=1024)
+    study.add_argument(
+        "--sampling-size", type=_positive_int, default=1024, help="S of the archives' runs"
+    )
+    study.add_argument(
+        "--generations", type=_non_negative_int, default=100, help="generations of those runs"
+    )
+    study.add_argument("--num-cells", type=_positive_int, default=1024, help="CVT cells")
     study.add_argument(
         "--m-values",
-        type=int,
+        type=_positive_int,
         nargs="+",
         default=[16, 32, 64, 128, 256, 512, 1024, 2048, 4096, 8192, 16384],
+        help="the re-evaluation counts M studied",
     )
-    study.add_argument("--m-max", type=int, default=16384, help="ground-truth re-evaluations")
-    study.add_argument("--episode-length", type=int, default=None, help="physics tasks only")
-    study.add_argument("--seed", type=int, default=0)
-    study.add_argument("--out", default="uqd-reeval-study")
+    study.add_argument(
+        "--m-max", type=_positive_int, default=16384, help="ground-truth re-evaluations"
+    )
+    study.add_argument(
+        "--episode-length",
+        type=_positive_int,
+        default=None,
+        help="physics tasks only (same as --task-option episode_length=N)",
+    )
+    study.add_argument("--seed", type=_seed, default=0, help="the study's seed, in [0, 2**32)")
+    study.add_argument("--out", default="uqd-reeval-study", help="the output directory")
     devices(study)
     study.set_defaults(func=_cmd_reeval_study)
 
-    demo = commands.add_parser("demo", help="compare every algorithm on the noisy Arm")
+    demo = command("demo", "compare every algorithm on the noisy Arm")
     common(demo, sampling_size=4096, generations=100, log_every=50, out="uqd-demo")
     demo.set_defaults(func=_cmd_demo)
     return parser

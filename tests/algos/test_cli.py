@@ -1,5 +1,6 @@
 """The ``uqd`` command line, run in-process and as an installed script."""
 
+import argparse
 import json
 import subprocess
 import sys
@@ -116,3 +117,68 @@ SCRIPT = Path(sys.executable).with_name("uqd")
 def test_installed_script():
     done = subprocess.run([str(SCRIPT), "tasks"], capture_output=True, text=True, check=False)
     assert done.returncode == 0 and "arm-v0" in done.stdout
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["run", "--algorithm", "map-elites", "--seed", "-1"], "--seed: expected an int in"),
+        (["run", "--algorithm", "map-elites", "--seed", str(2**32)], "--seed: expected an int in"),
+        (["run", "--algorithm", "map-elites", "--num-cells", "0"], "--num-cells: expected a pos"),
+        (["demo", "--sampling-size", "0"], "--sampling-size: expected a positive int, got 0"),
+        (["run", "--algorithm", "map-elites", "--generations", "x"], "--generations: expected"),
+        (["run", "--algorithm", "map-elites", "--task-option", "nonsense"], "expected KEY=VALUE"),
+        (["reeval-study", "--m-values", "0"], "--m-values: expected a positive int, got 0"),
+    ],
+)
+def test_out_of_range_flags_exit_with_status_2_and_a_one_line_error(argv, message, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2
+    error = capsys.readouterr().err.strip().splitlines()[-1]
+    assert message in error, error
+
+
+def test_every_flag_of_every_command_has_a_help_line_with_its_default():
+    from uqd_algos.cli import _parser
+
+    parser = _parser()
+    commands = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    assert set(commands.choices) == {
+        "tasks",
+        "algorithms",
+        "run",
+        "sweep",
+        "report",
+        "reeval-study",
+        "demo",
+    }
+    for name, sub in commands.choices.items():
+        text = sub.format_help()
+        for action in sub._actions:
+            if isinstance(action, argparse._HelpAction):
+                continue
+            assert action.help, (name, action.dest)
+            if action.option_strings and not action.required:
+                # the formatter appends every optional flag's default
+                assert "%(default)" in sub.formatter_class(name)._get_help_string(action), (
+                    name,
+                    action.dest,
+                )
+        assert "default: " in text, name
+
+
+def test_task_options_reach_the_task_and_its_run_json(tmp_path, capsys):
+    out = tmp_path / "walker"
+    argv = ["run", "--algorithm", "map-elites", "--task", "walker-v0", "--quiet"]
+    argv += ["--task-option", "backend=mujoco", "--task-option", "episode_length=3"]
+    argv += ["--sampling-size", "16", "--generations", "1", "--num-reevals", "2"]
+    argv += ["--num-cells", "8", "--log-every", "1", "--out", str(out)]
+    assert main(argv) == 0, capsys.readouterr().err
+    meta = json.loads((out / "run.json").read_text())
+    assert meta["task"] == "walker-v0"
+    assert meta["task_options"] == {"backend": "mujoco", "episode_length": 3, "threads": None}
+    # the task validates its options with its usual errors
+    argv[argv.index("backend=mujoco")] = "backend=bullet"
+    assert main(argv) == 2
+    assert "backend must be one of ('brax', 'mujoco'), got 'bullet'" in capsys.readouterr().err
