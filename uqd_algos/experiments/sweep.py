@@ -128,6 +128,7 @@ def _attempt(
     spec: RunSpec, root: str, cache: str | None = None, progress: bool = False
 ) -> tuple[str, str, str]:
     """``(run_id, outcome, error)``: a worker's call, which never raises."""
+    _share_accelerators()
     try:
         with compilation_cache(cache):
             return spec.run_id, execute_run(spec, root, progress=progress), ""
@@ -137,8 +138,13 @@ def _attempt(
         return spec.run_id, "failed", text
 
 
-def _init_worker() -> None:
-    # several runs share one accelerator: let each process allocate what it needs
+def _share_accelerators() -> None:
+    """Several runs share one accelerator: each worker process allocates what it needs.
+
+    JAX reads the variable when it first starts a GPU backend, which in a worker happens in its
+    first run, after this (set here rather than in a Ray ``runtime_env``, which makes Ray start
+    a second pool of worker processes beside the ones it has started already).
+    """
     os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
 
 
@@ -235,7 +241,7 @@ def run_sweep(
 
         context = multiprocessing.get_context("spawn")  # JAX is not fork-safe
         with concurrent.futures.ProcessPoolExecutor(
-            workers, mp_context=context, initializer=_init_worker
+            workers, mp_context=context, initializer=_share_accelerators
         ) as pool:
             futures = [pool.submit(_attempt, spec, root, cache) for spec in pending]
             for future in concurrent.futures.as_completed(futures):
@@ -251,9 +257,7 @@ def _run_on_ray(pending: Sequence[RunSpec], root: str, cache: str | None, record
     if not ray.is_initialized():
         # RAY_ADDRESS (if set) names the cluster; otherwise Ray starts a local instance
         ray.init(address=os.environ.get("RAY_ADDRESS"), log_to_driver=False)
-    # runs sharing a GPU must not each reserve most of its memory
-    environment = {"env_vars": {"XLA_PYTHON_CLIENT_PREALLOCATE": "false"}}
-    attempt = ray.remote(num_cpus=1, runtime_env=environment)(_attempt)
+    attempt = ray.remote(num_cpus=1)(_attempt)
     waiting = {attempt.remote(spec, root, cache): spec for spec in pending}
     while waiting:
         done, _ = ray.wait(list(waiting), num_returns=1)
