@@ -445,6 +445,10 @@ def _setup(algorithm, task, sampling_size, num_cells):
         raise TypeError(
             f"algorithm must be a registered name or an algorithm config, got {config!r}"
         )
+    if isinstance(sampling_size, bool | np.bool_):
+        raise TypeError(f"sampling_size must be an int, got bool {sampling_size!r}")
+    if isinstance(sampling_size, np.integer):
+        sampling_size = int(sampling_size)
     spec = task.spec
     problem = Problem(
         sampling_size=sampling_size,
@@ -562,8 +566,13 @@ def run(
         ValueError: For an unknown task or algorithm, a non-positive count, or a sampling size
             for which the algorithm is undefined (the message gives the smallest valid one).
     """
-    if isinstance(generations, bool) or not isinstance(generations, int) or generations < 0:
+    if isinstance(generations, bool) or not isinstance(generations, int | np.integer):
         raise ValueError(f"generations must be an int >= 0, got {generations!r}")
+    if generations < 0:
+        raise ValueError(f"generations must be an int >= 0, got {generations!r}")
+    generations = int(generations)
+    if isinstance(sampling_size, np.integer) and not isinstance(sampling_size, np.bool_):
+        sampling_size = int(sampling_size)
     log_every = _validation.as_positive_int("log_every", log_every)
     num_reevals = _validation.as_positive_int("num_reevals", num_reevals)
     num_cells = _validation.as_positive_int("num_cells", num_cells)

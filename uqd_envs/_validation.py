@@ -49,6 +49,29 @@ def as_float_array(name: str, x: Any, *, ndim: int | None = None) -> jax.Array:
     return jnp.asarray(x, dtype=jnp.float32)
 
 
+def as_centroids(name: str, x: Any, descriptor_size: int | None = None) -> jax.Array:
+    """Checks CVT centroids ``(C, d)``, ``C >= 1``, all finite, and returns them as float32.
+
+    Raises:
+        TypeError: If ``x`` is not a floating-point array.
+        ValueError: For another shape, no cell, or a concrete NaN or infinite coordinate.
+    """
+    centroids = as_float_array(name, x, ndim=2)
+    if centroids.shape[0] < 1:
+        raise ValueError(f"{name} must hold at least one cell, got shape {centroids.shape}")
+    if descriptor_size is not None and centroids.shape[1] != descriptor_size:
+        raise ValueError(
+            f"{name} must have shape (C, {descriptor_size}), got shape {centroids.shape}"
+        )
+    if not is_traced(centroids):
+        bad = np.flatnonzero(~np.all(np.isfinite(np.asarray(centroids)), axis=1))
+        if bad.size:
+            raise ValueError(
+                f"{name} must be finite, but rows {bad[:10].tolist()} hold NaN or infinity"
+            )
+    return centroids
+
+
 def as_genotypes(name: str, x: Any, genotype_size: int, *, allow_nan: bool = False) -> jax.Array:
     """Checks a batch of flat genotypes ``(batch, genotype_size)`` and returns it as float32.
 

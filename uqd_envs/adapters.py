@@ -60,11 +60,15 @@ class ArchiveArrays(NamedTuple):
     centroids: np.ndarray
 
 
-def _cells(num_cells, indices, genotypes, fitness, descriptors, centroids) -> ArchiveArrays:
+def _cells(
+    num_cells, indices, genotypes, fitness, descriptors, centroids, genotype_size
+) -> ArchiveArrays:
+    # the sizes are the archive's own, not read off the filled rows, which may be none
+    centroids = np.asarray(centroids, np.float32)
     indices = np.asarray(indices, np.int64).reshape(-1)
-    genotypes = np.asarray(genotypes, np.float32).reshape(len(indices), -1)
-    descriptors = np.asarray(descriptors, np.float32).reshape(len(indices), -1)
-    full_genotypes = np.zeros((num_cells, genotypes.shape[1]), np.float32)
+    genotypes = np.asarray(genotypes, np.float32).reshape(len(indices), genotype_size)
+    descriptors = np.asarray(descriptors, np.float32).reshape(len(indices), centroids.shape[1])
+    full_genotypes = np.zeros((num_cells, genotype_size), np.float32)
     full_fitness = np.full(num_cells, -np.inf, np.float32)
     full_descriptors = np.full((num_cells, descriptors.shape[1]), np.nan, np.float32)
     full_genotypes[indices] = genotypes
@@ -77,7 +81,7 @@ def _cells(num_cells, indices, genotypes, fitness, descriptors, centroids) -> Ar
         full_fitness,
         full_descriptors,
         occupancy,
-        np.asarray(centroids, np.float32),
+        centroids,
     )
 
 
@@ -114,6 +118,7 @@ def from_pyribs(archive: Any) -> ArchiveArrays:
         data["objective"],
         data["measures"],
         centroids,
+        solutions.shape[1],
     )
 
 
@@ -190,14 +195,16 @@ def from_qdax(repertoire: Any, *, policy: MLPPolicy | None = None) -> ArchiveArr
     elif len(jax.tree_util.tree_leaves(genotypes)) != 1:
         raise ValueError("the repertoire's genotypes must be one (C, G) array or Dense params")
     genotypes = np.asarray(jax.tree_util.tree_leaves(genotypes)[0], np.float32)
+    genotypes = genotypes.reshape(len(centroids), -1)
     filled = np.flatnonzero(fitness > -np.inf)
     return _cells(
         len(centroids),
         filled,
-        genotypes.reshape(len(centroids), -1)[filled],
+        genotypes[filled],
         fitness[filled],
         np.asarray(repertoire.descriptors).reshape(len(centroids), -1)[filled],
         centroids,
+        genotypes.shape[1],
     )
 
 
@@ -243,13 +250,31 @@ def score_archive(
         num_reevals: ``M`` (512 in the paper).
         statistic: ``"median"`` (the paper) or ``"mean"``.
 
+    An empty archive scores zeros (and ``-inf`` max fitness) on both sides.
+
     Raises:
         TypeError: If ``archive`` is not :class:`ArchiveArrays`.
+        ValueError: If the archive's centroids lie outside the task's descriptor box (an
+            archive of another descriptor space, or of other descriptor bounds), or other
+            shapes do not fit the task.
     """
-    from uqd_envs import metrics
+    from uqd_envs import _validation, metrics
 
     if not isinstance(archive, ArchiveArrays):
         raise TypeError(f"archive must be ArchiveArrays, got {type(archive).__name__}")
+    spec = task.spec
+    centroids = np.asarray(
+        _validation.as_centroids("archive.centroids", archive.centroids, spec.descriptor_size)
+    )
+    low, high = (np.asarray(side, np.float32) for side in spec.descriptor_bounds)
+    slack = 1e-6 * np.maximum(1.0, high - low)
+    outside = np.flatnonzero(np.any((centroids < low - slack) | (centroids > high + slack), 1))
+    if outside.size:
+        raise ValueError(
+            f"archive.centroids must lie in {spec.id}'s descriptor box {spec.descriptor_bounds}; "
+            f"cells {outside[:10].tolist()} do not (e.g. {centroids[outside[0]].tolist()}): "
+            "was the archive built on this task, with its descriptor bounds?"
+        )
     result = metrics.reevaluate(
         task,
         archive.genotypes,

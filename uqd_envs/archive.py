@@ -78,10 +78,7 @@ def empty_archive(num_cells: int, genotype_size: int, descriptor_size: int) -> A
 
 
 def _check_centroids(centroids: Any) -> jax.Array:
-    centroids = _validation.as_float_array("centroids", centroids, ndim=2)
-    if centroids.shape[0] < 1:
-        raise ValueError(f"centroids must hold at least one cell, got shape {centroids.shape}")
-    return centroids
+    return _validation.as_centroids("centroids", centroids)
 
 
 def _check_descriptors(descriptors: Any, descriptor_size: int) -> jax.Array:

@@ -319,3 +319,15 @@ def test_times_do_not_depend_on_what_the_process_compiled_before(path):
     for a, b in zip(first.rows, second.rows, strict=True):
         # a factor of 10 and 50 ms of slack for a busy machine; compilation costs far more
         assert a.time_s <= 10 * b.time_s + 0.05, (a.generation, a.time_s, b.time_s)
+
+
+def test_run_refuses_bool_counts_and_takes_numpy_integers():
+    key = jax.random.key(0)
+    kwargs = dict(num_cells=8, num_reevals=2, progress=False)
+    with pytest.raises(TypeError, match="sampling_size must be an int, got bool True"):
+        uqd_algos.run("map-elites", "arm-v0", True, 1, key, **kwargs)
+    with pytest.raises(ValueError, match="generations must be an int >= 0, got True"):
+        uqd_algos.run("map-elites", "arm-v0", 64, True, key, **kwargs)
+    result = uqd_algos.run("map-elites", "arm-v0", np.int64(64), np.int32(1), key, **kwargs)
+    assert (result.sampling_size, result.generations) == (64, 1)
+    assert type(result.sampling_size) is int and type(result.generations) is int

@@ -135,3 +135,45 @@ def test_adapters_refuse_other_objects():
         adapters.from_qdax({"genotypes": 1})
     with pytest.raises(TypeError, match="ArchiveArrays"):
         adapters.score_archive(None, {}, key=jax.random.key(0))
+
+
+def test_empty_archives_read_as_empty_arrays_and_score_zero(task):
+    centroids = np.asarray(
+        archive.cvt_centroids(jax.random.key(3), 16, descriptor_bounds=task.spec.descriptor_bounds)
+    )
+    empty_ribs = ribs_archives.CVTArchive(
+        solution_dim=8, centroids=centroids, ranges=[(0.0, 1.0), (0.0, 1.0)], dtype=np.float32
+    )
+    empty_qdax = qdax_repertoire.MapElitesRepertoire.init_default(
+        genotype=jnp.zeros((8,)), centroids=jnp.asarray(centroids)
+    )
+    for arrays in (adapters.from_pyribs(empty_ribs), adapters.from_qdax(empty_qdax)):
+        assert arrays.genotypes.shape == (16, 8) and arrays.descriptors.shape == (16, 2)
+        assert not arrays.occupancy.any() and np.all(arrays.fitness == -np.inf)
+        scores = adapters.score_archive(task, arrays, key=jax.random.key(0), num_reevals=4)
+        assert (scores.qd_score, scores.coverage) == (0.0, 0.0)
+        assert (scores.corrected_qd_score, scores.corrected_coverage) == (0.0, 0.0)
+
+
+def test_score_archive_refuses_an_archive_of_another_descriptor_box(task, population):
+    # the same solutions in an archive whose measures were rescaled to [-1, 1]
+    centroids = (
+        2
+        * np.asarray(
+            archive.cvt_centroids(
+                jax.random.key(3), 16, descriptor_bounds=task.spec.descriptor_bounds
+            )
+        )
+        - 1
+    )
+    params, fitness, descriptors = population
+    cvt = ribs_archives.CVTArchive(
+        solution_dim=8, centroids=centroids, ranges=[(-1.0, 1.0), (-1.0, 1.0)], dtype=np.float32
+    )
+    cvt.add(params, fitness, 2 * descriptors - 1)
+    with pytest.raises(ValueError, match=r"archive.centroids must lie in arm-v0's descriptor box"):
+        adapters.score_archive(task, adapters.from_pyribs(cvt), key=jax.random.key(0))
+    arrays = adapters.from_pyribs(cvt)
+    nan_centroids = arrays._replace(centroids=np.full_like(arrays.centroids, np.nan))
+    with pytest.raises(ValueError, match=r"archive.centroids must be finite, but rows \[0, 1"):
+        adapters.score_archive(task, nan_centroids, key=jax.random.key(0))

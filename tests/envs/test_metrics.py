@@ -476,3 +476,61 @@ def test_host_tasks_reevaluate_like_jittable_ones(centroids, deterministic_simul
     for x, y in zip(a[1:5], b[1:5], strict=True):
         np.testing.assert_allclose(x, y, atol=1e-6)
     assert calls and not any(calls)  # called on concrete arrays, never traced
+
+
+def test_qd_metrics_refuse_nan_fitness_as_they_refuse_inf():
+    fitness = np.array([1.0, np.nan, -np.inf], np.float32)
+    with pytest.raises(ValueError, match=r"fitness must be finite in every filled cell.*\[1\]"):
+        metrics.qd_score(fitness, qd_offset=0.0)  # NaN is no "empty" marker: only -inf is
+    with pytest.raises(ValueError, match=r"cells \[1\] are not"):
+        metrics.qd_score(fitness, qd_offset=0.0, occupancy=np.array([True, True, False]))
+    # an unfilled NaN cell is ignored when the occupancy says so
+    filled = np.array([True, False, False])
+    assert float(metrics.qd_score(fitness, qd_offset=0.0, occupancy=filled)) == 1.0
+
+
+def test_qd_offsets_may_be_numpy_numbers_but_not_bools():
+    fitness = np.array([1.0, -np.inf], np.float32)
+    for offset in (np.float32(2.0), np.float64(2.0), np.int64(2)):
+        assert float(metrics.qd_score(fitness, qd_offset=offset)) == 3.0
+    with pytest.raises(TypeError, match="qd_offset must be a number, got bool"):
+        metrics.qd_score(fitness, qd_offset=True)
+    with pytest.raises(ValueError, match="qd_offset must be finite"):
+        metrics.qd_score(fitness, qd_offset=np.float32(np.inf))
+
+
+def test_nan_centroids_are_refused():
+    centroids = np.array([[0.1, 0.2], [np.nan, 0.5]], np.float32)
+    with pytest.raises(ValueError, match=r"centroids must be finite, but rows \[1\]"):
+        archive.cell_lookup(centroids)
+    task = uqd_envs.make("arm-v0")
+    with pytest.raises(ValueError, match=r"centroids must be finite, but rows \[1\]"):
+        metrics.reevaluate(
+            task,
+            np.zeros((2, 8), np.float32),
+            key=jax.random.key(0),
+            centroids=centroids,
+            occupancy=np.array([True, False]),
+            num_reevals=2,
+        )
+
+
+def test_reevaluating_an_archive_with_no_filled_row_gives_an_empty_corrected_archive():
+    task = uqd_envs.make("arm-v0")
+    centroids = archive.cvt_centroids(jax.random.key(0), 8, descriptor_bounds=((0, 0), (1, 1)))
+    result = metrics.reevaluate(
+        task,
+        np.zeros((8, 8), np.float32),
+        key=jax.random.key(1),
+        centroids=centroids,
+        fitness=np.full(8, -np.inf, np.float32),
+        num_reevals=4,
+    )
+    assert np.all(np.asarray(result.corrected.fitness) == -np.inf)
+    assert float(metrics.qd_score(result.corrected.fitness, qd_offset=1.0)) == 0.0
+
+
+def test_reproducibility_scores_refuse_an_empty_pool():
+    for score in (metrics.reproducibility_score, metrics.fitness_reproducibility_score):
+        with pytest.raises(ValueError, match=r"at least one run.*got shape \(0, 4\)"):
+            score(np.zeros((0, 4), np.float32))

@@ -12,6 +12,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from uqd_envs import _validation
 
@@ -34,12 +35,15 @@ class QDMetrics(NamedTuple):
 
 def _fitness_and_occupancy(fitness: Any, occupancy: Any | None) -> tuple[jax.Array, jax.Array]:
     fitness = _validation.as_float_array("fitness", fitness, ndim=1)
-    if occupancy is None:
+    inferred = occupancy is None
+    if inferred:
         occupancy = fitness > -jnp.inf
     else:
         occupancy = _validation.as_bool_mask("occupancy", occupancy, fitness.shape)
     if not _validation.is_traced(fitness) and not _validation.is_traced(occupancy):
-        bad = jnp.flatnonzero(occupancy & ~jnp.isfinite(fitness))
+        # NaN is never "empty" (only -inf is), so with the occupancy inferred it is refused too
+        filled = (occupancy | jnp.isnan(fitness)) if inferred else occupancy
+        bad = jnp.flatnonzero(filled & ~jnp.isfinite(fitness))
         if bad.size:
             raise ValueError(
                 f"fitness must be finite in every filled cell (occupancy); cells "
@@ -49,10 +53,13 @@ def _fitness_and_occupancy(fitness: Any, occupancy: Any | None) -> tuple[jax.Arr
 
 
 def _check_offset(qd_offset: Any) -> float | jax.Array:
-    if isinstance(qd_offset, bool) or not isinstance(qd_offset, int | float | jax.Array):
+    numbers = int | float | np.integer | np.floating
+    if isinstance(qd_offset, bool | np.bool_) or not isinstance(qd_offset, numbers | jax.Array):
         raise TypeError(f"qd_offset must be a number, got {type(qd_offset).__name__}")
-    if isinstance(qd_offset, int | float) and not math.isfinite(qd_offset):
-        raise ValueError(f"qd_offset must be finite, got {qd_offset!r}")
+    if isinstance(qd_offset, numbers):
+        qd_offset = float(qd_offset)
+        if not math.isfinite(qd_offset):
+            raise ValueError(f"qd_offset must be finite, got {qd_offset!r}")
     return qd_offset
 
 

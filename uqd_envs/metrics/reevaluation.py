@@ -275,7 +275,7 @@ def _check_inputs(task, genotypes, fitness, occupancy, centroids):
         occupancy = fitness > -jnp.inf
     else:
         occupancy = _validation.as_bool_mask("occupancy", occupancy, rows_shape)
-    centroids = _validation.as_float_array("centroids", centroids, ndim=2)
+    centroids = _validation.as_centroids("centroids", centroids)
     if centroids.shape[1] != spec.descriptor_size:
         raise ValueError(
             f"centroids must have shape (C, {spec.descriptor_size}) (descriptor_size of "
@@ -333,7 +333,8 @@ def reevaluate(
         max_evaluations_per_chunk: Bound on the evaluations materialised at once.
 
     Returns:
-        A :class:`ReevaluationResult`.
+        A :class:`ReevaluationResult`. An archive with no filled row re-evaluates nothing and
+        gives an empty corrected archive (every fitness ``-inf``).
 
     Raises:
         TypeError: If the task, an array dtype or the key is of the wrong kind.

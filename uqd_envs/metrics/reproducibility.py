@@ -67,6 +67,11 @@ def variance_archives(result: ReevaluationResult) -> VarianceArchives:
 
 def _pool(variances: Any, occupancy: Any | None) -> tuple[jax.Array, jax.Array]:
     variances = _validation.as_float_array("variances", variances, ndim=2)
+    if variances.shape[0] == 0:
+        raise ValueError(
+            "variances must hold at least one run (shape (R, C) with R >= 1), got shape "
+            f"{variances.shape}: a pool of no runs has no V_max"
+        )
     if occupancy is None:
         occupancy = ~jnp.isnan(variances)
     else:
@@ -103,6 +108,10 @@ def reproducibility_score(variances: Any, occupancy: Any | None = None) -> jax.A
 
     Returns:
         float32 ``(R,)`` scores, each in ``[0, filled cells of that run]``.
+
+    Raises:
+        ValueError: For an empty pool (``R = 0``), or a negative or non-finite variance in a
+            filled cell.
     """
     variances, occupancy = _pool(variances, occupancy)
     v_max = jnp.max(jnp.where(occupancy, variances, 0.0), axis=0)
