@@ -23,6 +23,9 @@ of the steps before termination (the reward of the terminating step is returned 
 task, not counted); the noisy Arm and Hexapod add their outcome noise to the fitness and the
 descriptor in ``info`` only, never to the per-step rewards.
 
+A NaN or infinite action raises ``ValueError`` and leaves the episode as it was (MuJoCo would
+otherwise zero the controls of that step and carry on).
+
 The seed of the Gymnasium episode that matches individual ``i`` of a MuJoCo-backend evaluation
 with keys ``keys`` is ``episode_seeds(keys)[i]``.
 """
@@ -154,6 +157,7 @@ class _PhysicsEnv(_RenderMixin, gymnasium.Env):
             raise ValueError(
                 f"action must have {self.action_space.shape[0]} values, got {action.shape[1]}"
             )
+        _check_finite_action(action)
         model = self._task_model
         after, sensors = self._simulator.step(action, model.substeps)
         reward = float(self._reward(self._state, after, action)[0])
@@ -183,6 +187,21 @@ class _PhysicsEnv(_RenderMixin, gymnasium.Env):
         if self.render_mode == "rgb_array" and self._state is not None:
             return self._render_frame(self._task_model.model, self._state[0])
         return None
+
+
+def _check_finite_action(action: np.ndarray) -> None:
+    """Refuses a NaN or infinite action.
+
+    MuJoCo would replace the controls of such a step by zeros (with a warning) and the episode
+    would carry on from a state no controller chose, so the step is refused instead; the
+    environment's state is unchanged and the episode can go on with a valid action.
+    """
+    bad = np.flatnonzero(~np.isfinite(action.reshape(-1)))
+    if bad.size:
+        raise ValueError(
+            f"action must be finite, but entries {bad.tolist()} are "
+            f"{action.reshape(-1)[bad].tolist()}"
+        )
 
 
 class UncertainAntEnv(_PhysicsEnv):
@@ -287,6 +306,7 @@ class UncertainArmEnv(gymnasium.Env):
         angles = np.asarray(action, np.float64).reshape(-1)
         if angles.shape != (8,):
             raise ValueError(f"action must have 8 values, got shape {angles.shape}")
+        _check_finite_action(angles)
         self._angles = angles
         fitness, descriptor = self._outcome(angles)
         if not self.deterministic:

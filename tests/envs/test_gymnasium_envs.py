@@ -135,3 +135,25 @@ def test_bad_actions_are_refused():
         env.step(jnp.zeros(3))
     with pytest.raises(RuntimeError, match="call reset"):
         gymnasium.make("UncertainWalker-v0").unwrapped.step(np.zeros(6))
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_a_non_finite_action_is_refused_and_the_episode_goes_on(env_id, bad):
+    env = gymnasium.make(env_id, disable_env_checker=True).unwrapped
+    env.reset(seed=0)
+    action = env.action_space.sample() * 0
+    broken = action.copy()
+    broken[1] = bad
+    with pytest.raises(ValueError, match=r"action must be finite, but entries \[1\]"):
+        env.step(broken)
+    # the refused step changed nothing: the episode matches one that never saw it
+    reference = gymnasium.make(env_id, disable_env_checker=True).unwrapped
+    reference.reset(seed=0)
+    for _ in range(3):
+        obs, reward, terminated, truncated, _ = env.step(action)
+        expected = reference.step(action)
+        np.testing.assert_array_equal(obs, expected[0])
+        assert (reward, terminated, truncated) == expected[1:4]
+        if terminated or truncated:
+            break
