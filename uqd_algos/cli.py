@@ -559,6 +559,8 @@ def main(argv: Sequence[str] | None = None, *, default_devices: bool = False) ->
             otherwise (what the ``uqd`` executable does, see :func:`console`). From Python the
             process's devices are left alone unless ``--cpu-devices`` is given.
     """
+    from uqd_algos.experiments.store import StoreInUseError
+
     args = _parser().parse_args(argv)
     try:
         _use_cpu_devices(args, default_devices)
@@ -566,6 +568,9 @@ def main(argv: Sequence[str] | None = None, *, default_devices: bool = False) ->
     except (ValueError, TypeError, FileNotFoundError) as error:
         print(f"uqd {args.command}: error: {error}", file=sys.stderr)
         return 2
+    except StoreInUseError as error:
+        print(f"uqd {args.command}: error: {error}", file=sys.stderr)
+        return 1
 
 
 def console() -> int:

@@ -348,3 +348,165 @@ def test_ray_gives_the_in_process_results(tmp_path):
         _results(tmp_path / "one", specs), _results(tmp_path / "ray", specs), strict=True
     ):
         np.testing.assert_array_equal(a, b)
+
+
+# -- a store survives damage, other sweeps and bad names ---------------------------------------
+
+
+def test_a_second_sweep_on_a_store_in_use_is_refused_and_a_stale_lock_taken_over(tmp_path):
+    import socket
+
+    store = experiments.ResultStore(tmp_path)
+    in_use = pytest.raises(experiments.StoreInUseError, match=f"in use by process {os.getpid()}")
+    with store.lock(), in_use:
+        experiments.run_sweep([tiny_spec(generations=0)], tmp_path)
+    assert not (tmp_path / ".lock").exists()  # released on exit
+    # a live process of this host (the parent of this one) holds it
+    (tmp_path / ".lock").write_text(f"{socket.gethostname()} {os.getppid()}\n")
+    with pytest.raises(experiments.StoreInUseError, match=f"process {os.getppid()}"):
+        experiments.run_sweep([tiny_spec(generations=0)], tmp_path)
+    # a dead process's lock (a killed sweep) is taken over
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], **_TEXT)
+    (tmp_path / ".lock").write_text(f"{socket.gethostname()} {dead.stdout.strip()}\n")
+    assert experiments.run_sweep([tiny_spec(generations=0)], tmp_path).ok
+    assert not (tmp_path / ".lock").exists()
+
+
+_TEXT = dict(capture_output=True, text=True, check=True)
+
+
+def test_the_cli_says_which_process_holds_the_store(tmp_path, capsys):
+    from uqd_algos.cli import main
+
+    config = tmp_path / "one.yaml"
+    config.write_text(
+        "sampling_sizes: [64]\nnum_cells: 8\nnum_reevals: 2\n"
+        "tasks: {arm-v0: {generations: 0}}\nalgorithms: [map-elites]\n"
+    )
+    with experiments.ResultStore(tmp_path / "store").lock():
+        assert main(["sweep", str(config), "--out", str(tmp_path / "store")]) == 1
+    assert f"is in use by process {os.getpid()}" in capsys.readouterr().err
+
+
+def test_a_store_refuses_a_sweep_of_another_config(tmp_path):
+    config = {
+        "name": "a",
+        "sampling_sizes": [64],
+        "num_cells": 8,
+        "num_reevals": 2,
+        "tasks": {"arm-v0": {"generations": 0}},
+        "algorithms": ["map-elites"],
+    }
+    assert experiments.run_sweep(experiments.expand(config), tmp_path).ok
+    assert experiments.run_sweep(experiments.expand(config), tmp_path).ok  # the same: resumes
+    other = {**config, "num_reevals": 4}
+    with pytest.raises(ValueError, match=r"another sweep config \(it differs in \['num_reevals'\]"):
+        experiments.run_sweep(experiments.expand(other), tmp_path)
+
+
+def test_damaged_files_are_redone_with_a_warning_naming_them(tmp_path):
+    specs = [tiny_spec(generations=2, seed=s) for s in (0, 1, 2)]
+    assert experiments.run_sweep(specs, tmp_path).ok
+    reference = {s.run_id: RunStore(tmp_path, s.run_id).read_result() for s in specs}
+    damaged_result, damaged_json, partial = (RunStore(tmp_path, s.run_id) for s in specs)
+    (damaged_result.path / "result.npz").write_bytes(b"not a zip file")
+    (damaged_json.path / "result.json").write_text("{truncated")
+    # the third becomes an unfinished run with a damaged checkpoint and rows file
+    (partial.path / "result.json").unlink()
+    (partial.path / "checkpoint.npz").write_bytes(b"\x00" * 10)
+    (partial.path / "rows.parquet").write_bytes(b"PAR1 garbage")
+    (partial.path / ".rows.parquet.abc.tmp").write_bytes(b"left by a killed write")
+    (tmp_path / ".index.csv.xyz.tmp").write_bytes(b"left by a killed write")
+    with pytest.warns(experiments.DamagedFileWarning) as caught:
+        outcome = experiments.run_sweep(specs, tmp_path)
+    assert outcome.ok and set(outcome.outcomes.values()) == {"finished"}, outcome.outcomes
+    messages = " ".join(str(w.message) for w in caught)
+    for path in (
+        damaged_result.path / "result.npz",
+        damaged_json.path / "result.json",
+        partial.path / "checkpoint.npz",
+        partial.path / "rows.parquet",
+    ):
+        assert str(path) in messages, path
+    for spec in specs:  # redone exactly
+        redone = RunStore(tmp_path, spec.run_id)
+        assert redone.read_rows()["generation"].tolist() == [0, 2]
+        for name, values in redone.read_result().items():
+            np.testing.assert_array_equal(values, reference[spec.run_id][name], err_msg=name)
+    assert not list(tmp_path.rglob("*.tmp"))
+
+
+def test_the_report_leaves_out_a_damaged_run_with_a_warning(tmp_path):
+    from uqd_algos.analysis import load_runs
+
+    specs = [tiny_spec(generations=2, seed=s) for s in (0, 1)]
+    assert experiments.run_sweep(specs, tmp_path).ok
+    damaged = RunStore(tmp_path, specs[1].run_id)
+    (damaged.path / "result.npz").write_bytes(b"damaged")
+    with pytest.warns(experiments.DamagedFileWarning, match=r"result.npz is unreadable.*left out"):
+        runs = load_runs(tmp_path)
+    assert [run.spec for run in runs] == [specs[0]]
+    assert damaged.finished  # the report reads, it does not repair
+
+
+def test_store_files_get_the_usual_permissions(tmp_path):
+    old = os.umask(0o022)
+    try:
+        spec = tiny_spec(generations=2)
+        assert experiments.run_sweep([spec], tmp_path).ok
+    finally:
+        os.umask(old)
+    run = RunStore(tmp_path, spec.run_id).path
+    for path in [run / name for name in ("spec.json", "result.json", "result.npz")] + [
+        tmp_path / "index.csv"
+    ]:
+        assert oct(path.stat().st_mode & 0o777) == oct(0o644), path
+    assert oct(run.stat().st_mode & 0o777) == oct(0o755)
+    assert not (run / "checkpoint.npz").exists()  # a finished run keeps no checkpoint
+
+
+def test_run_ids_stay_inside_the_store_whatever_the_fields_say():
+    for task, label in (("../../x", ""), ("arm-v0", "../../../etc/passwd"), (".hidden", "a/b")):
+        run_id = tiny_spec(task=task, label=label).run_id
+        assert "/" not in run_id and not run_id.startswith(".") and run_id not in ("", "..")
+        assert Path("store", "runs", run_id).resolve().parent == Path("store", "runs").resolve()
+
+
+def test_a_killed_driver_takes_its_pool_workers_with_it(tmp_path):
+    config = tmp_path / "kill.yaml"
+    config.write_text(KILL_CONFIG.replace("generations: 40", "generations: 400"))
+    root = tmp_path / "store"
+    command = [sys.executable, "-m", "uqd_algos.cli", "sweep", str(config), "--out", str(root)]
+    driver = subprocess.Popen(
+        [*command, "--workers", "2"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
+    try:
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline and "partial" not in (
+            _statuses(root) if (root / "runs").exists() else []
+        ):
+            time.sleep(0.05)
+        workers = _children(driver.pid)
+        assert workers, "the sweep has no worker processes"
+        driver.kill()  # SIGKILL: the driver cannot clean up
+        driver.wait(timeout=30)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and any(_alive(pid) for pid in workers):
+            time.sleep(0.1)
+        assert not any(_alive(pid) for pid in workers), "workers outlived their driver"
+    finally:
+        if driver.poll() is None:
+            driver.kill()
+
+
+def _children(pid):
+    children = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+    return [int(child) for child in children]
+
+
+def _alive(pid):
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0]
+    except FileNotFoundError:
+        return False
+    return state != "Z"  # a zombie has exited

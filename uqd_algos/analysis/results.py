@@ -70,6 +70,9 @@ class RunRecord:
 def load_runs(root: str | os.PathLike) -> list[RunRecord]:
     """The finished runs of the store at ``root``, sorted by run id.
 
+    A finished run with an unreadable result or rows file is left out, with a
+    :class:`~uqd_algos.experiments.store.DamagedFileWarning` naming the file.
+
     Raises:
         FileNotFoundError: If ``root`` holds no run.
     """
@@ -79,11 +82,14 @@ def load_runs(root: str | os.PathLike) -> list[RunRecord]:
         raise FileNotFoundError(
             f"no runs in {os.fspath(root)!r} (expected {root}/runs/*/spec.json)"
         )
-    return [
-        RunRecord(run.read_spec(), run.read_rows(), run)
-        for run in (store.run(run_id) for run_id in ids)
-        if run.finished
-    ]
+    records = []
+    for run in (store.run(run_id) for run_id in ids):
+        # a damaged run is left out with a DamagedFileWarning naming its file
+        if run.check_finished(repair=False):
+            rows = run.read_rows_or_none()
+            if rows is not None:
+                records.append(RunRecord(run.read_spec(), rows, run))
+    return records
 
 
 def _pooled_scores(runs: Sequence[RunRecord]) -> dict[str, tuple[float, float]]:

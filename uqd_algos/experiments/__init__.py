@@ -14,7 +14,14 @@ checkpoint. ``uqd sweep CONFIG --out DIR`` does the same from the command line.
 
 from uqd_algos.experiments.config import Sweep, expand, load_config
 from uqd_algos.experiments.spec import RunSpec
-from uqd_algos.experiments.store import ResultStore, RunStore, result_arrays
+from uqd_algos.experiments.store import (
+    DamagedFileWarning,
+    ResultStore,
+    RunStore,
+    StoreInUseError,
+    StoreLock,
+    result_arrays,
+)
 from uqd_algos.experiments.sweep import (
     EXECUTORS,
     SweepOutcome,
@@ -27,9 +34,12 @@ from uqd_algos.experiments.sweep import (
 
 __all__ = [
     "EXECUTORS",
+    "DamagedFileWarning",
     "ResultStore",
     "RunSpec",
     "RunStore",
+    "StoreInUseError",
+    "StoreLock",
     "Sweep",
     "SweepOutcome",
     "compilation_cache",

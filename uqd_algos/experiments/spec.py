@@ -46,6 +46,12 @@ def _frozen_items(name: str, mapping: Any) -> tuple[tuple[str, Any], ...]:
     return tuple(items)
 
 
+def _path_safe(text: str) -> str:
+    """``text`` with every character but letters, digits, ``-_.`` replaced, no leading dot."""
+    safe = "".join(c if c.isascii() and (c.isalnum() or c in "-_.") else "_" for c in text)
+    return "_" + safe[1:] if safe.startswith(".") else safe
+
+
 def _positive(name: str, value: Any, minimum: int = 1) -> None:
     if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
         raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
@@ -108,10 +114,15 @@ class RunSpec:
 
     @property
     def run_id(self) -> str:
-        """A stable, readable directory name: task, label, S, seed and a hash of the rest."""
+        """A stable, readable directory name: task, label, S, seed and a hash of the rest.
+
+        Every field is reduced to letters, digits, ``-``, ``_`` and ``.`` and may not start with
+        a dot, so the id is one plain path component inside the store whatever the task id or
+        label says (``../../x`` becomes ``_.._x``).
+        """
         digest = hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()
-        label = "".join(c if c.isalnum() or c in "-_." else "_" for c in self.label)
-        return f"{self.task}__{label}__S{self.sampling_size}__seed{self.seed}__{digest[:8]}"
+        task, label = _path_safe(self.task), _path_safe(self.label)
+        return f"{task}__{label}__S{self.sampling_size}__seed{self.seed}__{digest[:8]}"
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict (options and parameters as dicts)."""

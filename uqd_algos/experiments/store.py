@@ -2,6 +2,7 @@
 
 Layout of a store rooted at ``ROOT``::
 
+    ROOT/.lock                       host and PID of the sweep writing the store (see StoreLock)
     ROOT/sweep.json                  the config, its run ids and skipped combinations
     ROOT/index.parquet, index.csv    one row per run: spec fields, status, final metrics
     ROOT/runs/<run_id>/spec.json     the RunSpec
@@ -17,7 +18,15 @@ Every file is written to a temporary name in the same directory and moved into p
 ``os.replace``, so a killed process leaves either the old or the new file, never half of one.
 The checkpoint carries its own rows: a run resumed from it rewrites ``rows.parquet`` from them,
 so rows logged after the checkpoint by the killed process are dropped, never duplicated.
-Arrays are stored as ``.npz`` without pickles (typed PRNG keys as their key data).
+Arrays are stored as ``.npz`` without pickles (typed PRNG keys as their key data). Files get
+the usual permissions (``0666`` less the umask), not the ``0600`` of a temporary file.
+
+**Damage.** One unreadable file never blocks a sweep: a damaged checkpoint restarts its run from
+generation 0, a damaged ``result.json`` or ``result.npz`` runs it again, a damaged
+``rows.parquet`` of an unfinished run is rewritten from its checkpoint, and the index and the
+report leave out what they cannot read; each with a :class:`DamagedFileWarning` naming the file.
+A store belongs to one sweep config: :meth:`ResultStore.write_sweep` refuses another, so that
+runs of different configs are never pooled as replications.
 """
 
 from __future__ import annotations
@@ -36,9 +45,12 @@ from uqd_algos.experiments.spec import RunSpec
 from uqd_envs import sharding
 
 __all__ = [
+    "DamagedFileWarning",
     "ResultStore",
     "RunStore",
+    "StoreInUseError",
     "atomic_write",
+    "remove_temporaries",
     "result_arrays",
     "write_csv",
     "write_text",
@@ -58,12 +70,58 @@ ROW_FIELDS = (
 )
 
 
+TEMPORARY = ".tmp"  # the suffix of atomic_write's temporary files
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def remove_temporaries(directory: Path) -> list[Path]:
+    """Removes the temporary files a killed :func:`atomic_write` left in ``directory``.
+
+    Only call it where no other process is writing (a run's directory before the run starts,
+    the store's root under its lock).
+    """
+    removed = []
+    for path in Path(directory).glob(f".*{TEMPORARY}"):
+        if path.is_file():
+            path.unlink(missing_ok=True)
+            removed.append(path)
+    return removed
+
+
+def _warn_damaged(path: Path, error: BaseException, action: str) -> None:
+    import warnings
+
+    warnings.warn(
+        f"{path} is unreadable ({type(error).__name__}: {error}); {action}",
+        DamagedFileWarning,
+        stacklevel=3,
+    )
+
+
+class DamagedFileWarning(UserWarning):
+    """A store file could not be read (a disk error, a file damaged by hand); it is redone."""
+
+
+class StoreInUseError(RuntimeError):
+    """Another live process holds the store's lock."""
+
+
+# what reading a damaged .npz, .json or .parquet file raises
+_DAMAGE = (OSError, ValueError, KeyError, EOFError)
+
+
 def atomic_write(path: Path, write: Any) -> Path:
     """Writes a file through ``write(handle)`` on a temporary name, then moves it into place."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=TEMPORARY)
     try:
+        os.fchmod(handle, 0o666 & ~_umask())  # mkstemp makes 0600; a store is for sharing
         with os.fdopen(handle, "wb") as stream:
             write(stream)
             stream.flush()
@@ -216,6 +274,34 @@ class RunStore:
         """Whether the run has finished (its ``result.json`` exists)."""
         return (self.path / "result.json").exists()
 
+    def check_finished(self, *, repair: bool = True) -> bool:
+        """Whether the run has finished with readable results.
+
+        A finished run whose ``result.json`` or ``result.npz`` cannot be read gives ``False``
+        with a :class:`DamagedFileWarning` naming the file; with ``repair`` it is also unmarked
+        (its ``result.json`` removed), so that a sweep runs it again.
+        """
+        if not self.finished:
+            return False
+        for name in ("result.json", "result.npz"):
+            path = self.path / name
+            try:
+                if name == "result.json":
+                    _ = json.loads(path.read_text())["final"]
+                else:
+                    with np.load(path, allow_pickle=False) as data:
+                        missing = {"centroids", "corrected_fitness"} - set(data.files)
+                        if missing:
+                            raise KeyError(f"no {sorted(missing)}")
+            except _DAMAGE as error:
+                if repair:
+                    _warn_damaged(path, error, f"run {self.run_id} runs again")
+                    (self.path / "result.json").unlink(missing_ok=True)
+                else:
+                    _warn_damaged(path, error, f"run {self.run_id} is left out")
+                return False
+        return True
+
     @property
     def status(self) -> str:
         """``"finished"``, ``"partial"`` (a checkpoint exists), ``"failed"`` or ``"pending"``."""
@@ -265,12 +351,19 @@ class RunStore:
         path = self.path / "checkpoint.npz"
         if not path.exists():
             return None
-        arrays = _read_npz(path)
-        columns = {name: arrays[f"rows/{name}"] for name in ROW_FIELDS}
+        try:
+            arrays = _read_npz(path)
+            columns = {name: arrays[f"rows/{name}"] for name in ROW_FIELDS}
+            generation, time_s = int(arrays["generation"]), float(arrays["time_s"])
+        except _DAMAGE as error:  # a damaged checkpoint: the run starts again
+            _warn_damaged(path, error, f"run {self.run_id} starts again from generation 0")
+            path.unlink(missing_ok=True)
+            (self.path / "rows.parquet").unlink(missing_ok=True)
+            return None
         _write_parquet(self.path / "rows.parquet", columns)
         return Checkpoint(
-            generation=int(arrays["generation"]),
-            time_s=float(arrays["time_s"]),
+            generation=generation,
+            time_s=time_s,
             state=_tree_from_arrays(arrays, template),
             rows=_columns_to_rows(columns),
         )
@@ -303,6 +396,17 @@ class RunStore:
             return {name: np.zeros(0) for name in ROW_FIELDS}
         table = pq.read_table(path)
         return {name: table.column(name).to_numpy() for name in table.column_names}
+
+    def read_rows_or_none(self) -> dict[str, np.ndarray] | None:
+        """:meth:`read_rows`, or ``None`` (with a :class:`DamagedFileWarning`) if unreadable.
+
+        An unfinished run's rows are rewritten from its checkpoint when it resumes.
+        """
+        try:
+            return self.read_rows()
+        except _DAMAGE as error:
+            _warn_damaged(self.path / "rows.parquet", error, "its rows are left out")
+            return None
 
     def read_result(self) -> dict[str, np.ndarray]:
         """The final archives (see :func:`result_arrays`).
@@ -338,7 +442,29 @@ class ResultStore:
         return (self.run(run_id) for run_id in self.run_ids())
 
     def write_sweep(self, sweep) -> None:
-        """Writes ``sweep.json``: the config, its run ids and the skipped combinations."""
+        """Writes ``sweep.json``: the config, its run ids and the skipped combinations.
+
+        Raises:
+            ValueError: If the store was made by a sweep of another name or config: its runs
+                would be pooled with this one's as replications of one experiment.
+        """
+        path = self.root / "sweep.json"
+        if path.exists():
+            try:
+                previous = json.loads(path.read_text())
+            except _DAMAGE as error:
+                _warn_damaged(path, error, "it is rewritten from this sweep's config")
+            else:
+                theirs = {"name": previous.get("name"), **(previous.get("config") or {})}
+                ours = {"name": sweep.name, **json.loads(json.dumps(sweep.config))}
+                differing = sorted(
+                    k for k in set(theirs) | set(ours) if theirs.get(k) != ours.get(k)
+                )
+                if differing:
+                    raise ValueError(
+                        f"{self.root} holds the results of another sweep config (it differs in "
+                        f"{differing}); give this sweep its own --out directory"
+                    )
         _write_json(
             self.root / "sweep.json",
             {
@@ -348,6 +474,10 @@ class ResultStore:
                 "skipped": [list(item) for item in sweep.skipped],
             },
         )
+
+    def lock(self) -> StoreLock:
+        """The store's lock (``ROOT/.lock``), a context manager; see :class:`StoreLock`."""
+        return StoreLock(self.root / ".lock")
 
     def index_record(self, run_id: str) -> dict[str, Any]:
         """The index record of one run: spec fields, status, last generation, final metrics."""
@@ -360,11 +490,15 @@ class ResultStore:
             "params": json.dumps(dict(spec.params), sort_keys=True),
             "status": store.status,
         }
-        rows = store.read_rows()
-        record["last_generation"] = int(rows["generation"][-1]) if len(rows["generation"]) else -1
+        rows = store.read_rows_or_none()
+        has_rows = rows is not None and len(rows["generation"])
+        record["last_generation"] = int(rows["generation"][-1]) if has_rows else -1
         final = {}
         if store.finished:
-            final = json.loads((store.path / "result.json").read_text())["final"]
+            try:
+                final = json.loads((store.path / "result.json").read_text())["final"]
+            except _DAMAGE as error:
+                _warn_damaged(store.path / "result.json", error, "its final row is left out")
         for name in ROW_FIELDS[1:]:
             record[f"final_{name}"] = float(final.get(name, np.nan))
         return record
@@ -387,3 +521,66 @@ class ResultStore:
         _write_parquet(self.root / "index.parquet", columns)
         write_csv(self.root / "index.csv", list(records[0]), records)
         return records
+
+
+class StoreLock:
+    """One sweep at a time on a store: a lock file holding the holder's host and PID.
+
+    Entering creates ``path`` exclusively. If it exists and names a live process of this host,
+    :class:`StoreInUseError` says which; a lock of a dead process (a killed sweep) is taken over.
+    A lock of another host cannot be checked from here and is refused too (delete the file once
+    that sweep is known to be gone). Leaving removes the lock if it is still this process's.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+
+    def _holder(self) -> tuple[str, int] | None:
+        try:
+            host, pid = self.path.read_text().split()
+            return host, int(pid)
+        except (OSError, ValueError):
+            return None
+
+    @staticmethod
+    def _alive(pid: int) -> bool:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        except PermissionError:  # someone else's live process
+            return True
+        return True
+
+    def __enter__(self) -> StoreLock:
+        import socket
+
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        me = f"{socket.gethostname()} {os.getpid()}\n"
+        for _ in range(3):
+            try:
+                handle = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            except FileExistsError:
+                holder = self._holder()
+                if holder is not None:
+                    host, pid = holder
+                    if host != socket.gethostname() or self._alive(pid):
+                        raise StoreInUseError(
+                            f"{self.path.parent} is in use by process {pid} on {host} (its lock "
+                            f"{self.path}); wait for that sweep, or delete the lock if it is "
+                            "gone"
+                        ) from None
+                self.path.unlink(missing_ok=True)  # a dead holder's (or unreadable) lock
+                continue
+            with os.fdopen(handle, "w") as stream:
+                stream.write(me)
+            self._mine = me
+            return self
+        raise StoreInUseError(f"could not take the lock {self.path}: other processes race for it")
+
+    def __exit__(self, *exc) -> None:
+        try:
+            if self.path.read_text() == self._mine:
+                self.path.unlink()
+        except OSError:
+            pass

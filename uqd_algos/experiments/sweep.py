@@ -30,7 +30,7 @@ from pathlib import Path
 
 from uqd_algos.experiments.config import Sweep
 from uqd_algos.experiments.spec import RunSpec
-from uqd_algos.experiments.store import ResultStore, RunStore
+from uqd_algos.experiments.store import ResultStore, RunStore, remove_temporaries
 
 __all__ = [
     "COMPILATION_CACHE",
@@ -92,8 +92,9 @@ def execute_run(spec: RunSpec, root: str | os.PathLike, *, progress: bool = Fals
         ``"skipped"`` (it had finished), ``"resumed"`` or ``"finished"``.
     """
     store = RunStore(root, spec.run_id)
-    if store.finished:
+    if store.check_finished():
         return "skipped"
+    remove_temporaries(store.path)  # left by a killed write; no one else writes here
     store.write_spec(spec)
     checkpoint = store.load_checkpoint(state_template(spec))
     result = run_spec(spec, progress=progress, on_log=store.save_checkpoint, resume=checkpoint)
@@ -136,6 +137,22 @@ def _attempt(
         text = traceback.format_exc()
         RunStore(root, spec.run_id).write_error(text)
         return spec.run_id, "failed", text
+
+
+def _init_worker() -> None:
+    """A local pool's worker: shares the accelerators, and ends when its driver dies."""
+    import threading
+    import time
+
+    _share_accelerators()
+    parent = os.getppid()
+
+    def watch() -> None:  # a killed driver must not leave its workers running for hours
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="uqd-driver-watch", daemon=True).start()
 
 
 def _share_accelerators() -> None:
@@ -187,8 +204,15 @@ def run_sweep(
         cache: The persistent compilation cache's directory; ``True`` (the default) is
             ``root/compilation-cache``, ``False`` uses none (see the module docstring).
 
+    The store is locked for the sweep (see :class:`~uqd_algos.experiments.store.StoreLock`);
+    temporary files a killed write left are removed, and a run whose files cannot be read is
+    redone (a damaged checkpoint restarts it, damaged results run it again), with a
+    :class:`~uqd_algos.experiments.store.DamagedFileWarning` naming the file.
+
     Raises:
-        ValueError: For an unknown executor or a bad worker count.
+        ValueError: For an unknown executor or a bad worker count, or a store made by a sweep
+            of another config.
+        StoreInUseError: If another live process is sweeping into the store.
         ImportError: For ``executor="ray"`` without Ray installed.
     """
     if executor not in EXECUTORS:
@@ -206,6 +230,12 @@ def run_sweep(
     else:
         raise TypeError(f"cache must be a bool or a directory, got {type(cache).__name__}")
     store = ResultStore(root)
+    with store.lock():  # one sweep at a time on a store
+        remove_temporaries(store.root)
+        return _run_locked(sweep, runs, store, root, cache, executor, workers, on_done)
+
+
+def _run_locked(sweep, runs, store, root, cache, executor, workers, on_done) -> SweepOutcome:
     if isinstance(sweep, Sweep):
         store.write_sweep(sweep)
     for spec in runs:  # every run is listed in the index from the start
@@ -226,7 +256,7 @@ def run_sweep(
 
     pending = []
     for spec in runs:
-        if store.run(spec.run_id).finished:
+        if store.run(spec.run_id).check_finished():
             outcomes[spec.run_id] = "skipped"
         else:
             pending.append(spec)
@@ -241,7 +271,7 @@ def run_sweep(
 
         context = multiprocessing.get_context("spawn")  # JAX is not fork-safe
         with concurrent.futures.ProcessPoolExecutor(
-            workers, mp_context=context, initializer=_share_accelerators
+            workers, mp_context=context, initializer=_init_worker
         ) as pool:
             futures = [pool.submit(_attempt, spec, root, cache) for spec in pending]
             for future in concurrent.futures.as_completed(futures):
