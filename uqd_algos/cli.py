@@ -21,6 +21,7 @@ import csv
 import dataclasses
 import json
 import sys
+import tempfile
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -207,10 +208,48 @@ def _run(args, algorithm: str, task):
     )
 
 
+def _writable_directory(flag: str, path: Path) -> Path:
+    """Makes ``path`` (a directory to write into) or says why it cannot be, before any work.
+
+    Raises:
+        ValueError: If ``path`` is an existing file, lies under one, or cannot be written.
+    """
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"{flag} {path} exists and is not a directory")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError as error:
+        raise ValueError(f"{flag} {path} is not a writable directory ({error.strerror})") from None
+    return path
+
+
+def _write_or_fall_back(result, out: Path, task_options) -> tuple[list[Path], int]:
+    """``write_run``; if it fails, the results go to a fresh temporary directory instead.
+
+    A finished run is never lost to a full disk or a directory removed under it.
+
+    Returns:
+        The files and the exit status (1 when the fallback was used).
+    """
+    try:
+        return write_run(result, out, task_options), 0
+    except OSError as error:
+        fallback = Path(tempfile.mkdtemp(prefix="uqd-run-"))
+        files = write_run(result, fallback, task_options)
+        print(
+            f"uqd: error: could not write the results to {out} ({error}); they are in {fallback}",
+            file=sys.stderr,
+        )
+        return files, 1
+
+
 def _cmd_run(args) -> int:
+    out = _writable_directory("--out", Path(args.out))
     task = _make_task(args)
     result = _run(args, args.algorithm, task)
-    files = write_run(result, Path(args.out), task.options)
+    files, status = _write_or_fall_back(result, out, task.options)
     final = result.final
     print(
         f"{result.algorithm} on {result.task_id}, S={result.sampling_size}, "
@@ -219,7 +258,7 @@ def _cmd_run(args) -> int:
         f"{final.corrected_qd_score:.2f}, loss {100 * final.qd_score_loss:.1f}%"
     )
     print("written: " + ", ".join(str(f) for f in files))
-    return 0
+    return status
 
 
 def plot_corrected_archives(results, path: Path) -> Path:
@@ -278,8 +317,7 @@ def _cmd_demo(args) -> int:
         )
     for line in undefined:
         print(f"skipped {line}")
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = _writable_directory("--out", Path(args.out))
     results, seconds = [], []
     print(
         f"uqd demo: {len(names)} algorithms on {args.task}, sampling size {args.sampling_size}, "

@@ -182,3 +182,47 @@ def test_task_options_reach_the_task_and_its_run_json(tmp_path, capsys):
     argv[argv.index("backend=mujoco")] = "backend=bullet"
     assert main(argv) == 2
     assert "backend must be one of ('brax', 'mujoco'), got 'bullet'" in capsys.readouterr().err
+
+
+def test_run_checks_its_out_directory_before_running(tmp_path, capsys, monkeypatch):
+    import uqd_algos
+
+    calls = []
+    monkeypatch.setattr(uqd_algos, "run", lambda *a, **k: calls.append(a))  # must not be reached
+    existing = tmp_path / "a-file"
+    existing.write_text("x")
+    for out, message in (
+        (existing, "exists and is not a directory"),
+        (existing / "below", "is not a writable directory"),
+    ):
+        assert main(["run", "--algorithm", "map-elites", "--out", str(out), "--quiet"]) == 2
+        error = capsys.readouterr().err.strip()
+        assert len(error.splitlines()) == 1 and message in error and str(out) in error, error
+    assert calls == []
+
+
+def test_a_run_whose_write_fails_keeps_its_results_and_says_where(tmp_path, capsys, monkeypatch):
+    from uqd_algos import cli
+
+    real_write = cli.write_run
+    failures = []
+
+    def failing_once(result, out, task_options=None):
+        if not failures:
+            failures.append(out)
+            raise OSError(28, "No space left on device")
+        return real_write(result, out, task_options)
+
+    monkeypatch.setattr(cli, "write_run", failing_once)
+    argv = ["run", "--algorithm", "map-elites", "--sampling-size", "64", "--generations", "1"]
+    argv += ["--num-reevals", "2", "--num-cells", "8", "--out", str(tmp_path / "out"), "--quiet"]
+    assert main(argv) == 1
+    error = capsys.readouterr().err
+    assert "No space left on device" in error and "they are in " in error
+    fallback = Path(error.rsplit("they are in ", 1)[1].strip())
+    try:
+        assert json.loads((fallback / "run.json").read_text())["final"]["generation"] == 1
+    finally:
+        import shutil
+
+        shutil.rmtree(fallback)
