@@ -335,13 +335,15 @@ def test_a_local_process_pool_gives_the_in_process_results(tmp_path, monkeypatch
 
 
 @pytest.mark.xdist_group("ray")
-def test_ray_gives_the_in_process_results(tmp_path):
+def test_ray_gives_the_in_process_results(tmp_path, monkeypatch):
     ray = pytest.importorskip("ray", reason="Ray is the optional 'ray' extra")
     specs = [tiny_spec(generations=2, seed=s) for s in (0, 1)]
     assert experiments.run_sweep(specs, tmp_path / "one").ok
-    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
-    try:
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    assert not ray.is_initialized()
+    try:  # the sweep starts its own local Ray instance (LOCAL_RAY)
         assert experiments.run_sweep(specs, tmp_path / "ray", executor="ray").ok
+        assert ray.is_initialized()
     finally:
         ray.shutdown()
     for a, b in zip(

@@ -5,7 +5,8 @@ finished run is skipped, an unfinished one resumes from its last checkpoint (wri
 point), and the finished run's archives are written before it is marked finished.
 :func:`run_sweep` does that for every run of a sweep, on ``executor="local"`` (a pool of
 ``workers`` spawned processes; ``workers=1`` runs in this process) or ``executor="ray"`` (Ray,
-connecting to ``RAY_ADDRESS`` or starting a local instance; ``pip install 'uqdbench[ray]'``). On
+connecting to ``RAY_ADDRESS`` or starting a local instance on the loopback address only, see
+:data:`LOCAL_RAY`; ``pip install 'uqdbench[ray]'``). On
 a Ray cluster the store's directory must be on a file system every node shares.
 
 **Compilation cache.** Runs share their compiled programs through JAX's persistent compilation
@@ -44,6 +45,18 @@ __all__ = [
 ]
 
 EXECUTORS = ("local", "ray")
+
+LOCAL_RAY = {"address": "local", "_node_ip_address": "127.0.0.1", "include_dashboard": False}
+"""How a sweep starts a local Ray instance: its own (``address="local"``: never a cluster that
+happens to run on this machine), every service on the loopback address, no dashboard.
+
+Ray has no authentication: anyone who reaches its ports can run code as this user. With Ray
+2.61 the GCS and the node's address are loopback, but the raylet's and the workers' gRPC servers
+still listen on every interface and the runtime-env agent on the machine's own address (checked
+with the listening sockets of the Ray processes in ``/proc``): firewall the machine's ephemeral
+ports, or run sweeps with the local process pool. A cluster is started, and secured, by its
+owner (see ``docs/ray.md``).
+"""
 
 
 def state_template(spec: RunSpec):
@@ -285,8 +298,11 @@ def _run_on_ray(pending: Sequence[RunSpec], root: str, cache: str | None, record
     except ImportError as error:
         raise ImportError("executor='ray' needs Ray: pip install 'uqdbench[ray]'") from error
     if not ray.is_initialized():
-        # RAY_ADDRESS (if set) names the cluster; otherwise Ray starts a local instance
-        ray.init(address=os.environ.get("RAY_ADDRESS"), log_to_driver=False)
+        address = os.environ.get("RAY_ADDRESS")
+        if address:  # a cluster the user started and secured (see docs/ray.md)
+            ray.init(address=address, log_to_driver=False)
+        else:  # a local instance, reachable from this machine only
+            ray.init(**LOCAL_RAY, log_to_driver=False)
     attempt = ray.remote(num_cpus=1)(_attempt)
     waiting = {attempt.remote(spec, root, cache): spec for spec in pending}
     while waiting:
