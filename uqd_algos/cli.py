@@ -37,37 +37,25 @@ def _jax_key(seed: int):
     return jax.random.key(seed)
 
 
-def _positive_int(text: str) -> int:
-    """An argparse type: an int >= 1."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive int, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive int, got {value}")
-    return value
+def _int_type(what: str, low: int, high: int | None = None):
+    """An argparse type: an int in ``[low, high)``, its error saying ``expected {what}``."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+        if value < low or (high is not None and value >= high):
+            raise argparse.ArgumentTypeError(f"expected {what}, got {value}")
+        return value
+
+    parse.__name__ = what  # argparse names the type by it in its own messages
+    return parse
 
 
-def _non_negative_int(text: str) -> int:
-    """An argparse type: an int >= 0."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an int >= 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected an int >= 0, got {value}")
-    return value
-
-
-def _seed(text: str) -> int:
-    """An argparse type: a seed in [0, 2**32)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an int in [0, 2**32), got {text!r}") from None
-    if not 0 <= value < 2**32:
-        raise argparse.ArgumentTypeError(f"expected an int in [0, 2**32), got {value}")
-    return value
+_positive_int = _int_type("a positive int", 1)
+_non_negative_int = _int_type("an int >= 0", 0)
+_seed = _int_type("an int in [0, 2**32)", 0, 2**32)
 
 
 def _task_option(text: str) -> tuple[str, object]:
