@@ -232,6 +232,7 @@ def replication():
     return results
 
 
+@pytest.mark.xdist_group("test_algorithms-replication")  # one computation of the fixture
 def test_map_elites_has_the_largest_qd_score_loss_on_the_noisy_arm(replication):
     losses = {name: replication["arm-v0", name].qd_score_loss for name in uqd_algos.ALGORITHMS}
     assert max(losses, key=losses.get) == "map-elites", losses
@@ -240,6 +241,7 @@ def test_map_elites_has_the_largest_qd_score_loss_on_the_noisy_arm(replication):
         assert loss > 0, (name, loss)
 
 
+@pytest.mark.xdist_group("test_algorithms-replication")  # one computation of the fixture
 def test_no_algorithm_loses_qd_score_on_the_deterministic_arm(replication):
     for name in uqd_algos.ALGORITHMS:
         row = replication["arm-deterministic-v0", name]

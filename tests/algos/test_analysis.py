@@ -68,6 +68,7 @@ def test_quartiles_are_numpy_percentiles():
 # -- summaries of a real store -------------------------------------------------------------------
 
 
+@pytest.mark.xdist_group("test_analysis-store")  # one computation of the fixture
 def test_summary_takes_the_final_rows_and_pools_v_max_over_the_task(store):
     runs = analysis.load_runs(store)
     assert len(runs) == 8
@@ -88,6 +89,7 @@ def test_summary_takes_the_final_rows_and_pools_v_max_over_the_task(store):
     assert np.all(expected <= filled) and np.all(expected >= 0)
 
 
+@pytest.mark.xdist_group("test_analysis-store")  # one computation of the fixture
 def test_report_writes_the_tables_and_figures(store, tmp_path):
     out = tmp_path / "report"
     assert main(["report", str(store), "--out", str(out)]) == 0

@@ -35,6 +35,7 @@ def test_declared_spec():
     )
 
 
+@pytest.mark.xdist_group("test_ant-ant")  # one computation of the fixture
 def test_a_still_policy_survives_every_step(ant):
     # zero genes: zero actions, no control cost, the ant stands: fitness = 1 per step
     fitness, descriptor = ant.evaluate(jnp.zeros((2, 296)), jax.random.split(jax.random.key(0), 2))
@@ -42,6 +43,7 @@ def test_a_still_policy_survives_every_step(ant):
     np.testing.assert_allclose(descriptor, np.zeros((2, 2)), atol=1e-6)
 
 
+@pytest.mark.xdist_group("test_ant-ant")  # one computation of the fixture
 def test_control_cost_is_half_the_squared_action(ant):
     # biases only on the output layer: a constant action tanh(0.5) on all 8 joints
     params = jnp.zeros(296).at[-8:].set(0.5)
@@ -50,6 +52,7 @@ def test_control_cost_is_half_the_squared_action(ant):
     np.testing.assert_allclose(float(fitness[0]), EPISODE * per_step, rtol=1e-5)
 
 
+@pytest.mark.xdist_group("test_ant-ant")  # one computation of the fixture
 def test_a_physics_blow_up_is_an_invalid_individual_only(ant):
     params = ant.init_params(jax.random.key(1), 3)
     keys = jax.random.split(jax.random.key(2), 3)

@@ -93,6 +93,7 @@ def two_devices(tmp_path_factory):
         return dict(data)
 
 
+@pytest.mark.xdist_group("test_sharding-two_devices")  # one computation of the fixture
 def test_batches_are_sharded_over_both_devices_when_they_divide(two_devices):
     assert two_devices["arm-v0/evaluate/64/devices"] == 2
     assert two_devices["walker-v0/evaluate/8/devices"] == 2
@@ -114,6 +115,7 @@ def test_the_lapack_pipelines_do_not_shard_over_cpu_devices():
     assert sharding.shard_batch(x, on_cpu=False)[0] is x
 
 
+@pytest.mark.xdist_group("test_sharding-two_devices")  # one computation of the fixture
 def test_sharded_results_equal_the_single_device_results(two_devices):
     assert len(jax.devices()) == 1
     for name, (fitness, descriptor) in cases().items():
@@ -125,6 +127,7 @@ def test_sharded_results_equal_the_single_device_results(two_devices):
         )
 
 
+@pytest.mark.xdist_group("test_sharding-two_devices")  # one computation of the fixture
 def test_cpu_devices_are_fixed_once_jax_has_started(two_devices):
     assert "must run before JAX's first computation" in str(two_devices["late_error"])
     assert "2 CPU device(s)" in str(two_devices["late_error"])

@@ -87,12 +87,14 @@ def test_the_policy_acts_through_the_output_biases():
     )
 
 
+@pytest.mark.xdist_group("test_walker-forced_gait")  # one computation of the fixture
 def test_fitness_of_a_hand_stepped_episode(forced_gait):
     (fitness, _), expected, _, steps = forced_gait
     assert 0 < steps < EPISODE  # the walker falls: every step after that is masked
     np.testing.assert_allclose(float(fitness[0]), expected, rtol=1e-4)
 
 
+@pytest.mark.xdist_group("test_walker-forced_gait")  # one computation of the fixture
 def test_feet_contact_fraction_matches_brax_collision_data(forced_gait):
     (_, descriptor), _, expected, _ = forced_gait
     np.testing.assert_allclose(np.asarray(descriptor[0]), expected, atol=1e-6)
