@@ -512,3 +512,52 @@ def _alive(pid):
     except FileNotFoundError:
         return False
     return state != "Z"  # a zombie has exited
+
+
+_BASE = {"tasks": {"arm-v0": {"generations": 1}}, "algorithms": ["map-elites"]}
+
+
+@pytest.mark.parametrize(
+    ("changes", "match"),
+    [
+        ({"sampling_sizes": []}, r"'sampling_sizes' must be a non-empty list of ints >= 1"),
+        ({"sampling_sizes": 256}, r"'sampling_sizes' must be a non-empty list.*got 256"),
+        ({"sampling_sizes": ["256"]}, r"'sampling_sizes' must hold ints >= 1, got '256'"),
+        ({"sampling_sizes": [0]}, r"'sampling_sizes' must hold ints >= 1, got 0"),
+        ({"replications": 0}, r"'replications' must be an int >= 1, got 0"),
+        ({"replications": -2}, r"'replications' must be an int >= 1, got -2"),
+        ({"replications": "3"}, r"'replications' must be an int >= 1, got '3'"),
+        ({"seeds": []}, r"'seeds' must be a non-empty list of ints >= 0"),
+        ({"seeds": 3}, r"'seeds' must be a non-empty list.*got 3"),
+        ({"seeds": [True]}, r"'seeds' must hold ints >= 0, got True"),
+        ({"tasks": {"arm-v0": {"generations": "10"}}}, r"task 'arm-v0': 'generations' must be"),
+        ({"tasks": {"arm-v0": {"generations": 1, "sampling_sizes": []}}}, r"task 'arm-v0'"),
+    ],
+)
+def test_config_values_of_the_wrong_kind_are_refused_by_name(changes, match):
+    with pytest.raises(ValueError, match=match):
+        experiments.expand({**_BASE, **changes})
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("tasks: {arm-v0: {generations: 1}\n", "is not valid YAML"),
+        ("!!python/object/apply:os.system ['echo unsafe']\n", "is not valid YAML"),
+    ],
+)
+def test_malformed_or_unsafe_yaml_is_a_one_line_error_with_exit_status_2(
+    text, match, tmp_path, capsys
+):
+    from uqd_algos.cli import main
+
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=match):
+        experiments.load_config(path)
+    assert main(["sweep", str(path), "--out", str(tmp_path / "out")]) == 2
+    error = capsys.readouterr().err.strip()
+    assert len(error.splitlines()) == 1 and match in error, error
+    (tmp_path / "bad.toml").write_text("replications = [1,\n")
+    with pytest.raises(ValueError, match="is not valid TOML"):
+        experiments.load_config(tmp_path / "bad.toml")

@@ -93,15 +93,39 @@ def load_config(path: str | os.PathLike) -> dict[str, Any]:
     if suffix in (".yaml", ".yml"):
         import yaml
 
-        config = yaml.safe_load(path.read_text())
+        try:  # safe_load: a tag such as !!python/object is an error, never code
+            config = yaml.safe_load(path.read_text())
+        except yaml.YAMLError as error:
+            raise ValueError(
+                f"config {str(path)!r} is not valid YAML: {_one_line(error)}"
+            ) from None
     elif suffix == ".toml":
-        config = tomllib.loads(path.read_text())
+        try:
+            config = tomllib.loads(path.read_text())
+        except tomllib.TOMLDecodeError as error:
+            raise ValueError(
+                f"config {str(path)!r} is not valid TOML: {_one_line(error)}"
+            ) from None
     else:
         raise ValueError(f"config must be a .yaml, .yml or .toml file, got {str(path)!r}")
     if not isinstance(config, dict):
         raise ValueError(f"config {str(path)!r} must be a mapping, got {type(config).__name__}")
     config.setdefault("name", path.stem)
     return config
+
+
+def _one_line(error: BaseException) -> str:
+    return " ".join(str(error).split())
+
+
+def _int_list(where: str, value: Any, minimum: int) -> list[int]:
+    """A non-empty list of ints ``>= minimum`` (not bools), or a one-line error naming it."""
+    if not isinstance(value, list) or not value:
+        raise ValueError(f"{where} must be a non-empty list of ints >= {minimum}, got {value!r}")
+    for item in value:
+        if isinstance(item, bool) or not isinstance(item, int) or item < minimum:
+            raise ValueError(f"{where} must hold ints >= {minimum}, got {item!r} in {value!r}")
+    return value
 
 
 def _unknown(where: str, given: Mapping, allowed: set[str]) -> None:
@@ -151,7 +175,13 @@ def expand(config: Mapping[str, Any]) -> Sweep:
         raise ValueError("config: give either 'seeds' or 'replications', not both")
     seeds = config.get("seeds")
     if seeds is None:
-        seeds = list(range(config.get("replications", 1)))
+        replications = config.get("replications", 1)
+        if isinstance(replications, bool) or not isinstance(replications, int) or replications < 1:
+            raise ValueError(f"config: 'replications' must be an int >= 1, got {replications!r}")
+        seeds = list(range(replications))
+    seeds = _int_list("config: 'seeds'", seeds, 0)
+    if "sampling_sizes" in config:
+        _int_list("config: 'sampling_sizes'", config["sampling_sizes"], 1)
     tasks = config.get("tasks")
     if not isinstance(tasks, Mapping) or not tasks:
         raise ValueError("config: 'tasks' must map task ids to their settings")
@@ -167,7 +197,15 @@ def expand(config: Mapping[str, Any]) -> Sweep:
         merged = {k: settings.get(k, config.get(k)) for k in _PER_TASK - {"options"}}
         if merged["generations"] is None:
             raise ValueError(f"task {task_id!r}: 'generations' is set neither here nor on top")
-        sizes = merged["sampling_sizes"] or [4096]
+        sizes = merged["sampling_sizes"]
+        sizes = (
+            [4096] if sizes is None else _int_list(f"task {task_id!r}: 'sampling_sizes'", sizes, 1)
+        )
+        generations = merged["generations"]
+        if isinstance(generations, bool) or not isinstance(generations, int) or generations < 0:
+            raise ValueError(
+                f"task {task_id!r}: 'generations' must be an int >= 0, got {generations!r}"
+            )
         extra = {
             k: merged[k]
             for k in ("log_every", "num_reevals", "num_cells", "centroid_seed")
