@@ -291,20 +291,13 @@ def _cmd_demo(args) -> int:
     import uqd_algos
 
     task = _make_task(args)
-    names, undefined = [], []
+    names = []  # MAP-Elites is defined at every S >= 1, which --sampling-size ensures
     for name in uqd_algos.list_algorithms():
         try:
             uqd_algos.make_config(name).budget(args.sampling_size, args.num_cells)
             names.append(name)
         except ValueError as error:
-            undefined.append(f"{name}: {error}")
-    if not names:
-        raise ValueError(
-            f"--sampling-size {args.sampling_size} defines no algorithm at --num-cells "
-            f"{args.num_cells}: " + "; ".join(undefined)
-        )
-    for line in undefined:
-        print(f"skipped {line}")
+            print(f"skipped {name}: {error}")
     out = _writable_directory("--out", Path(args.out))
     results, seconds = [], []
     print(

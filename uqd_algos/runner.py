@@ -156,13 +156,23 @@ def _masked_evaluation(task: Task, genotypes, mask, keys):
     return jnp.where(mask, fitness, -jnp.inf), descriptors
 
 
-def _round(algorithm: Algorithm, task: Task, state, key):
-    ask_key, eval_key, tell_key = jax.random.split(key, 3)
-    request = algorithm.ask(ask_key, state)
-    keys = jax.random.split(eval_key, request.genotypes.shape[0])
-    fitness, descriptors = _masked_evaluation(task, request.genotypes, request.mask, keys)
+def _ask_stage(algorithm: Algorithm, round_key, state):
+    """The half of a round before the evaluation: ``(request, eval_key, tell_key)``."""
+    ask_key, eval_key, tell_key = jax.random.split(round_key, 3)
+    return algorithm.ask(ask_key, state), eval_key, tell_key
+
+
+def _tell_stage(algorithm: Algorithm, tell_key, state, request, fitness, descriptors):
+    """The half of a round after the evaluation: ``(state, evaluations used)``."""
     state = algorithm.tell(tell_key, state, request, fitness, descriptors)
     return state, jnp.sum(request.mask, dtype=jnp.int32)
+
+
+def _round(algorithm: Algorithm, task: Task, state, key):
+    request, eval_key, tell_key = _ask_stage(algorithm, key, state)
+    keys = jax.random.split(eval_key, request.genotypes.shape[0])
+    fitness, descriptors = _masked_evaluation(task, request.genotypes, request.mask, keys)
+    return _tell_stage(algorithm, tell_key, state, request, fitness, descriptors)
 
 
 @functools.lru_cache(maxsize=64)
@@ -337,21 +347,11 @@ def _round_keys(length: int, rounds: int) -> Callable:
 
 @functools.lru_cache(maxsize=64)
 def _round_stages(algorithm: Algorithm) -> tuple[Callable, Callable]:
-    """The jitted halves of :func:`_round` around the evaluation.
-
-    ``ask(round_key, state) -> (request, eval_key, tell_key)`` and
-    ``tell(tell_key, state, request, fitness, descriptors) -> (state, evaluations used)``.
-    """
-
-    def ask(round_key, state):
-        ask_key, eval_key, tell_key = jax.random.split(round_key, 3)
-        return algorithm.ask(ask_key, state), eval_key, tell_key
-
-    def tell(tell_key, state, request, fitness, descriptors):
-        state = algorithm.tell(tell_key, state, request, fitness, descriptors)
-        return state, jnp.sum(request.mask, dtype=jnp.int32)
-
-    return jax.jit(ask), jax.jit(tell)
+    """The jitted halves of :func:`_round` around the evaluation (see :func:`_ask_stage`)."""
+    return (
+        jax.jit(functools.partial(_ask_stage, algorithm)),
+        jax.jit(functools.partial(_tell_stage, algorithm)),
+    )
 
 
 class _StagedSegment:
@@ -436,6 +436,7 @@ def _score(algorithm: Algorithm, task: Task, state, centroids, key, num_reevals)
 
 
 def _setup(algorithm, task, sampling_size, num_cells):
+    """``(task, config, algorithm, sampling_size)``, the size a numpy integer made an int."""
     if isinstance(task, str):
         task = _cached_task(task)
     if not isinstance(task, Task):
@@ -445,7 +446,7 @@ def _setup(algorithm, task, sampling_size, num_cells):
         raise TypeError(
             f"algorithm must be a registered name or an algorithm config, got {config!r}"
         )
-    if isinstance(sampling_size, bool | np.bool_):
+    if isinstance(sampling_size, bool | np.bool_):  # the budget checks the rest
         raise TypeError(f"sampling_size must be an int, got bool {sampling_size!r}")
     if isinstance(sampling_size, np.integer):
         sampling_size = int(sampling_size)
@@ -457,7 +458,8 @@ def _setup(algorithm, task, sampling_size, num_cells):
         descriptor_size=spec.descriptor_size,
         genotype_bounds=spec.genotype_bounds,
     )
-    return task, config, _cached_build(config, problem)  # raises for an undefined size
+    # the build raises for an undefined size
+    return task, config, _cached_build(config, problem), sampling_size
 
 
 def _run_keys(key):
@@ -501,7 +503,7 @@ def state_template(
     """
     key = _validation.as_key("key", key)
     num_cells = _validation.as_positive_int("num_cells", num_cells)
-    task, _, built = _setup(algorithm, task, sampling_size, num_cells)
+    task, _, built, _ = _setup(algorithm, task, sampling_size, num_cells)
     spec = task.spec
     _, lookup = _centroids(_run_keys(key)[0], centroid_seed, num_cells, spec)
 
@@ -566,18 +568,15 @@ def run(
         ValueError: For an unknown task or algorithm, a non-positive count, or a sampling size
             for which the algorithm is undefined (the message gives the smallest valid one).
     """
-    if isinstance(generations, bool) or not isinstance(generations, int | np.integer):
-        raise ValueError(f"generations must be an int >= 0, got {generations!r}")
-    if generations < 0:
+    is_int = isinstance(generations, int | np.integer) and not isinstance(generations, bool)
+    if not is_int or generations < 0:
         raise ValueError(f"generations must be an int >= 0, got {generations!r}")
     generations = int(generations)
-    if isinstance(sampling_size, np.integer) and not isinstance(sampling_size, np.bool_):
-        sampling_size = int(sampling_size)
     log_every = _validation.as_positive_int("log_every", log_every)
     num_reevals = _validation.as_positive_int("num_reevals", num_reevals)
     num_cells = _validation.as_positive_int("num_cells", num_cells)
     key = _validation.as_key("key", key)
-    task, config, built = _setup(algorithm, task, sampling_size, num_cells)
+    task, config, built, sampling_size = _setup(algorithm, task, sampling_size, num_cells)
     spec = task.spec
     budget = built.budget
     if fused is None:

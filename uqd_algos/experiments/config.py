@@ -35,7 +35,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from uqd_algos.experiments.spec import RunSpec
+from uqd_algos.experiments.spec import RunSpec, _positive
 
 __all__ = ["Sweep", "expand", "load_config"]
 
@@ -176,8 +176,7 @@ def expand(config: Mapping[str, Any]) -> Sweep:
     seeds = config.get("seeds")
     if seeds is None:
         replications = config.get("replications", 1)
-        if isinstance(replications, bool) or not isinstance(replications, int) or replications < 1:
-            raise ValueError(f"config: 'replications' must be an int >= 1, got {replications!r}")
+        _positive("config: 'replications'", replications)
         seeds = list(range(replications))
     seeds = _int_list("config: 'seeds'", seeds, 0)
     if "sampling_sizes" in config:
@@ -201,11 +200,7 @@ def expand(config: Mapping[str, Any]) -> Sweep:
         sizes = (
             [4096] if sizes is None else _int_list(f"task {task_id!r}: 'sampling_sizes'", sizes, 1)
         )
-        generations = merged["generations"]
-        if isinstance(generations, bool) or not isinstance(generations, int) or generations < 0:
-            raise ValueError(
-                f"task {task_id!r}: 'generations' must be an int >= 0, got {generations!r}"
-            )
+        _positive(f"task {task_id!r}: 'generations'", merged["generations"], minimum=0)
         extra = {
             k: merged[k]
             for k in ("log_every", "num_reevals", "num_cells", "centroid_seed")

@@ -118,7 +118,7 @@ class RunSpec:
 
         Every field is reduced to letters, digits, ``-``, ``_`` and ``.`` and may not start with
         a dot, so the id is one plain path component inside the store whatever the task id or
-        label says (``../../x`` becomes ``_.._x``).
+        label says (``../../x`` becomes ``_._.._x``).
         """
         digest = hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()
         task, label = _path_safe(self.task), _path_safe(self.label)

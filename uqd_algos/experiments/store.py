@@ -283,24 +283,31 @@ class RunStore:
         """
         if not self.finished:
             return False
-        for name in ("result.json", "result.npz"):
-            path = self.path / name
-            try:
-                if name == "result.json":
-                    _ = json.loads(path.read_text())["final"]
-                else:
-                    with np.load(path, allow_pickle=False) as data:
-                        missing = {"centroids", "corrected_fitness"} - set(data.files)
-                        if missing:
-                            raise KeyError(f"no {sorted(missing)}")
-            except _DAMAGE as error:
-                if repair:
-                    _warn_damaged(path, error, f"run {self.run_id} runs again")
-                    (self.path / "result.json").unlink(missing_ok=True)
-                else:
-                    _warn_damaged(path, error, f"run {self.run_id} is left out")
-                return False
-        return True
+        damage = self._unreadable_result()
+        if damage is None:
+            return True
+        path, error = damage
+        if repair:
+            _warn_damaged(path, error, f"run {self.run_id} runs again")
+            (self.path / "result.json").unlink(missing_ok=True)
+        else:
+            _warn_damaged(path, error, f"run {self.run_id} is left out")
+        return False
+
+    def _unreadable_result(self) -> tuple[Path, BaseException] | None:
+        """The first result file that cannot be read, and why; ``None`` if both can."""
+        path = self.path / "result.json"
+        try:
+            json.loads(path.read_text())["final"]  # a missing final row is damage too
+        except _DAMAGE as error:
+            return path, error
+        path = self.path / "result.npz"
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                missing = {"centroids", "corrected_fitness"} - set(data.files)
+        except _DAMAGE as error:
+            return path, error
+        return (path, KeyError(f"no {sorted(missing)}")) if missing else None
 
     @property
     def status(self) -> str:

@@ -5,8 +5,8 @@ finished run is skipped, an unfinished one resumes from its last checkpoint (wri
 point), and the finished run's archives are written before it is marked finished.
 :func:`run_sweep` does that for every run of a sweep, on ``executor="local"`` (a pool of
 ``workers`` spawned processes; ``workers=1`` runs in this process) or ``executor="ray"`` (Ray,
-connecting to ``RAY_ADDRESS`` or starting a local instance on the loopback address only, see
-:data:`LOCAL_RAY`; ``pip install 'uqdbench[ray]'``). On
+connecting to ``RAY_ADDRESS`` or starting a local instance of its own, see :data:`LOCAL_RAY`;
+``pip install 'uqdbench[ray]'``). On
 a Ray cluster the store's directory must be on a file system every node shares.
 
 **Compilation cache.** Runs share their compiled programs through JAX's persistent compilation
@@ -48,7 +48,7 @@ EXECUTORS = ("local", "ray")
 
 LOCAL_RAY = {"address": "local", "_node_ip_address": "127.0.0.1", "include_dashboard": False}
 """How a sweep starts a local Ray instance: its own (``address="local"``: never a cluster that
-happens to run on this machine), every service on the loopback address, no dashboard.
+happens to run on this machine), with a loopback node address and no dashboard.
 
 Ray has no authentication: anyone who reaches its ports can run code as this user. With Ray
 2.61 the GCS and the node's address are loopback, but the raylet's and the workers' gRPC servers
