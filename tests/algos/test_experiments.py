@@ -224,11 +224,26 @@ def test_a_failing_run_is_recorded_and_the_sweep_carries_on(tmp_path):
     assert index[good.run_id]["last_generation"] == 2
 
 
-def test_the_compilation_cache_setting_is_restored(tmp_path):
+@pytest.fixture
+def every_compilation_cached():
+    """Caches every compilation, however short, so that each program leaves a cache file."""
+    previous = jax.config.jax_persistent_cache_min_compile_time_secs
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    yield
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", previous)
+
+
+def test_the_compilation_cache_setting_is_restored(tmp_path, every_compilation_cached):
+    jax.jit(lambda x: x + 1.0)(1.0)  # this process has compiled: JAX has decided on a cache
     before = jax.config.jax_compilation_cache_dir
     with experiments.compilation_cache(tmp_path):
         assert jax.config.jax_compilation_cache_dir == str(tmp_path)
+        jax.jit(lambda x: x * 3.0)(1.0)
     assert jax.config.jax_compilation_cache_dir == before
+    written = sorted(p.name for p in tmp_path.iterdir())
+    assert written, "a program compiled inside the context is cached in its directory"
+    jax.jit(lambda x: x * 5.0)(1.0)  # compiled after the context: cached nowhere
+    assert sorted(p.name for p in tmp_path.iterdir()) == written
     with pytest.raises(TypeError, match="cache must be a bool or a directory, got int"):
         experiments.run_sweep([], tmp_path, cache=3)
 

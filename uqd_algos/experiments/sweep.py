@@ -123,19 +123,26 @@ def compilation_cache(directory: str | os.PathLike | None):
     """Uses JAX's persistent compilation cache in ``directory`` (``None``: leaves it as it is).
 
     The previous setting is restored on exit, so an in-process sweep leaves the caller's JAX
-    configuration as it found it.
+    configuration, and the programs it compiles afterwards, as it found them. JAX decides once
+    per process whether it uses a cache and which directory it opens, and keeps that decision
+    when the setting changes; so the cache is reset on entry (a process that compiled before
+    would ignore ``directory``) and on exit (the caller's later programs would still be written
+    to ``directory``).
     """
     if directory is None:
         yield
         return
     import jax
+    from jax.experimental.compilation_cache import compilation_cache as jax_cache
 
     previous = jax.config.jax_compilation_cache_dir
     jax.config.update("jax_compilation_cache_dir", str(directory))
+    jax_cache.reset_cache()
     try:
         yield
     finally:
         jax.config.update("jax_compilation_cache_dir", previous)
+        jax_cache.reset_cache()
 
 
 def _attempt(
