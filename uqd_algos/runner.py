@@ -9,10 +9,11 @@ size. Two ways of running the generations draw the same keys:
   two log points are one compiled ``lax.scan``, so a generation costs no host round trip;
 * **staged** (the default for the physics tasks, and the only way for host-simulated ones): a
   host loop over compiled ``ask``, ``evaluate`` and ``tell``. The simulation, which dominates
-  compile time (about 10 s for a Brax episode on a CPU), is then compiled once per task and
-  request size and shared by every algorithm and run of the process, instead of once per
-  algorithm, sampling size and segment length; a host round trip per generation is negligible
-  next to an episode.
+  compile time (about 10 s for a Brax episode on a CPU), is then the task's own program (see
+  :attr:`uqd_envs.Task.stages_evaluation`), compiled once per task and request size and shared
+  by every algorithm and run of the process and by the re-evaluations of the same size, instead
+  of once per algorithm, sampling size and segment length; a host round trip per generation is
+  negligible next to an episode.
 
 At generation 0, every ``log_every`` generations and at the end, the archive is scored: QD-Score,
 coverage and max fitness of its best solutions, the same three on the corrected archive (M
@@ -43,6 +44,7 @@ from uqd_algos.algorithms import make_config
 from uqd_algos.containers import CellStore, top_layer
 from uqd_algos.core import Algorithm, Problem
 from uqd_envs import _validation, archive, metrics, sharding
+from uqd_envs import compiled as uqd_compiled
 from uqd_envs.archive import Archive
 from uqd_envs.task import Task
 
@@ -211,6 +213,7 @@ def _jitted(fn):
 
 
 _EXECUTABLES: collections.OrderedDict = collections.OrderedDict()
+uqd_compiled.register_cache(_EXECUTABLES.clear)
 
 
 def _executable(jitted, *args) -> tuple[Callable, float]:
@@ -224,6 +227,7 @@ def _executable(jitted, *args) -> tuple[Callable, float]:
     if signature in _EXECUTABLES:
         _EXECUTABLES.move_to_end(signature)
         return _EXECUTABLES[signature], 0.0
+    uqd_compiled.release_if_crowded()  # (a process near its memory-mapping limit)
     start = time.perf_counter()
     compiled = jitted.lower(*args).compile()
     seconds = time.perf_counter() - start
@@ -237,8 +241,8 @@ def _executable(jitted, *args) -> tuple[Callable, float]:
 def _request_evaluation(task: Task) -> Callable:
     """The jitted ``(genotypes (R, G), mask (R,), keys (R,)) -> (fitness, descriptors)``.
 
-    One function per task, so every algorithm and run of a process that evaluates requests of
-    the same size shares one compiled simulation. Padding rows get fitness ``-inf``.
+    One function per (unstaged) task, so every algorithm and run of a process that evaluates
+    requests of the same size shares one compiled program. Padding rows get fitness ``-inf``.
     """
     return jax.jit(functools.partial(_masked_evaluation, task))
 
@@ -265,8 +269,8 @@ def _outcome_shapes(task: Task, rows: int) -> tuple[jax.ShapeDtypeStruct, jax.Sh
 
 
 @functools.lru_cache(maxsize=64)
-def _host_stages(task: Task) -> tuple[Callable, Callable]:
-    """The jitted JAX halves around a host simulation: its inputs, and its masked outcomes."""
+def _staged_halves(task: Task) -> tuple[Callable, Callable]:
+    """The jitted JAX halves around a staged simulation: its inputs, and its masked outcomes."""
 
     def inputs(genotypes, key):
         keys = jax.random.split(key, genotypes.shape[0])
@@ -281,25 +285,45 @@ def _host_stages(task: Task) -> tuple[Callable, Callable]:
     return jax.jit(inputs), jax.jit(outcomes)
 
 
+def _shaped(*arrays, sharding=None):
+    """``jax.ShapeDtypeStruct`` of each array (``None`` stays ``None``)."""
+    return tuple(
+        None if x is None else jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sharding)
+        for x in arrays
+    )
+
+
 def _compiled_evaluation(task: Task, genotypes, mask, key) -> tuple[Callable, float]:
     """``evaluate(genotypes, mask, key) -> (fitness, descriptors)`` for requests of this shape.
 
     ``key`` is split into one key per row. Everything JAX computes is compiled here, ahead of
-    the clock: for a jittable task the simulation, sharded over the local devices when there
-    are several (see :mod:`uqd_envs.sharding`) and returning the outcomes to the default device;
-    for a host-simulated task the key derivation and outcome noise around its simulation, whose
-    shapes come from the declared spec.
+    the clock, sharded over the local devices when there are several (see
+    :mod:`uqd_envs.sharding`) and returning the outcomes to the default device. A task that
+    stages its evaluation (:attr:`~uqd_envs.Task.stages_evaluation`: the physics tasks, and
+    every host-simulated task) runs as three stages: the key derivation and the simulation's
+    inputs, the task's own simulation program, which the task's other callers (re-evaluation,
+    other algorithms and runs) share for requests of the same size, and the outcome noise with
+    the mask. The shapes of a host simulation's outcomes come from the declared spec. Any other
+    task is one fused program.
 
     Returns:
         The function and the compile seconds.
     """
     rows = genotypes.shape[0]
     key = jax.ShapeDtypeStruct(key.shape, key.dtype)
-    if not task.spec.jittable:
-        inputs, outcomes = _host_stages(task)
+    placement = None
+    if task.spec.jittable:
+        placement = sharding.batch_sharding(rows, on_cpu=task.shards_on_cpu)
+    if task.stages_evaluation:
+        inputs, outcomes = _staged_halves(task)
         genotype_shape = jax.ShapeDtypeStruct(genotypes.shape, jnp.float32)
         prepare, prepare_s = _executable(inputs, genotype_shape, key)
-        *_, outcome_keys = jax.eval_shape(inputs, genotype_shape, key)
+        *simulation_inputs, outcome_keys = jax.eval_shape(inputs, genotype_shape, key)
+        simulate, simulate_s = task.simulate_stage, 0.0
+        if task.spec.jittable:
+            simulate, simulate_s = _executable(
+                simulate, *_shaped(*simulation_inputs, sharding=placement)
+            )
         finish, finish_s = _executable(
             outcomes,
             outcome_keys,
@@ -308,17 +332,20 @@ def _compiled_evaluation(task: Task, genotypes, mask, key) -> tuple[Callable, fl
             *_outcome_shapes(task, rows),
         )
 
-        def host(genotypes, mask, key):
+        def staged(genotypes, mask, key):
             simulated, simulation_keys, outcome_keys = prepare(genotypes, key)
-            fitness, descriptors = task.simulate_fn(simulated, simulation_keys)
+            if placement is not None:
+                simulated, simulation_keys = sharding.shard_batch(
+                    simulated, simulation_keys, on_cpu=task.shards_on_cpu
+                )
+            fitness, descriptors = simulate(simulated, simulation_keys)
+            if placement is not None:
+                fitness, descriptors = sharding.gather(fitness, descriptors)
             return finish(outcome_keys, genotypes, mask, fitness, descriptors)
 
-        return host, prepare_s + finish_s
+        return staged, prepare_s + simulate_s + finish_s
     split, split_s = _executable(_row_splitter(rows), key)
-    inputs = (genotypes, mask, jax.ShapeDtypeStruct((rows,), key.dtype))
-    placement = sharding.batch_sharding(rows, on_cpu=task.shards_on_cpu)
-    if placement is not None:
-        inputs = tuple(jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=placement) for x in inputs)
+    inputs = _shaped(genotypes, mask, jax.ShapeDtypeStruct((rows,), key.dtype), sharding=placement)
     compiled, seconds = _executable(_request_evaluation(task), *inputs)
 
     def evaluate(genotypes, mask, key):
@@ -359,8 +386,8 @@ class _StagedSegment:
 
     Every stage is compiled ahead of the clock: the round stages and the simulation when the
     segment is made, the key derivation of a segment length by :meth:`keys`. The simulation is
-    compiled per task and request size (see :func:`_request_evaluation`), not per algorithm and
-    segment length as in the fused segment. The keys are those of :func:`_compiled_segment`.
+    compiled per task and request size (see :func:`_compiled_evaluation`), not per algorithm
+    and segment length as in the fused segment. The keys are those of :func:`_compiled_segment`.
 
     Attributes:
         compile_s: Seconds spent compiling so far.

@@ -11,8 +11,8 @@ Quick use::
 
 Public surface: :func:`make`, :func:`list_tasks`, :func:`register`, :func:`get_spec`,
 :class:`Task`, :class:`TaskSpec`, :class:`Registry`, and the submodules :mod:`archive`,
-:mod:`metrics`, :mod:`noise`, :mod:`policies`, :mod:`sharding` (every core of a CPU) and
-:mod:`testing`.
+:mod:`compiled` (a long-lived process's compiled programs), :mod:`metrics`, :mod:`noise`,
+:mod:`policies`, :mod:`sharding` (every core of a CPU) and :mod:`testing`.
 """
 
 import os
@@ -23,7 +23,7 @@ if sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
     # headless rgb_array rendering of the Gymnasium environments (read when mujoco is imported)
     os.environ.setdefault("MUJOCO_GL", "egl")
 
-from uqd_envs import archive, metrics, noise, policies, sharding
+from uqd_envs import archive, compiled, metrics, noise, policies, sharding
 from uqd_envs.catalog import register_builtin_tasks
 from uqd_envs.registry import Registry, TaskFactory
 from uqd_envs.spec import TaskSpec
@@ -35,6 +35,7 @@ __all__ = [
     "TaskFactory",
     "TaskSpec",
     "archive",
+    "compiled",
     "get_spec",
     "list_tasks",
     "make",

@@ -7,6 +7,7 @@ place, :mod:`uqd_envs.catalog`; tests and users may build fresh registries of th
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import difflib
 import inspect
@@ -41,10 +42,21 @@ class TaskEntry:
 
 
 class Registry:
-    """A registry of uncertain QD tasks, keyed by versioned id."""
+    """A registry of uncertain QD tasks, keyed by versioned id.
+
+    Attributes:
+        max_shared_tasks: How many built jittable tasks :meth:`make` keeps to hand out again
+            (the most recently made ones).
+    """
+
+    max_shared_tasks = 16
 
     def __init__(self) -> None:
         self._entries: dict[str, TaskEntry] = {}
+        # (task id, options) -> (entry, task): the jittable tasks made, most recent last
+        self._made: collections.OrderedDict[tuple, tuple[TaskEntry, Task]] = (
+            collections.OrderedDict()
+        )
 
     def register(self, spec: TaskSpec, factory: TaskFactory, **options: Any) -> None:
         """Registers a task.
@@ -77,6 +89,8 @@ class Registry:
         """Removes a task and returns its entry (``ValueError`` if it is not registered)."""
         entry = self.entry(task_id)
         del self._entries[task_id]
+        for key in [key for key in self._made if key[0] == task_id]:
+            del self._made[key]
         return entry
 
     def entry(self, task_id: str) -> TaskEntry:
@@ -111,7 +125,11 @@ class Registry:
                 :attr:`TaskEntry.option_names`).
 
         Returns:
-            The task.
+            The task. A jittable task is pure, so making it again with the same options returns
+            the same object, whose compiled programs (one per batch size, see
+            :attr:`~uqd_envs.Task.stages_evaluation`) are then compiled once per process
+            rather than once per call (the last :attr:`max_shared_tasks` are kept). A
+            host-simulated task owns its simulator's state and is built anew each time.
 
         Raises:
             ValueError: If the id is unknown or an override is not an option of the task; the
@@ -124,7 +142,22 @@ class Registry:
                 f"unknown overrides {unknown} for task {task_id!r}; accepted: "
                 f"{list(entry.option_names)}"
             )
-        return entry.factory(entry.spec, **{**entry.options, **overrides})
+        options = {**entry.options, **overrides}
+        try:
+            key = (task_id, tuple(sorted(options.items())))
+            hash(key)
+        except TypeError:  # an unhashable option value: nothing to share it under
+            key = None
+        made = self._made.get(key) if key is not None else None
+        if made is not None and made[0] is entry:  # (a task registered again is built anew)
+            self._made.move_to_end(key)
+            return made[1]
+        task = entry.factory(entry.spec, **options)
+        if key is not None and isinstance(task, Task) and task.spec.jittable:
+            self._made[key] = (entry, task)
+            while len(self._made) > self.max_shared_tasks:
+                self._made.popitem(last=False)
+        return task
 
     def catalogue_markdown(self) -> str:
         """The registered tasks as a markdown catalogue (``docs/tasks.md`` is this text).

@@ -12,6 +12,15 @@ and outcome-noise keys are ``fold_in(keys[i], 0)``, ``fold_in(keys[i], 1)`` and
 draws). The same ``(params[i], keys[i])`` therefore gives the same sample whatever the batch
 around it.
 
+**Staged evaluation.** A task with a simulated episode (and a host-simulated task) evaluates in
+three compiled stages: :meth:`Task.simulation_inputs`, :attr:`Task.simulate_stage` and
+:meth:`Task.apply_outcome_noise`. The simulation, which dominates compilation (about 10 s for a
+Brax episode on a CPU), is then one program per batch size that every caller of the task shares:
+:meth:`Task.evaluate`, the re-evaluations of :mod:`uqd_envs.metrics` and the runner's requests,
+instead of one copy fused into each caller's program. A task without an episode (the Arm)
+evaluates as one fused program: its simulation compiles in well under a second, and three
+dispatches would cost more than it runs.
+
 **Invalid simulations.** An individual whose simulated (or noisy) fitness or descriptor is NaN or
 infinite gets fitness ``-inf`` and the centre of the descriptor box as its descriptor. Archives
 treat ``-inf`` as "dead" and never insert it; the other individuals of the batch are unaffected.
@@ -114,11 +123,17 @@ class Task:
         self._shards_on_cpu = bool(shards_on_cpu)
         low, high = (jnp.asarray(side, jnp.float32) for side in spec.descriptor_bounds)
         self._descriptor_centre = (low + high) / 2
-        self._jitted_evaluate = jax.jit(self._traced_evaluate) if spec.jittable else None
-        # a host-simulated task compiles the JAX around its simulation: the key derivation and
-        # the outcome half (op by op, they would cost milliseconds per call)
-        self._host_inputs = None if spec.jittable else jax.jit(self.simulation_inputs)
-        self._host_outcome = None if spec.jittable else jax.jit(self.apply_outcome_noise)
+        self._stages_evaluation = not spec.jittable or spec.episode_length is not None
+        self._jitted_evaluate = None
+        self._simulate_stage = simulate
+        if not self._stages_evaluation:
+            self._jitted_evaluate = jax.jit(self._traced_evaluate)
+        elif spec.jittable:
+            self._simulate_stage = jax.jit(self._traced_simulate)
+        # the JAX around a staged simulation is compiled too: op by op, the key derivation and
+        # the outcome half would cost milliseconds per call
+        self._inputs_stage = jax.jit(self.simulation_inputs) if self._stages_evaluation else None
+        self._outcome_stage = jax.jit(self.apply_outcome_noise) if self._stages_evaluation else None
 
     # -- metadata -------------------------------------------------------------------------------
 
@@ -144,8 +159,21 @@ class Task:
 
     @property
     def num_traces(self) -> int:
-        """How many times the jitted ``evaluate`` has been traced (one per input shape)."""
+        """How many times the jitted evaluation has been traced (one per input shape).
+
+        For a staged task (see :attr:`stages_evaluation`) this counts the traces of its
+        simulation.
+        """
         return self._num_traces
+
+    @property
+    def stages_evaluation(self) -> bool:
+        """Whether :meth:`evaluate` runs in three stages around a shared simulation program.
+
+        True for tasks with a simulated episode and for host-simulated tasks (see the module
+        docstring).
+        """
+        return self._stages_evaluation
 
     def __repr__(self) -> str:
         options = ", ".join(f"{k}={v!r}" for k, v in self._options.items())
@@ -173,12 +201,13 @@ class Task:
         """
         params = _validation.as_genotypes("params", params, self._spec.genotype_size)
         keys = _validation.as_keys("keys", keys, params.shape[0], count_name="params.shape[0]")
+        if self._spec.jittable:
+            params, keys = sharding.shard_batch(params, keys, on_cpu=self._shards_on_cpu)
         if self._jitted_evaluate is not None:
-            placed = sharding.shard_batch(params, keys, on_cpu=self._shards_on_cpu)
-            return self._jitted_evaluate(*placed)
-        simulated, simulation_keys, outcome_keys = self._host_inputs(params, keys)
-        fitness, descriptor = self._simulate(simulated, simulation_keys)
-        return self._host_outcome(outcome_keys, params, fitness, descriptor)
+            return self._jitted_evaluate(params, keys)
+        simulated, simulation_keys, outcome_keys = self._inputs_stage(params, keys)
+        fitness, descriptor = self._simulate_stage(simulated, simulation_keys)
+        return self._outcome_stage(outcome_keys, params, fitness, descriptor)
 
     @property
     def evaluate_fn(self) -> Callable[[jax.Array, jax.Array], tuple[jax.Array, jax.Array]]:
@@ -194,8 +223,24 @@ class Task:
         """The noiseless batched simulator (no noise model, no invalid-value handling)."""
         return self._simulate
 
-    def _traced_evaluate(self, params: jax.Array, keys: jax.Array) -> tuple[jax.Array, jax.Array]:
+    @property
+    def simulate_stage(self) -> SimulateFn:
+        """The simulator as a staged :meth:`evaluate` runs it (see :attr:`stages_evaluation`).
+
+        For a jittable task, :attr:`simulate_fn` jitted once for the task: one compiled program
+        per input shape, which every caller of this property shares (compile it ahead with
+        ``simulate_stage.lower(...).compile()``, and JAX's calls reuse the program). For a
+        host-simulated task, :attr:`simulate_fn` itself.
+        """
+        return self._simulate_stage
+
+    def _traced_simulate(self, params: jax.Array, keys: jax.Array | None):
         self._num_traces += 1
+        return self._simulate(params, keys)
+
+    def _traced_evaluate(self, params: jax.Array, keys: jax.Array) -> tuple[jax.Array, jax.Array]:
+        if not self._stages_evaluation:  # counted by the simulation of a staged task
+            self._num_traces += 1
         simulated, simulation_keys, outcome_keys = self.simulation_inputs(params, keys)
         fitness, descriptor = self._simulate(simulated, simulation_keys)
         return self.apply_outcome_noise(outcome_keys, params, fitness, descriptor)
@@ -205,8 +250,8 @@ class Task:
     ) -> tuple[jax.Array, jax.Array | None, jax.Array | None]:
         """The first half of :meth:`evaluate`: what the simulator is given, and the outcome keys.
 
-        Pure and traceable, so that a runner can compile the JAX around a host simulation
-        (``simulation_inputs``, then :attr:`simulate_fn`, then :meth:`apply_outcome_noise`).
+        Pure and traceable: the first of the three stages of a staged evaluation
+        (``simulation_inputs``, then :attr:`simulate_stage`, then :meth:`apply_outcome_noise`).
 
         Args:
             params: ``(B, G)`` genotypes.

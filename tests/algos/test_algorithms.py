@@ -283,12 +283,15 @@ def test_run_accepts_configs_and_tasks_and_zero_generations():
 def test_staged_and_host_loops_match_the_fused_scan(name):
     jitted = uqd_envs.make("arm-v0")
     host = uqd_envs.Task(dataclasses.replace(jitted.spec, jittable=False), jitted.simulate_fn)
+    # the Arm declared with an episode: a jittable task that stages its evaluation
+    staged = _arm_with_an_episode()
     kwargs = dict(log_every=2, num_reevals=8, num_cells=32, progress=False)
     size = 128 if name == "map-elites" else 96
     fused = uqd_algos.run(name, jitted, size, 3, jax.random.key(0), **kwargs)
     assert fused.compile_s > 0  # the fused segment is compiled (the Arm's default)
     for other in (
         uqd_algos.run(name, jitted, size, 3, jax.random.key(0), fused=False, **kwargs),
+        uqd_algos.run(name, staged, size, 3, jax.random.key(0), **kwargs),
         uqd_algos.run(name, host, size, 3, jax.random.key(0), **kwargs),
     ):
         np.testing.assert_array_equal(
@@ -302,6 +305,26 @@ def test_staged_and_host_loops_match_the_fused_scan(name):
         uqd_algos.run(name, host, size, 1, jax.random.key(0), fused=True, **kwargs)
     with pytest.raises(TypeError, match="fused must be a bool or None"):
         uqd_algos.run(name, jitted, size, 1, jax.random.key(0), fused="yes", **kwargs)
+
+
+def _arm_with_an_episode() -> uqd_envs.Task:
+    arm = uqd_envs.make("arm-v0")
+    return uqd_envs.Task(dataclasses.replace(arm.spec, episode_length=1), arm.simulate_fn)
+
+
+def test_a_staged_task_compiles_its_simulation_once_for_every_caller():
+    # requests, initial population, single-depth and in-cell re-evaluations of 16 rows each
+    # (16 cells, M = 1): one simulation program serves them all, and evaluate() too
+    task = _arm_with_an_episode()
+    assert task.stages_evaluation and task.num_traces == 0
+    kwargs = dict(log_every=1, num_reevals=1, num_cells=16, progress=False)
+    for name in ("map-elites", "deep-grid"):
+        result = uqd_algos.run(name, task, 16, 2, jax.random.key(0), **kwargs)
+        assert result.final.coverage > 0
+    task.evaluate(task.init_params(jax.random.key(1), 16), jax.random.split(jax.random.key(2), 16))
+    assert task.num_traces == 1
+    task.evaluate(task.init_params(jax.random.key(1), 8), jax.random.split(jax.random.key(2), 8))
+    assert task.num_traces == 2  # a new batch size is a new program
 
 
 @pytest.mark.parametrize("path", ["fused", "staged", "host"])

@@ -195,6 +195,27 @@ def test_fast_path_gives_the_samples_of_a_full_reevaluation(centroids):
     np.testing.assert_array_equal(a.corrected.occupancy, b.corrected.occupancy)
 
 
+def test_fast_path_of_a_deep_archive_gives_the_samples_of_a_full_reevaluation(centroids):
+    # with fewer samples (M=3) than slots (depth 5) the fast path simulates the drawn samples
+    # rather than every slot; with more (M=8) it simulates every slot once
+    fast = uqd_envs.make("arm-v0")
+    slow = Task(dataclasses.replace(fast.spec, deterministic_simulation=False), fast.simulate_fn)
+    genotypes = fast.random_params(jax.random.key(6), 4 * 5).reshape(4, 5, -1)
+    slot_fitness = jax.random.uniform(jax.random.key(7), (4, 5)).at[1, 2:].set(-jnp.inf)
+    for num_reevals in (3, 8):
+        kwargs = dict(
+            centroids=centroids,
+            fitness=slot_fitness,
+            num_reevals=num_reevals,
+            selector=metrics.roulette_selector,
+        )
+        a = metrics.reevaluate(fast, genotypes, key=jax.random.key(8), **kwargs)
+        b = metrics.reevaluate(slow, genotypes, key=jax.random.key(8), **kwargs)
+        for x, y in zip(a[1:5], b[1:5], strict=True):
+            np.testing.assert_allclose(x, y, atol=1e-6)
+        assert np.all(np.asarray(a.fitness_variance) > 0)  # noisy samples of drawn slots
+
+
 def test_results_do_not_depend_on_the_chunk_size_or_on_other_rows(centroids):
     task = uqd_envs.make("arm-v0")
     original = _single_evaluation_archive(task, centroids)

@@ -8,6 +8,7 @@ from uqd_envs import noise
 from uqd_envs.catalog import ARM_SPECS, PHYSICS_SPECS, register_builtin_tasks
 from uqd_envs.registry import Registry
 from uqd_envs.spec import TaskSpec
+from uqd_envs.task import Task
 from uqd_envs.tasks.arm import make_arm
 
 ARM_IDS = [
@@ -98,6 +99,35 @@ def test_registered_default_options_are_used_and_overridable():
     registry.register(dataclasses.replace(ARM_SPECS[1], id="arm-long-v0"), make_arm, num_joints=20)
     assert registry.make("arm-long-v0").spec.genotype_size == 20
     assert registry.make("arm-long-v0", num_joints=3).spec.genotype_size == 3
+
+
+def test_a_jittable_task_made_again_is_the_same_object_and_a_host_task_is_not():
+    registry = Registry()
+    registry.register(dataclasses.replace(ARM_SPECS[1], id="arm-shared-v0"), make_arm)
+    task = registry.make("arm-shared-v0")
+    assert registry.make("arm-shared-v0") is task  # its compiled programs are shared
+    three_joints = registry.make("arm-shared-v0", num_joints=3)
+    assert three_joints is not task
+    assert registry.make("arm-shared-v0", num_joints=3) is three_joints
+    host = Registry()
+    host.register(dataclasses.replace(ARM_SPECS[1], id="arm-host-v0"), _host_arm)
+    assert not host.make("arm-host-v0").spec.jittable
+    assert host.make("arm-host-v0") is not host.make("arm-host-v0")
+    # a task registered again under the same id is built with its new factory
+    registry.unregister("arm-shared-v0")
+    registry.register(dataclasses.replace(ARM_SPECS[1], id="arm-shared-v0"), make_arm)
+    assert registry.make("arm-shared-v0") is not task
+    # only the most recent makes are kept
+    registry.max_shared_tasks = 2
+    first = registry.make("arm-shared-v0", num_joints=4)
+    registry.make("arm-shared-v0", num_joints=5)
+    registry.make("arm-shared-v0", num_joints=6)
+    assert registry.make("arm-shared-v0", num_joints=4) is not first
+
+
+def _host_arm(spec, **options):
+    jitted = make_arm(spec, **options)
+    return Task(dataclasses.replace(jitted.spec, jittable=False), jitted.simulate_fn)
 
 
 def test_module_level_register_uses_the_default_registry():

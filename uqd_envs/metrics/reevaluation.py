@@ -46,7 +46,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from uqd_envs import _validation, sharding
+from uqd_envs import _validation, compiled, sharding
 from uqd_envs.archive import Archive, fill_archive
 from uqd_envs.task import OUTCOME_STREAM, Task, subkeys
 
@@ -177,10 +177,12 @@ def _chunk_fn(task: Task, num_reevals: int, statistic: Statistic, selector, fast
     """The per-chunk computation, compiled once per (task, M, statistic, selector, path).
 
     Three stages: ``prepare`` (keys, slot draws, per-sample genotypes), ``simulate`` (the task:
-    a full evaluation of every sample, or on the fast path one noiseless simulation per slot) and
-    ``finish`` (fast path: redraw the outcome noise per sample). For jittable tasks the stages
-    are fused into one compiled function; otherwise the simulation runs on the host between two
-    compiled stages.
+    a full evaluation of every sample, or on the fast path one noiseless simulation per slot,
+    or per sample where a row has more slots than samples) and ``finish`` (fast path: redraw
+    the outcome noise per sample). A task that stages its evaluation (the physics tasks and
+    every host-simulated one, see :attr:`~uqd_envs.Task.stages_evaluation`) runs the three as
+    separate programs around its own simulation program, which its other callers of the same
+    batch size share; any other task fuses them into one compiled function.
     """
 
     def prepare(slot_genotypes, slot_fitness, row_key_data):
@@ -192,6 +194,15 @@ def _chunk_fn(task: Task, num_reevals: int, statistic: Statistic, selector, fast
         params = jnp.take_along_axis(slot_genotypes, slot_index[..., None], axis=1)
         return slot_index, params.reshape(n * num_reevals, genes), sample_keys.reshape(-1)
 
+    def noisy(outcomes, flat_params, flat_keys):
+        fitness, descriptors = outcomes  # (n * M,), (n * M, d): one per sample, noiseless
+        outcome_keys = None
+        if not task.spec.noise.is_deterministic:
+            outcome_keys = subkeys(flat_keys, OUTCOME_STREAM)
+        return task.apply_outcome_noise(
+            outcome_keys, flat_params, fitness, descriptors.reshape(flat_params.shape[0], -1)
+        )
+
     def finish(slot_outcomes, slot_index, flat_params, flat_keys):
         fitness, descriptors = slot_outcomes  # (n * S,), (n * S, d): one per slot
         n = slot_index.shape[0]
@@ -199,43 +210,46 @@ def _chunk_fn(task: Task, num_reevals: int, statistic: Statistic, selector, fast
         descriptors = jnp.take_along_axis(
             descriptors.reshape(n, -1, descriptors.shape[-1]), slot_index[..., None], axis=1
         )
-        outcome_keys = None
-        if not task.spec.noise.is_deterministic:
-            outcome_keys = subkeys(flat_keys, OUTCOME_STREAM)
-        return task.apply_outcome_noise(
-            outcome_keys,
-            flat_params,
-            fitness.reshape(-1),
-            descriptors.reshape(flat_params.shape[0], -1),
-        )
+        return noisy((fitness.reshape(-1), descriptors), flat_params, flat_keys)
 
     def staged(slot_genotypes, slot_fitness, row_key_data, *, stages, simulate, evaluate):
-        prepare_stage, finish_stage, layout_stage = stages
+        prepare_stage, finish_stage, noisy_stage, layout_stage = stages
         n, num_slots, genes = slot_genotypes.shape
         slot_index, flat_params, flat_keys = prepare_stage(
             slot_genotypes, slot_fitness, row_key_data
         )
-        if fast:
+        if fast and num_reevals < num_slots:  # fewer samples than slots: simulate the samples
+            outcome = noisy_stage(simulate(flat_params, None), flat_params, flat_keys)
+        elif fast:
             slot_outcomes = simulate(slot_genotypes.reshape(n * num_slots, genes), None)
             outcome = finish_stage(slot_outcomes, slot_index, flat_params, flat_keys)
         else:
             outcome = evaluate(flat_params, flat_keys)
         return (*layout_stage(*outcome, n), slot_index)
 
-    if task.spec.jittable:  # one compiled function
+    if not task.stages_evaluation:  # one compiled function
         run = jax.jit(
             functools.partial(
                 staged,
-                stages=(prepare, finish, _samples_last),
+                stages=(prepare, finish, noisy, _samples_last),
                 simulate=task.simulate_fn,
                 evaluate=task.evaluate_fn,
             )
         )
-    else:  # host simulation between compiled stages
+    else:  # the task's simulation program between compiled stages
+
+        def host_simulate(params, keys):
+            return task.simulate_fn(np.asarray(params), keys)
+
         run = functools.partial(
             staged,
-            stages=(jax.jit(prepare), jax.jit(finish), jax.jit(_samples_last, static_argnums=2)),
-            simulate=lambda params, keys: task.simulate_fn(np.asarray(params), keys),
+            stages=(
+                jax.jit(prepare),
+                jax.jit(finish),
+                jax.jit(noisy),
+                jax.jit(_samples_last, static_argnums=2),
+            ),
+            simulate=task.simulate_stage if task.spec.jittable else host_simulate,
             evaluate=task.evaluate,
         )
 
@@ -402,6 +416,7 @@ def reevaluate(
     block_fitness = np.zeros((num_chunks * chunk, num_slots), np.float32)
     block_fitness[:num_filled] = host_fitness[filled_rows]
 
+    compiled.release_if_crowded()  # see uqd_envs.compiled
     run, reduce = _chunk_fn(
         task, num_reevals, statistic, selector, task.spec.has_outcome_only_noise
     )

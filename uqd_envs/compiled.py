@@ -1,0 +1,87 @@
+"""Keeping a long-lived process's compiled programs within the kernel's memory-mapping limit.
+
+XLA's CPU backend maps the machine code of every compiled program into memory regions of its
+own, and JAX keeps every program it compiled (per jitted function and input shape) for the life
+of the process. Linux caps the regions of one process at ``vm.max_map_count`` (65530 by
+default); past it the next compilation cannot map its code and XLA crashes the process (a
+segmentation fault or an abort inside ``backend_compile_and_load``). A process that compiles
+many different programs, such as a sweep worker going through tasks, algorithms and sampling
+sizes, or a test session, gets there: the physics tasks take hundreds of regions per program.
+
+:func:`release_if_crowded` is the guard: when the process holds more than a fraction of the
+limit, it drops every compiled program (JAX's caches and those registered with
+:func:`register_cache`, such as the runner's ahead-of-time executables), so that the next
+compilations start afresh instead of crashing. Programs are then compiled again on their next
+use; results never change. The runner calls it before each compilation of its own, and
+:func:`uqd_envs.metrics.reevaluate` before it re-evaluates.
+"""
+
+from __future__ import annotations
+
+import gc
+from collections.abc import Callable
+from pathlib import Path
+
+__all__ = ["clear", "mapping_count", "mapping_limit", "register_cache", "release_if_crowded"]
+
+DEFAULT_FRACTION = 0.5
+"""The share of ``vm.max_map_count`` above which :func:`release_if_crowded` clears."""
+
+_CACHES: list[Callable[[], None]] = []
+
+
+def register_cache(clear_fn: Callable[[], None]) -> None:
+    """Registers ``clear_fn``, which drops a cache of compiled programs, for :func:`clear`."""
+    if not callable(clear_fn):
+        raise TypeError(f"clear_fn must be callable, got {type(clear_fn).__name__}")
+    if clear_fn not in _CACHES:
+        _CACHES.append(clear_fn)
+
+
+def mapping_limit() -> int | None:
+    """The kernel's cap on a process's memory mappings, or ``None`` where it cannot be read."""
+    try:
+        return int(Path("/proc/sys/vm/max_map_count").read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def mapping_count() -> int | None:
+    """The memory mappings this process holds, or ``None`` where it cannot be read."""
+    try:
+        return Path("/proc/self/maps").read_bytes().count(b"\n")
+    except OSError:
+        return None
+
+
+def clear() -> None:
+    """Drops every compiled program this process keeps: JAX's and the registered caches'."""
+    import jax
+
+    for clear_fn in _CACHES:
+        clear_fn()
+    jax.clear_caches()
+    gc.collect()  # the executables are freed, and their mappings unmapped, with their owners
+
+
+def release_if_crowded(fraction: float = DEFAULT_FRACTION) -> bool:
+    """Clears the compiled programs (see :func:`clear`) if the process holds many mappings.
+
+    Args:
+        fraction: Clear above this share of ``vm.max_map_count``, in ``(0, 1]``.
+
+    Returns:
+        Whether it cleared. Where the counts cannot be read (not Linux), it never clears.
+
+    Raises:
+        ValueError: If ``fraction`` is not in ``(0, 1]``.
+    """
+    if isinstance(fraction, bool) or not isinstance(fraction, int | float):
+        raise TypeError(f"fraction must be a number, got {type(fraction).__name__}")
+    if not 0 < fraction <= 1:
+        raise ValueError(f"fraction must be in (0, 1], got {fraction!r}")
+    limit, count = mapping_limit(), mapping_count()
+    if limit is None or count is None or count <= fraction * limit:
+        return False
+    clear()
+    return True
