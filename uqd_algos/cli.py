@@ -115,6 +115,7 @@ def write_run(result, out: Path, task_options=None) -> list[Path]:
                 "algorithm": result.algorithm,
                 "config": dataclasses.asdict(result.config),
                 "task": result.task_id,
+                "backend": result.backend,
                 "task_options": dict(task_options or {}),
                 "sampling_size": result.sampling_size,
                 "generations": result.generations,

@@ -93,6 +93,9 @@ class RunResult:
         algorithm: Registry name of the algorithm.
         config: Its config.
         task_id: The task id.
+        backend: The backend the task ran on, the first of its spec's ``backends``
+            (``"jax"``, ``"brax-spring"``, ``"brax-mjx"``, ``"mujoco"``...): runs of one task on
+            two backends follow different dynamics.
         sampling_size: ``S``.
         generations: Generations run.
         rows: One :class:`LogRow` per log point.
@@ -108,6 +111,7 @@ class RunResult:
     algorithm: str
     config: Any
     task_id: str
+    backend: str
     sampling_size: int
     generations: int
     rows: tuple[LogRow, ...]
@@ -722,6 +726,7 @@ def run(
         algorithm=built.name,
         config=config,
         task_id=spec.id,
+        backend=spec.backends[0],
         sampling_size=sampling_size,
         generations=generations,
         rows=tuple(rows),

@@ -1,6 +1,8 @@
 """The analysis: per-run summaries, pooled Reproducibility-Scores, statistics and the report."""
 
 import csv
+import json
+import shutil
 
 import numpy as np
 import pytest
@@ -129,7 +131,62 @@ def test_report_writes_the_tables_and_figures(store, tmp_path):
         assert float(test["p"]) == pytest.approx(p)
         assert float(test["p_bonferroni"]) == pytest.approx(min(1.0, p))
     table = (out / "summary.md").read_text()
-    assert "| arm-v0 | deep-grid[depth=4] | 512 | 2 |" in table
+    assert "| arm-v0 | jax | deep-grid[depth=4] | 512 | 2 |" in table
+    assert "backends" not in table  # one backend: nothing to say
+    assert {r["backend"] for r in experiments.ResultStore(store).index()} == {"jax"}
+
+
+@pytest.mark.xdist_group("test_analysis-store")  # one computation of the fixture
+def test_runs_of_one_task_on_two_backends_are_never_pooled(store, tmp_path):
+    # the store's S = 512 runs recorded as run on a second backend, and one run's result.json
+    # as written before runs recorded their backend (it is then the task's declared one)
+    mixed = tmp_path / "mixed"
+    shutil.copytree(store, mixed)
+    relabelled = []
+    stored = experiments.ResultStore(mixed)
+    for run in (stored.run(run_id) for run_id in stored.run_ids()):
+        meta = json.loads((run.path / "result.json").read_text())
+        assert meta["backend"] == "jax"
+        if run.read_spec().sampling_size == 512:
+            meta["backend"] = "other-backend"
+            relabelled.append(run.run_id)
+        elif run.read_spec().seed == 0:
+            del meta["backend"]
+        (run.path / "result.json").write_text(json.dumps(meta))
+    runs = analysis.load_runs(mixed)
+    assert sorted(r.store.run_id for r in runs if r.backend == "other-backend") == sorted(
+        relabelled
+    )
+    assert {r.backend for r in runs} == {"jax", "other-backend"}
+    records = {(r["seed"], r["label"], r["sampling_size"]): r for r in analysis.summarise(runs)}
+    # V_max is pooled within each backend: the scores are those of each backend's runs alone
+    for backend in ("jax", "other-backend"):
+        mine = [r for r in runs if r.backend == backend]
+        variances = np.stack([r.arrays("descriptor_variance")["descriptor_variance"] for r in mine])
+        expected = np.asarray(metrics.reproducibility_score(variances))
+        got = [
+            records[(r.spec.seed, r.spec.label, r.spec.sampling_size)]["reproducibility_score"]
+            for r in mine
+        ]
+        np.testing.assert_allclose(got, expected)
+    out = tmp_path / "report"
+    assert main(["report", str(mixed), "--out", str(out)]) == 0
+    names = {p.name for p in out.iterdir()}
+    for backend in ("jax", "other-backend"):
+        assert f"pareto_arm-v0_{backend}.png" in names
+        assert f"vs_sampling_size_arm-v0_{backend}.png" in names
+        assert f"archives_arm-v0_{backend}.png" in names
+    assert "pareto_arm-v0.png" not in names
+    table = (out / "summary.md").read_text()
+    assert "arm-v0 ran on 2 backends (jax, other-backend)" in table
+    assert "| arm-v0 | other-backend | map-elites | 512 | 2 |" in table
+    with (out / "wilcoxon.csv").open() as handle:
+        tests = list(csv.DictReader(handle))
+    # one family per backend (each holds one sampling size) and metric
+    assert sorted({(t["backend"], t["sampling_size"]) for t in tests}) == [
+        ("jax", "64"),
+        ("other-backend", "512"),
+    ]
 
 
 def test_report_of_an_empty_directory_is_a_clear_error(tmp_path, capsys):

@@ -56,6 +56,7 @@ def test_run_writes_rows_and_archives(tmp_path, capsys):
     meta = json.loads((out / "run.json").read_text())
     assert meta["algorithm"] == "map-elites" and meta["final"]["generation"] == 4
     assert meta["devices"] == ["cpu:0"]  # this process: one CPU device
+    assert meta["backend"] == "jax"
 
 
 def test_run_reports_bad_arguments_with_exit_status_2(tmp_path, capsys):
@@ -176,7 +177,7 @@ def test_task_options_reach_the_task_and_its_run_json(tmp_path, capsys):
     argv += ["--num-cells", "8", "--log-every", "1", "--out", str(out)]
     assert main(argv) == 0, capsys.readouterr().err
     meta = json.loads((out / "run.json").read_text())
-    assert meta["task"] == "walker-v0"
+    assert meta["task"] == "walker-v0" and meta["backend"] == "mujoco"
     assert meta["task_options"] == {"backend": "mujoco", "episode_length": 3, "threads": None}
     # the task validates its options with its usual errors
     argv[argv.index("backend=mujoco")] = "backend=bullet"

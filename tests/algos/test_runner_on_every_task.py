@@ -43,6 +43,8 @@ def test_single_depth_and_deep_algorithms_run_on_every_task_and_backend(task_id,
             name, task, SAMPLING_SIZE, GENERATIONS, jax.random.key(0), **SETTINGS
         )
         assert [row.generation for row in result.rows] == [0, 1, 2]
+        assert result.backend == task.spec.backends[0]
+        assert result.backend == {None: "jax", "brax": "brax-spring", "mujoco": "mujoco"}[backend]
         evaluations = result.columns()["evaluations"]
         assert 0 < evaluations[0] <= SAMPLING_SIZE
         assert np.all(np.diff(evaluations) > 0)

@@ -37,8 +37,10 @@ def _colours(labels: Sequence[str]) -> dict[str, Any]:
     return {label: cycle(i % 10) for i, label in enumerate(labels)}
 
 
-def pareto_plot(records: Sequence[Mapping[str, Any]], task: str, path: Path) -> Path:
-    """The Pareto plot of one task (see the module docstring)."""
+def pareto_plot(
+    records: Sequence[Mapping[str, Any]], task: str, path: Path, *, title: str | None = None
+) -> Path:
+    """The Pareto plot of one task (see the module docstring); ``title`` names it (the task)."""
     plt = _pyplot()
     rows = [r for r in records if r["task"] == task]
     qd = group_values(rows, ("label", "sampling_size"), "corrected_qd_score")
@@ -71,7 +73,7 @@ def pareto_plot(records: Sequence[Mapping[str, Any]], task: str, path: Path) -> 
         axis.scatter([], [], s=30 + 40 * sizes.index(size), color="0.6", label=f"S = {size}")
     axis.set_xlabel("time to convergence (minutes, median)")
     axis.set_ylabel("corrected QD-Score (% of the best median)")
-    axis.set_title(f"{task}: Pareto front outlined")
+    axis.set_title(f"{title or task}: Pareto front outlined")
     axis.legend(fontsize=7, loc="best")
     figure.tight_layout()
     figure.savefig(path, dpi=110)
@@ -84,6 +86,8 @@ def metric_vs_sampling_size(
     task: str,
     metrics: Sequence[tuple[str, str, float]],
     path: Path,
+    *,
+    title: str | None = None,
 ) -> Path:
     """Metrics against ``log2 S``: median and quartile band per algorithm.
 
@@ -93,6 +97,7 @@ def metric_vs_sampling_size(
         metrics: ``(field, axis label, scale)`` per panel (``scale`` multiplies the values,
             e.g. 100 for percentages).
         path: The figure's file.
+        title: What the title calls the task (default: its id).
     """
     plt = _pyplot()
     rows = [r for r in records if r["task"] == task]
@@ -112,7 +117,7 @@ def metric_vs_sampling_size(
         axis.set_xlabel("log2 sampling size")
         axis.set_ylabel(name)
     axes[0][0].legend(fontsize=7)
-    figure.suptitle(f"{task}: median and quartiles over replications")
+    figure.suptitle(f"{title or task}: median and quartiles over replications")
     figure.tight_layout()
     figure.savefig(path, dpi=110)
     plt.close(figure)

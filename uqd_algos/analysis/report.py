@@ -3,14 +3,18 @@
 :func:`write_report` writes into ``out``:
 
 * ``summary.csv``: one row per finished run (:data:`~uqd_algos.analysis.SUMMARY_FIELDS`);
-* ``summary.md``: per task, algorithm and sampling size, the median and quartiles over
-  replications of the corrected QD-Score, QD-Score loss, time to convergence, RS and FRS;
-* ``wilcoxon.csv`` and ``wilcoxon.md``: the pairwise rank-sum tests of every (task, sampling
-  size, metric) family, with Bonferroni-corrected p-values;
+* ``summary.md``: per task, backend, algorithm and sampling size, the median and quartiles
+  over replications of the corrected QD-Score, QD-Score loss, time to convergence, RS and FRS;
+* ``wilcoxon.csv`` and ``wilcoxon.md``: the pairwise rank-sum tests of every (task, backend,
+  sampling size, metric) family, with Bonferroni-corrected p-values;
 * per task: ``pareto_<task>.png``, ``vs_sampling_size_<task>.png`` (QD-Score loss, RS and FRS
   against log2 S) and ``archives_<task>.png`` / ``descriptor_variance_<task>.png`` (the
   corrected archive and the descriptor variance archive of each algorithm at the largest
   sampling size, lowest seed).
+
+A task run on two backends (Brax and MuJoCo, say) follows different dynamics on each: its runs
+are never pooled or compared across backends. Each backend then has its own rows, tests and
+figures (``pareto_<task>_<backend>.png``...), and ``summary.md`` says so.
 
 Time to convergence is only comparable between runs on the same hardware.
 """
@@ -38,6 +42,7 @@ __all__ = ["write_report"]
 
 _WILCOXON_FIELDS = (
     "task",
+    "backend",
     "sampling_size",
     "metric",
     "a",
@@ -57,16 +62,30 @@ def _format(value: float) -> str:
     return f"{value:.4g}"
 
 
+def _backends(records: Sequence[dict]) -> dict[str, list[str]]:
+    """``task -> the backends its runs used``, sorted."""
+    backends: dict[str, set[str]] = {}
+    for record in records:
+        backends.setdefault(record["task"], set()).add(record["backend"])
+    return {task: sorted(names) for task, names in sorted(backends.items())}
+
+
 def _summary_markdown(records: Sequence[dict]) -> str:
     lines = ["# Summary: median [quartiles] over replications", ""]
-    header = ["task", "algorithm", "S", "runs", *COMPARED_METRICS]
+    for task, names in _backends(records).items():
+        if len(names) > 1:
+            lines += [
+                f"{task} ran on {len(names)} backends ({', '.join(names)}), whose dynamics "
+                "differ: its runs are compared within each backend, never pooled across them.",
+                "",
+            ]
+    header = ["task", "backend", "algorithm", "S", "runs", *COMPARED_METRICS]
     lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    keys = sorted({(r["task"], r["label"], r["sampling_size"]) for r in records})
-    for task, label, size in keys:
-        rows = [
-            r for r in records if (r["task"], r["label"], r["sampling_size"]) == (task, label, size)
-        ]
-        cells = [task, label, str(size), str(len(rows))]
+    fields = ("task", "backend", "label", "sampling_size")
+    for key in sorted({tuple(r[f] for f in fields) for r in records}):
+        rows = [r for r in records if tuple(r[f] for f in fields) == key]
+        task, backend, label, size = key
+        cells = [task, backend, label, str(size), str(len(rows))]
         for metric in COMPARED_METRICS:
             q1, median, q3 = quartiles([r[metric] for r in rows])
             cells.append(f"{_format(median)} [{_format(q1)}, {_format(q3)}]")
@@ -76,12 +95,22 @@ def _summary_markdown(records: Sequence[dict]) -> str:
 
 def _wilcoxon(records: Sequence[dict]) -> list[dict[str, Any]]:
     tests = []
-    for task, size in sorted({(r["task"], r["sampling_size"]) for r in records}):
-        family = [r for r in records if (r["task"], r["sampling_size"]) == (task, size)]
+    fields = ("task", "backend", "sampling_size")
+    for key in sorted({tuple(r[f] for f in fields) for r in records}):
+        family = [r for r in records if tuple(r[f] for f in fields) == key]
+        task, backend, size = key
         for metric in COMPARED_METRICS:
             values = {k[0]: v for k, v in group_values(family, ("label",), metric).items()}
             for test in pairwise_ranksums(dict(sorted(values.items()))):
-                tests.append({"task": task, "sampling_size": size, "metric": metric, **test})
+                tests.append(
+                    {
+                        "task": task,
+                        "backend": backend,
+                        "sampling_size": size,
+                        "metric": metric,
+                        **test,
+                    }
+                )
     return tests
 
 
@@ -89,17 +118,17 @@ def _wilcoxon_markdown(tests: Sequence[dict]) -> str:
     lines = [
         "# Wilcoxon rank-sum tests (two-sided), Bonferroni-corrected within each family",
         "",
-        "A family is one task, sampling size and metric; `p_adj = min(1, m p)` with `m` its "
-        "number of pairs. Pairs with `p_adj < 0.05` are in bold.",
+        "A family is one task, backend, sampling size and metric; `p_adj = min(1, m p)` with "
+        "`m` its number of pairs. Pairs with `p_adj < 0.05` are in bold.",
     ]
-    families = sorted({(t["task"], t["sampling_size"], t["metric"]) for t in tests})
-    for task, size, metric in families:
-        rows = [
-            t for t in tests if (t["task"], t["sampling_size"], t["metric"]) == (task, size, metric)
-        ]
+    fields = ("task", "backend", "sampling_size", "metric")
+    families = sorted({tuple(t[f] for f in fields) for t in tests})
+    for family in families:
+        rows = [t for t in tests if tuple(t[f] for f in fields) == family]
+        task, backend, size, metric = family
         lines += [
             "",
-            f"## {task}, S = {size}, {metric} (m = {rows[0]['family_size']})",
+            f"## {task} ({backend}), S = {size}, {metric} (m = {rows[0]['family_size']})",
             "",
             "| a | b | median a | median b | p | p_adj |",
             "|---|---|---|---|---|---|",
@@ -115,8 +144,8 @@ def _wilcoxon_markdown(tests: Sequence[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _archive_panels(runs: Sequence[RunRecord], task: str, field: str):
-    mine = [r for r in runs if r.spec.task == task]
+def _archive_panels(runs: Sequence[RunRecord], task: str, backend: str, field: str):
+    mine = [r for r in runs if (r.spec.task, r.backend) == (task, backend)]
     largest = max(r.spec.sampling_size for r in mine)
     chosen: dict[str, RunRecord] = {}
     for run in sorted(mine, key=lambda r: r.spec.seed):
@@ -153,36 +182,42 @@ def write_report(root: str | os.PathLike, out: str | os.PathLike) -> list[Path]:
         write_csv(out / "wilcoxon.csv", _WILCOXON_FIELDS, tests),
         write_text(out / "wilcoxon.md", _wilcoxon_markdown(tests)),
     ]
-    for task in sorted({r["task"] for r in records}):
-        name = task.replace("/", "_")
-        written.append(plots.pareto_plot(records, task, out / f"pareto_{name}.png"))
-        written.append(
-            plots.metric_vs_sampling_size(
-                records,
-                task,
-                [
-                    ("qd_score_loss", "QD-Score loss (%)", 100.0),
-                    ("reproducibility_score", "Reproducibility-Score", 1.0),
-                    ("fitness_reproducibility_score", "Fitness-Reproducibility-Score", 1.0),
-                ],
-                out / f"vs_sampling_size_{name}.png",
-            )
-        )
-        bounds = uqd_envs.get_spec(task).descriptor_bounds
-        if np.asarray(bounds[0]).size != 2:
-            continue  # the heatmaps are for 2-D descriptors
-        for field, stem, colour in (
-            ("corrected_fitness", "archives", "corrected fitness"),
-            ("descriptor_variance", "descriptor_variance", "descriptor variance"),
-        ):
-            size, panels = _archive_panels(runs, task, field)
+    for task, backends in _backends(records).items():
+        for backend in backends:
+            # a task on several backends: one set of figures per backend, never pooled
+            several = len(backends) > 1
+            name = (f"{task}_{backend}" if several else task).replace("/", "_")
+            title = f"{task} ({backend})" if several else task
+            mine = [r for r in records if (r["task"], r["backend"]) == (task, backend)]
+            written.append(plots.pareto_plot(mine, task, out / f"pareto_{name}.png", title=title))
             written.append(
-                plots.archive_heatmaps(
-                    panels,
-                    bounds,
-                    out / f"{stem}_{name}.png",
-                    title=f"{task}, S = {size}: {colour}",
-                    colour_label=colour,
+                plots.metric_vs_sampling_size(
+                    mine,
+                    task,
+                    [
+                        ("qd_score_loss", "QD-Score loss (%)", 100.0),
+                        ("reproducibility_score", "Reproducibility-Score", 1.0),
+                        ("fitness_reproducibility_score", "Fitness-Reproducibility-Score", 1.0),
+                    ],
+                    out / f"vs_sampling_size_{name}.png",
+                    title=title,
                 )
             )
+            bounds = uqd_envs.get_spec(task).descriptor_bounds
+            if np.asarray(bounds[0]).size != 2:
+                continue  # the heatmaps are for 2-D descriptors
+            for field, stem, colour in (
+                ("corrected_fitness", "archives", "corrected fitness"),
+                ("descriptor_variance", "descriptor_variance", "descriptor variance"),
+            ):
+                size, panels = _archive_panels(runs, task, backend, field)
+                written.append(
+                    plots.archive_heatmaps(
+                        panels,
+                        bounds,
+                        out / f"{stem}_{name}.png",
+                        title=f"{title}, S = {size}: {colour}",
+                        colour_label=colour,
+                    )
+                )
     return written

@@ -5,7 +5,9 @@ the final QD-Score and corrected QD-Score, the QD-Score loss, the corrected cove
 convergence (the first logged time at which the corrected QD-Score reaches 95% of its final
 value, paper definition), and the Reproducibility-Score and Fitness-Reproducibility-Score with
 the per-cell ``V_max`` pooled over every compared run of the same task. Runs pool only when they
-share an archive geometry: same task, number of cells and centroid seed (a sweep's default).
+share an archive geometry and dynamics: same task, backend, number of cells and centroid seed (a
+sweep's default). Runs of one task on two backends (Brax's spring pipeline and MuJoCo, say)
+simulate different dynamics and are never compared with each other.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ __all__ = ["SUMMARY_FIELDS", "RunRecord", "load_runs", "summarise"]
 
 SUMMARY_FIELDS = (
     "task",
+    "backend",
     "label",
     "algorithm",
     "sampling_size",
@@ -50,11 +53,13 @@ class RunRecord:
         spec: The run spec.
         rows: The log rows as columns.
         store: The run's directory, whose :meth:`~RunStore.read_result` gives the archives.
+        backend: The backend its task ran on (see :attr:`uqd_algos.RunResult.backend`).
     """
 
     spec: RunSpec
     rows: dict[str, np.ndarray]
     store: RunStore
+    backend: str
 
     def arrays(self, *names: str) -> dict[str, np.ndarray]:
         """Some of the final archive arrays (only those are read from disk)."""
@@ -62,9 +67,9 @@ class RunRecord:
             return {name: data[name] for name in names}
 
     @property
-    def pool(self) -> tuple[str, int, int]:
-        """The runs it is compared with share this: ``(task, num_cells, centroid_seed)``."""
-        return (self.spec.task, self.spec.num_cells, self.spec.centroid_seed)
+    def pool(self) -> tuple[str, str, int, int]:
+        """The runs it is compared with share this: ``(task, backend, cells, centroid seed)``."""
+        return (self.spec.task, self.backend, self.spec.num_cells, self.spec.centroid_seed)
 
 
 def load_runs(root: str | os.PathLike) -> list[RunRecord]:
@@ -88,8 +93,17 @@ def load_runs(root: str | os.PathLike) -> list[RunRecord]:
         if run.check_finished(repair=False):
             rows = run.read_rows_or_none()
             if rows is not None:
-                records.append(RunRecord(run.read_spec(), rows, run))
+                spec = run.read_spec()
+                backend = run.read_backend() or _declared_backend(spec)
+                records.append(RunRecord(spec, rows, run, backend))
     return records
+
+
+def _declared_backend(spec: RunSpec) -> str:
+    """The backend of a run stored before runs recorded theirs: its task's, with its options."""
+    import uqd_envs
+
+    return uqd_envs.make(spec.task, **dict(spec.task_options)).spec.backends[0]
 
 
 def _pooled_scores(runs: Sequence[RunRecord]) -> dict[str, tuple[float, float]]:
@@ -135,6 +149,7 @@ def summarise(runs: Sequence[RunRecord], *, fraction: float = 0.95) -> list[dict
         records.append(
             {
                 "task": spec.task,
+                "backend": run.backend,
                 "label": spec.label,
                 "algorithm": spec.algorithm,
                 "sampling_size": spec.sampling_size,

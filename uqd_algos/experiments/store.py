@@ -9,7 +9,8 @@ Layout of a store rooted at ``ROOT``::
     ROOT/runs/<run_id>/rows.parquet  the log rows so far (one per log point)
     ROOT/runs/<run_id>/checkpoint.npz  the state at the last log point, with its rows
     ROOT/runs/<run_id>/result.npz    the final archives (written when the run finishes)
-    ROOT/runs/<run_id>/result.json   the final row; its presence marks the run finished
+    ROOT/runs/<run_id>/result.json   the final row and the backend; its presence marks the run
+                                     finished
     ROOT/runs/<run_id>/error.txt     the traceback of a failed attempt
     ROOT/compilation-cache/          JAX's persistent compilation cache of a sweep (see
                                      :mod:`uqd_algos.experiments.sweep`); safe to delete
@@ -337,6 +338,10 @@ class RunStore:
         """The run's spec."""
         return RunSpec.from_dict(json.loads((self.path / "spec.json").read_text()))
 
+    def read_backend(self) -> str:
+        """The backend a finished run's task ran on, ``""`` if its ``result.json`` has none."""
+        return json.loads((self.path / "result.json").read_text()).get("backend", "")
+
     def save_checkpoint(self, checkpoint) -> None:
         """Writes the checkpoint (state and rows), then the rows, each atomically."""
         columns = _rows_to_columns(checkpoint.rows)
@@ -382,6 +387,7 @@ class RunStore:
         _write_json(
             self.path / "result.json",
             {
+                "backend": result.backend,
                 "final": dataclasses.asdict(result.final),
                 "compile_s": result.compile_s,
                 "devices": sharding.device_names(),  # see uqd_envs.sharding
@@ -500,12 +506,14 @@ class ResultStore:
         rows = store.read_rows_or_none()
         has_rows = rows is not None and len(rows["generation"])
         record["last_generation"] = int(rows["generation"][-1]) if has_rows else -1
-        final = {}
+        final, backend = {}, ""  # the backend the task ran on is known once it has finished
         if store.finished:
             try:
-                final = json.loads((store.path / "result.json").read_text())["final"]
+                outcome = json.loads((store.path / "result.json").read_text())
+                final, backend = outcome["final"], outcome.get("backend", "")
             except _DAMAGE as error:
                 _warn_damaged(store.path / "result.json", error, "its final row is left out")
+        record["backend"] = backend
         for name in ROW_FIELDS[1:]:
             record[f"final_{name}"] = float(final.get(name, np.nan))
         return record
