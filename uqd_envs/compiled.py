@@ -9,10 +9,10 @@ many different programs, such as a sweep worker going through tasks, algorithms 
 sizes, or a test session, gets there: the physics tasks take hundreds of regions per program.
 
 :func:`release_if_crowded` is the guard: when the process holds more than a fraction of the
-limit, it drops every compiled program (JAX's caches and those registered with
-:func:`register_cache`, such as the runner's ahead-of-time executables), so that the next
-compilations start afresh instead of crashing. Programs are then compiled again on their next
-use; results never change. The runner calls it before each compilation of its own, and
+limit (:data:`DEFAULT_FRACTION`), it drops every compiled program (JAX's caches and those
+registered with :func:`register_cache`, such as the runner's ahead-of-time executables), so that
+the next compilations start afresh instead of crashing. Programs are then compiled again on
+their next use; results never change. The runner calls it before each compilation of its own, and
 :func:`uqd_envs.metrics.reevaluate` before it re-evaluates.
 """
 
@@ -22,10 +22,22 @@ import gc
 from collections.abc import Callable
 from pathlib import Path
 
-__all__ = ["clear", "mapping_count", "mapping_limit", "register_cache", "release_if_crowded"]
+__all__ = [
+    "DEFAULT_FRACTION",
+    "clear",
+    "mapping_count",
+    "mapping_limit",
+    "register_cache",
+    "release_if_crowded",
+]
 
-DEFAULT_FRACTION = 0.5
-"""The share of ``vm.max_map_count`` above which :func:`release_if_crowded` clears."""
+DEFAULT_FRACTION = 0.75
+"""The share of ``vm.max_map_count`` above which :func:`release_if_crowded` clears.
+
+A quarter of the default limit (16,000 mappings) is left for what runs between two checks: a
+Brax episode program maps a few thousand regions, and the checks come before every compilation
+of the runner and every re-evaluation. Clearing costs the recompilation of what is used again.
+"""
 
 _CACHES: list[Callable[[], None]] = []
 
