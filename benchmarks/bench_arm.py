@@ -6,7 +6,7 @@ Figures (whole seconds and rates, never asserted):
   point, keys already split) and the jitted in-loop form (``evaluate_fn`` with the key split
   inside, as a runner uses it); QDax's ``noisy_arm_scoring_function`` under ``jax.jit``.
 * The corrected archive of a full 1024-cell archive with M = 512 re-evaluations
-  (:func:`uqd_envs.metrics.reevaluate`, median, with the variances) against QDax's
+  (:func:`uqd_envs.metrics.reevaluate`, median, with the standard deviations) against QDax's
   ``reevaluation_function`` (median, corrected archive only).
 * Peak working memory of a re-evaluation of 1024 cells x 512 x 296 genes, chunked (default) and
   unchunked, measured by sampling the process RSS in a subprocess.
@@ -279,7 +279,7 @@ def main(argv: list[str] | None = None) -> dict:
             fmt(corrected["uqd_s"], ".4f"),
             fmt(corrected.get("qdax_s"), ".4f"),
             fmt(corrected.get("ratio_qdax_over_uqd"), ".2f") + "x",
-            "ours includes the variances",
+            "ours includes the standard deviations",
         ]
     )
     for m in memory:

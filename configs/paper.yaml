@@ -1,4 +1,5 @@
-# The paper's comparison (spec 0.5 and part 6): 7 algorithms x 4 sampling sizes x 4 tasks x 10
+# The paper's comparison (docs/methodology.md: The paper's grid): 7 algorithms x 4 sampling sizes
+# x 4 tasks x 10
 # replications, corrected metrics (M = 512, median) every 50 generations and at the end, 1024
 # CVT cells. Archive-sampling and PAS are undefined for S <= C * D = 2048 and are skipped there
 # (the paper counts them nominally). A GPU or cluster job:

@@ -1,4 +1,5 @@
-# The parameter study of the paper's Appendix C (spec part 6): 5 replications per setting, every
+# The parameter study of the paper's Appendix C (docs/methodology.md: Experimental protocol and
+# statistics): 5 replications per setting, every
 # task and sampling size, one variant per grid value. The chosen values (bold in the paper) are
 # ME-sampling N = 32, Deep-Grid D = 32, DG-sampling N = 8 (D = 32), Archive-sampling D = 2 and
 # PAS D = 2. A GPU or cluster job:

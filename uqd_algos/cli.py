@@ -31,12 +31,6 @@ import numpy as np
 __all__ = ["console", "main", "write_run"]
 
 
-def _jax_key(seed: int):
-    import jax
-
-    return jax.random.key(seed)
-
-
 def _int_type(what: str, low: int, high: int | None = None):
     """An argparse type: an int in ``[low, high)``, its error saying ``expected {what}``."""
 
@@ -181,18 +175,25 @@ def _cmd_algorithms(args) -> int:
 
 
 def _run(args, algorithm: str, task):
-    """One run with the options shared by ``uqd run`` and ``uqd demo``."""
+    """One run with the options shared by ``uqd run`` and ``uqd demo``.
+
+    It is the run a sweep makes of the same task, options, algorithm, sampling size and seed
+    (its key is :func:`~uqd_algos.experiments.run_key`, its CVT geometry the sweep's shared
+    one), so the algorithms of one demo draw independent keys over one archive geometry.
+    """
     import uqd_algos
+    from uqd_algos.experiments import RunSpec, run_key
 
     return uqd_algos.run(
         algorithm,
         task,
         args.sampling_size,
         args.generations,
-        _jax_key(args.seed),
+        run_key(args.seed, args.task, algorithm, args.sampling_size),
         log_every=args.log_every,
         num_reevals=args.num_reevals,
         num_cells=args.num_cells,
+        centroid_seed=RunSpec.centroid_seed,  # the default of a sweep's runs
         progress=not args.quiet,
     )
 

@@ -1,4 +1,6 @@
-"""One cell store, several insertion rules (spec 2.1, 2.5, 2.7).
+"""One cell store, several insertion rules.
+
+See docs/methodology.md: MAP-Elites; Deep-Grid; Elitist depth container.
 
 A :class:`CellStore` holds ``D`` slots per cell (``D = 1`` for MAP-Elites). The insertion rules
 are pure functions returning a new store:
@@ -185,7 +187,9 @@ def insert_top_depth(store: CellStore, cells, genotypes, fitness, descriptors, c
 def insert_add_all(
     store: CellStore, key: jax.Array, cells, genotypes, fitness, descriptors, counts
 ) -> CellStore:
-    """Deep-Grid's add-all insertion (spec 2.5), without any fitness comparison.
+    """Deep-Grid's add-all insertion, without any fitness comparison.
+
+    See docs/methodology.md: Deep-Grid.
 
     The ``k``-th valid newcomer of a cell in batch order (``k < D``; later ones are dropped) is
     written into the ``k``-th slot of the cell's slot order: its empty slots first, then its

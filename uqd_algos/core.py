@@ -3,8 +3,9 @@
 An algorithm never evaluates anything itself. ``ask`` returns a :class:`Request`: the genotypes
 to evaluate (a fixed number of rows, so nothing recompiles) and a mask of the rows that are real
 evaluations; the runner evaluates the rows with one key each and hands the results to ``tell``.
-The budget (spec 1.5) is declared by :class:`Budget`, computed from the config and the sampling
-size before anything runs, and the runner checks every generation against it.
+The budget (docs/methodology.md: Sampling size and batch size) is declared by :class:`Budget`,
+computed from the config and the sampling size before anything runs, and the runner checks every
+generation against it.
 
 Building an algorithm::
 
@@ -46,7 +47,7 @@ __all__ = [
 
 @dataclasses.dataclass(frozen=True)
 class Budget:
-    """What one generation costs (spec 1.5).
+    """What one generation costs (docs/methodology.md: Sampling size and batch size).
 
     Attributes:
         sampling_size: ``S``, evaluations allowed per generation.
@@ -210,7 +211,9 @@ def repeat_rows(genotypes: jax.Array, num_samples: int) -> jax.Array:
 def mean_over_samples(
     fitness: jax.Array, descriptors: jax.Array, num_samples: int
 ) -> tuple[jax.Array, jax.Array]:
-    """Means over consecutive groups of ``N`` samples (the sampling wrapper, spec 1.4).
+    """Means over consecutive groups of ``N`` samples (the sampling wrapper).
+
+    See docs/methodology.md: Sampling wrapper.
 
     A failed sample (fitness ``-inf``) makes the mean fitness ``-inf``: the offspring is dropped.
     """

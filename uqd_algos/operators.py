@@ -1,4 +1,7 @@
-"""Variation operators (spec 1.3): Iso+LineDD and uniform random genotypes."""
+"""Variation operators: Iso+LineDD and uniform random genotypes.
+
+See docs/methodology.md: Iso+LineDD variation.
+"""
 
 from __future__ import annotations
 

@@ -18,13 +18,14 @@ size. Two ways of running the generations draw the same keys:
 At generation 0, every ``log_every`` generations and at the end, the archive is scored: QD-Score,
 coverage and max fitness of its best solutions, the same three on the corrected archive (M
 re-evaluations, median), and the QD-Score loss. For Deep-Grid(-sampling) both sides are in-cell
-(spec 3.2): each cell's M samples come from slots drawn by the in-cell selector, and the
-uncorrected side takes the same statistic of the *stored* values of the same draws, so that the
-loss compares like with like (and is exactly zero on a deterministic task). The time
-column is the algorithm's own wall-clock time. Metric computation is excluded, and so is XLA
-compilation (the paper's times include it): every compiled stage of a jittable task is compiled
-ahead of the clock, so a run's times do not depend on what its process compiled before, and runs
-of one sweep compare fairly. :attr:`RunResult.compile_s` reports the compilation time apart.
+(docs/methodology.md: In-cell corrected archive (Deep-Grid)): each cell's M samples come from slots
+drawn by the in-cell selector, and the uncorrected side takes the same statistic of the *stored*
+values of the same draws, so that the loss compares like with like (and is exactly zero on a
+deterministic task). The time column is the algorithm's own wall-clock time. Metric computation is
+excluded, and so is XLA compilation (the paper's times include it): every compiled stage of a
+jittable task is compiled ahead of the clock, so a run's times do not depend on what its process
+compiled before, and runs of one sweep compare fairly. :attr:`RunResult.compile_s` reports the
+compilation time apart.
 """
 
 from __future__ import annotations
@@ -62,7 +63,11 @@ class LogRow:
     Attributes:
         generation: Generations done.
         evaluations: Evaluations used so far, the initial population included.
-        time_s: Algorithm wall-clock seconds so far (metric computation excluded).
+        time_s: Algorithm wall-clock seconds so far (metric computation and compilation
+            excluded): the clock that compares algorithms fairly.
+        wall_s: ``time_s`` plus the seconds this run spent compiling its programs: the
+            paper's clock, which counted compilation (metric computation still excluded). A
+            program the process had compiled before adds nothing.
         qd_score: QD-Score of the archive's best solutions (with the task's offset); in-cell
             for Deep-Grid (see the module docstring).
         coverage: Fraction of filled cells.
@@ -76,6 +81,7 @@ class LogRow:
     generation: int
     evaluations: int
     time_s: float
+    wall_s: float
     qd_score: float
     coverage: float
     max_fitness: float
@@ -103,7 +109,8 @@ class RunResult:
         store: The final cell store (every slot).
         archive: The final archive's best solution per cell.
         corrected: The final corrected archive.
-        variance: Per-cell fitness and descriptor variances of the final archive.
+        dispersion: Per-cell fitness and descriptor standard deviations of the final archive
+            (:func:`uqd_envs.metrics.dispersion_archives`).
         compile_s: Seconds spent compiling this run's stages outside the clock (0 for a stage
             this process had compiled already).
     """
@@ -119,7 +126,7 @@ class RunResult:
     store: CellStore
     archive: Archive
     corrected: Archive
-    variance: metrics.VarianceArchives
+    dispersion: metrics.DispersionArchives
     compile_s: float = 0.0
 
     @property
@@ -149,12 +156,14 @@ class Checkpoint:
         time_s: Algorithm wall-clock seconds so far.
         state: The algorithm's state pytree (see :func:`state_template`).
         rows: The log rows so far, the last one at ``generation``.
+        wall_s: ``time_s`` with the compilation seconds so far (see :class:`LogRow`).
     """
 
     generation: int
     time_s: float
     state: Any
     rows: tuple[LogRow, ...]
+    wall_s: float | None = None
 
 
 def _masked_evaluation(task: Task, genotypes, mask, keys):
@@ -438,8 +447,9 @@ def _score(algorithm: Algorithm, task: Task, state, centroids, key, num_reevals)
     elites = top_layer(store)
     offset = task.spec.qd_offset
     if algorithm.metric_selector is not None and store.depth > 1:
-        # in-cell metrics (spec 3.2): M slots per cell drawn by the selector; the uncorrected
-        # side is the same statistic of the stored values of the same draws
+        # in-cell metrics (docs/methodology.md: In-cell corrected archive (Deep-Grid)): M slots per
+        # cell drawn by the selector; the uncorrected side is the same statistic of the stored
+        # values of the same draws
         result = metrics.reevaluate(
             task,
             store.genotypes,
@@ -640,6 +650,7 @@ def run(
                 generation=generation,
                 evaluations=int(state.evaluations),
                 time_s=clock,
+                wall_s=wall(),
                 qd_score=float(plain.qd_score),
                 coverage=float(plain.coverage),
                 max_fitness=float(plain.max_fitness),
@@ -650,10 +661,17 @@ def run(
             )
         )
         if on_log is not None:
-            on_log(Checkpoint(generation, clock, state, tuple(rows)))
+            on_log(Checkpoint(generation, clock, state, tuple(rows), wall_s=wall()))
         return scored
 
+    def wall() -> float:
+        """The paper's clock: the algorithm's time with the compilation seconds so far."""
+        compiled = compile_s + (staged.compile_s if staged is not None else 0.0)
+        return clock + compiled + carried_compile_s
+
     compile_s = 0.0
+    staged = None
+    carried_compile_s = 0.0  # the compilation seconds of the process a resumed run began in
     if resume is None:
         clock = 0.0
         population = task.init_params(population_key, budget.init_batch_size)
@@ -681,9 +699,10 @@ def run(
         scored = log(0, state)
     else:
         state, clock, done = resume.state, float(resume.time_s), resume.generation
+        if resume.wall_s is not None:
+            carried_compile_s = float(resume.wall_s) - clock
         rows.extend(resume.rows)
         scored = None
-    staged = None
     if not fused and done < generations:
         staged = _StagedSegment(built, task, state, loop_key)
     with _Progress(progress, f"{built.name} on {spec.id}", generations, done) as advance:
@@ -715,8 +734,6 @@ def run(
             advance(length)
             if done % log_every == 0 or done == generations:
                 scored = log(done, state)
-    if staged is not None:
-        compile_s += staged.compile_s
     if scored is None:  # resumed at the end: the last row exists; score the archive again
         scored = _score(
             built, task, state, centroids, jax.random.fold_in(metric_key, done), num_reevals
@@ -734,8 +751,8 @@ def run(
         store=state.store,
         archive=elites,
         corrected=result.corrected,
-        variance=metrics.variance_archives(result),
-        compile_s=compile_s,
+        dispersion=metrics.dispersion_archives(result),
+        compile_s=compile_s + (staged.compile_s if staged is not None else 0.0),
     )
 
 

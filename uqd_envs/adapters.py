@@ -209,7 +209,7 @@ def from_qdax(repertoire: Any, *, policy: MLPPolicy | None = None) -> ArchiveArr
 
 
 class ArchiveScores(NamedTuple):
-    """The plain and corrected metrics of an archive (spec 0.4).
+    """The plain and corrected metrics of an archive (docs/methodology.md: Metrics).
 
     Attributes:
         qd_score: QD-Score of the stored fitness, with the task's offset.
@@ -220,7 +220,7 @@ class ArchiveScores(NamedTuple):
         corrected_max_fitness: Its max fitness.
         qd_score_loss: ``(QD - corrected QD) / QD``.
         reevaluation: The full :class:`~uqd_envs.metrics.ReevaluationResult` (corrected
-            archive, per-cell variances).
+            archive, per-cell standard deviations).
     """
 
     qd_score: float

@@ -391,12 +391,12 @@ def cvt_centroids(
 ) -> jax.Array:
     """Seeded CVT centroids: k-means on uniform samples of the descriptor box.
 
-    As QDax's ``compute_cvt_centroids`` (spec 1.1): ``num_samples`` points drawn uniformly in
-    ``[0, 1]^d``, k-means++ seeding, Lloyd iterations until the squared centre shift falls below
-    ``tolerance`` times the mean data variance (sklearn's rule) or ``max_iterations``, then
-    rescaled to the box. It runs once per experiment, on the host (NumPy, with SciPy's k-d tree
-    for the assignments: about 2 s for the default 1024 cells and 50,000 samples on one CPU
-    core). The same key gives the same centroids.
+    As QDax's ``compute_cvt_centroids`` (docs/methodology.md: CVT centroids): ``num_samples`` points
+    drawn uniformly in ``[0, 1]^d``, k-means++ seeding, Lloyd iterations until the squared centre
+    shift falls below ``tolerance`` times the mean data variance (sklearn's rule) or
+    ``max_iterations``, then rescaled to the box. It runs once per experiment, on the host (NumPy,
+    with SciPy's k-d tree for the assignments: about 2 s for the default 1024 cells and 50,000
+    samples on one CPU core). The same key gives the same centroids.
 
     Args:
         key: A single PRNG key.

@@ -1,6 +1,6 @@
 """The one place where the built-in tasks are declared and registered.
 
-| id | noise (spec 0.2 and part 5) |
+| id | noise (docs/methodology.md: Arm noise variants) |
 |---|---|
 | ``arm-v0`` | ``f += 0.01 N(0,1)``, ``d += 0.01 N(0,I)`` (the paper's Arm) |
 | ``arm-deterministic-v0`` | none |

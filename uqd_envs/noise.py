@@ -15,7 +15,7 @@ simulation is deterministic and the model does not perturb parameters, re-evalua
 may simulate once and redraw only the outcome noise (see :mod:`uqd_envs.metrics.reevaluation`).
 
 Every parameter named ``*std*`` is a standard deviation. The UQD code calls several of these
-"variance" but multiplies a standard normal by them (spec part 5).
+"variance" but multiplies a standard normal by them (docs/methodology.md: Arm noise variants).
 """
 
 from __future__ import annotations

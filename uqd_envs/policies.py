@@ -1,4 +1,6 @@
-"""Flat genotypes as controllers: the MLP policy layout of the Walker and Ant tasks (spec 0.2).
+"""Flat genotypes as controllers: the MLP policy layout of the Walker and Ant tasks.
+
+See docs/methodology.md: Tasks.
 
 An :class:`MLPPolicy` with layer sizes ``(n_0, n_1, ..., n_L)`` reads a flat genotype as, layer
 by layer, the weights ``W_l`` of shape ``(n_{l-1}, n_l)`` flattened row-major and then the biases

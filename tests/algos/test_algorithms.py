@@ -12,10 +12,12 @@ import uqd_envs
 from uqd_algos.core import Problem
 from uqd_envs import archive
 
-# -- budgets (spec 1.5) ----------------------------------------------------------------------
+# -- budgets (docs/methodology.md: Sampling size and batch size) --------------------------------
 
 SIZES = (256, 1024, 4096, 16384)
-PAPER_BATCH = {  # the table of spec 1.5; None where the algorithm is undefined
+# the table of docs/methodology.md, Sampling size and batch size; None where the algorithm is
+# undefined
+PAPER_BATCH = {
     "map-elites": (256, 1024, 4096, 16384),
     "map-elites-random": (256, 1024, 4096, 16384),
     "map-elites-sampling": (8, 32, 128, 512),
@@ -209,12 +211,12 @@ def test_every_algorithm_runs_within_budget_and_is_deterministic(name):
     assert evaluations[-1] <= evaluations[0] + 3 * 256
     for a, b in ((first.columns(), again.columns()),):
         for column in a:
-            if column != "time_s":
+            if column not in ("time_s", "wall_s"):
                 np.testing.assert_array_equal(a[column], b[column])
     np.testing.assert_array_equal(first.store.genotypes, again.store.genotypes)
     assert not np.array_equal(first.store.genotypes, other.store.genotypes)
     assert first.archive.fitness.shape == (64,) and first.corrected.fitness.shape == (64,)
-    assert first.variance.fitness_variance.shape == (64,)
+    assert first.dispersion.fitness.shape == (64,) and first.dispersion.dispersion == "std"
 
 
 # -- a small qualitative replication of the paper (noisy and deterministic Arm) -----------------
@@ -344,6 +346,25 @@ def test_times_do_not_depend_on_what_the_process_compiled_before(path):
     for a, b in zip(first.rows, second.rows, strict=True):
         # a factor of 10 and 50 ms of slack for a busy machine; compilation costs far more
         assert a.time_s <= 10 * b.time_s + 0.05, (a.generation, a.time_s, b.time_s)
+    # the paper's clock counts the compilation: all of the first run's, none for the second
+    assert all(row.wall_s >= row.time_s for row in first.rows)
+    np.testing.assert_allclose(first.final.wall_s, first.final.time_s + first.compile_s)
+    assert [row.wall_s for row in second.rows] == [row.time_s for row in second.rows]
+
+
+def test_a_resumed_run_carries_its_compilation_seconds_on_the_paper_clock():
+    # a sampling size no other test uses: the first run compiles its programs
+    args = ("map-elites", "arm-v0", 88, 4)
+    kwargs = dict(log_every=2, num_reevals=4, num_cells=16, progress=False)
+    checkpoints = []
+    first = uqd_algos.run(*args, jax.random.key(0), on_log=checkpoints.append, **kwargs)
+    middle = checkpoints[1]
+    assert middle.generation == 2 and middle.wall_s == first.rows[1].wall_s
+    resumed = uqd_algos.run(*args, jax.random.key(0), resume=middle, **kwargs)
+    assert resumed.compile_s == 0  # this process had compiled it all
+    carried = middle.wall_s - middle.time_s
+    assert carried > 0
+    np.testing.assert_allclose(resumed.final.wall_s - resumed.final.time_s, carried)
 
 
 def test_run_refuses_bool_counts_and_takes_numpy_integers():

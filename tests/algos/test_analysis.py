@@ -83,11 +83,15 @@ def test_summary_takes_the_final_rows_and_pools_v_max_over_the_task(store):
         assert record["time_to_convergence_s"] == metrics.time_to_convergence(
             run.rows["time_s"], run.rows["corrected_qd_score"]
         )
-    variances = np.stack([r.arrays("descriptor_variance")["descriptor_variance"] for r in runs])
-    expected = np.asarray(metrics.reproducibility_score(variances))
+        assert record["time_to_convergence_wall_s"] == metrics.time_to_convergence(
+            run.rows["wall_s"], run.rows["corrected_qd_score"]
+        )
+        assert record["wall_s"] == float(run.rows["wall_s"][-1]) >= record["time_s"]
+    stds = np.stack([r.arrays("descriptor_std")["descriptor_std"] for r in runs])
+    expected = np.asarray(metrics.reproducibility_score(stds))
     np.testing.assert_allclose([r["reproducibility_score"] for r in records], expected)
     # pooled: the per-cell maximum over all 8 runs, so no run scores above its filled cells
-    filled = (~np.isnan(variances)).sum(axis=1)
+    filled = (~np.isnan(stds)).sum(axis=1)
     assert np.all(expected <= filled) and np.all(expected >= 0)
 
 
@@ -98,7 +102,7 @@ def test_report_writes_the_tables_and_figures(store, tmp_path):
     names = sorted(p.name for p in out.iterdir())
     assert names == [
         "archives_arm-v0.png",
-        "descriptor_variance_arm-v0.png",
+        "descriptor_std_arm-v0.png",
         "pareto_arm-v0.png",
         "summary.csv",
         "summary.md",
@@ -162,8 +166,8 @@ def test_runs_of_one_task_on_two_backends_are_never_pooled(store, tmp_path):
     # V_max is pooled within each backend: the scores are those of each backend's runs alone
     for backend in ("jax", "other-backend"):
         mine = [r for r in runs if r.backend == backend]
-        variances = np.stack([r.arrays("descriptor_variance")["descriptor_variance"] for r in mine])
-        expected = np.asarray(metrics.reproducibility_score(variances))
+        stds = np.stack([r.arrays("descriptor_std")["descriptor_std"] for r in mine])
+        expected = np.asarray(metrics.reproducibility_score(stds))
         got = [
             records[(r.spec.seed, r.spec.label, r.spec.sampling_size)]["reproducibility_score"]
             for r in mine

@@ -57,6 +57,23 @@ def test_run_writes_rows_and_archives(tmp_path, capsys):
     assert meta["algorithm"] == "map-elites" and meta["final"]["generation"] == 4
     assert meta["devices"] == ["cpu:0"]  # this process: one CPU device
     assert meta["backend"] == "jax"
+    # it is the sweep's run of the same spec: same key, same shared CVT geometry
+    from uqd_algos import experiments
+
+    spec = experiments.RunSpec(
+        task="arm-v0",
+        algorithm="map-elites",
+        sampling_size=128,
+        generations=4,
+        seed=0,
+        log_every=2,
+        num_reevals=8,
+        num_cells=32,
+    )
+    swept = experiments.run_spec(spec)
+    with np.load(out / "archives.npz", allow_pickle=False) as archives:
+        np.testing.assert_array_equal(archives["store_genotypes"], swept.store.genotypes)
+        np.testing.assert_array_equal(archives["centroids"], swept.centroids)
 
 
 def test_run_reports_bad_arguments_with_exit_status_2(tmp_path, capsys):

@@ -30,6 +30,32 @@ def tiny_spec(algorithm="map-elites", **changes):
 # -- run specs ---------------------------------------------------------------------------------
 
 
+def test_runs_of_two_algorithms_at_one_seed_draw_independent_keys():
+    spec = tiny_spec(generations=2)
+
+    def key_data(**changes):
+        return np.asarray(jax.random.key_data(dataclasses.replace(spec, **changes).key()))
+
+    same = key_data()
+    np.testing.assert_array_equal(same, np.asarray(jax.random.key_data(spec.key())))
+    for changes in (
+        dict(label="deep-grid"),
+        dict(sampling_size=1024),
+        dict(task="arm-deterministic-v0"),
+        dict(seed=1),
+    ):
+        assert not np.array_equal(key_data(**changes), same), changes
+    # two labels of one algorithm: different initial populations and archives over one shared
+    # CVT geometry; one run repeated is bit-identical
+    first = experiments.run_spec(spec)
+    again = experiments.run_spec(spec)
+    other = experiments.run_spec(dataclasses.replace(spec, label="map-elites-copy"))
+    np.testing.assert_array_equal(first.store.genotypes, again.store.genotypes)
+    np.testing.assert_array_equal(first.columns()["qd_score"], again.columns()["qd_score"])
+    assert not np.array_equal(first.store.genotypes, other.store.genotypes)
+    np.testing.assert_array_equal(first.centroids, other.centroids)
+
+
 def test_run_spec_round_trips_and_names_itself():
     spec = tiny_spec(params={"depth": 4}, algorithm="deep-grid", task_options={})
     assert spec.params == (("depth", 4),)
@@ -314,7 +340,7 @@ def test_a_killed_sweep_resumes_without_duplicate_or_lost_rows(tmp_path):
     left, right = RunStore(root, resumed), RunStore(reference, resumed)
     a, b = left.read_rows(), right.read_rows()
     for name in a:
-        if name != "time_s":
+        if name not in ("time_s", "wall_s"):
             np.testing.assert_array_equal(a[name], b[name], err_msg=name)
     c, d = left.read_result(), right.read_result()
     for name in c:

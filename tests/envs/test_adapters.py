@@ -124,7 +124,7 @@ def test_score_archive_is_the_corrected_metrics_in_two_lines(task, population):
     plain = metrics.qd_metrics(ours.fitness, qd_offset=task.spec.qd_offset)
     assert scores.qd_score == pytest.approx(float(plain.qd_score))
     assert scores.coverage == pytest.approx(len(cvt) / 32)
-    # one noisy evaluation per solution overstates the archive (spec 0.4)
+    # one noisy evaluation per solution overstates the archive (docs/methodology.md: Metrics)
     assert scores.qd_score_loss > 0
 
 

@@ -108,8 +108,8 @@ def test_corrected_archive_of_a_deterministic_task_is_the_archive(centroids):
     np.testing.assert_allclose(result.corrected.descriptors, original.descriptors, atol=1e-6)
     np.testing.assert_array_equal(result.corrected.genotypes, original.genotypes)
     filled = np.asarray(original.occupancy)
-    np.testing.assert_array_equal(np.asarray(result.fitness_variance)[filled], 0.0)
-    assert np.all(np.isnan(np.asarray(result.fitness_variance)[~filled]))
+    np.testing.assert_array_equal(np.asarray(result.fitness_std)[filled], 0.0)
+    assert np.all(np.isnan(np.asarray(result.fitness_std)[~filled]))
     loss = metrics.qd_score_loss(
         metrics.qd_score(original.fitness, qd_offset=1.0),
         metrics.qd_score(result.corrected.fitness, qd_offset=1.0),
@@ -161,7 +161,7 @@ def test_median_error_shrinks_as_m_grows(centroids):
     assert errors[1024][0] < 0.01 * 1.2533 * 0.6745 / np.sqrt(1024) * 2
 
 
-def test_mean_statistic_and_variances(centroids):
+def test_mean_statistic_and_standard_deviations(centroids):
     task = uqd_envs.make("arm-v0")
     original = _single_evaluation_archive(task, centroids)
     result = _reevaluate(task, original, centroids, seed=3, num_reevals=512, statistic="mean")
@@ -171,12 +171,10 @@ def test_mean_statistic_and_variances(centroids):
     np.testing.assert_allclose(
         np.asarray(result.fitness)[filled], np.asarray(clean_f)[filled], atol=2.2e-3
     )
-    # variance of 512 samples of N(0, 1e-4): relative sd sqrt(2/512) = 6%
+    # std of 512 samples of N(0, 1e-4): relative sd 1/sqrt(2 * 512) = 3.1%, averaged over cells
+    np.testing.assert_allclose(np.mean(np.asarray(result.fitness_std)[filled]), 0.01, rtol=0.03)
     np.testing.assert_allclose(
-        np.mean(np.asarray(result.fitness_variance)[filled]), 1e-4, rtol=0.05
-    )
-    np.testing.assert_allclose(
-        np.mean(np.asarray(result.descriptor_variance)[filled], axis=0), [1e-4, 1e-4], rtol=0.05
+        np.mean(np.asarray(result.descriptor_std)[filled], axis=0), [0.01, 0.01], rtol=0.03
     )
 
 
@@ -213,7 +211,7 @@ def test_fast_path_of_a_deep_archive_gives_the_samples_of_a_full_reevaluation(ce
         b = metrics.reevaluate(slow, genotypes, key=jax.random.key(8), **kwargs)
         for x, y in zip(a[1:5], b[1:5], strict=True):
             np.testing.assert_allclose(x, y, atol=1e-6)
-        assert np.all(np.asarray(a.fitness_variance) > 0)  # noisy samples of drawn slots
+        assert np.all(np.asarray(a.fitness_std) > 0)  # noisy samples of drawn slots
 
 
 def test_results_do_not_depend_on_the_chunk_size_or_on_other_rows(centroids):
@@ -296,7 +294,7 @@ def test_reevaluation_of_failing_solutions():
         num_reevals=16,
     )
     assert float(result.fitness[0]) == -np.inf  # always fails: dead in the corrected archive
-    assert np.isnan(float(result.fitness_variance[0]))
+    assert np.isnan(float(result.fitness_std[0]))
     assert np.isfinite(float(result.fitness[1]))
     assert int(result.corrected.occupancy.sum()) == 1
 
@@ -335,7 +333,7 @@ def test_deep_archive_best_and_in_cell_variants():
     for row in (0, 1):
         values = sorted(np.asarray(slot_fitness[row])[np.isfinite(slot_fitness[row])])[-2:]
         assert values[0] - 1e-6 <= float(in_cell.fitness[row]) <= values[1] + 1e-6
-    assert float(in_cell.fitness_variance[0]) > 0  # two different individuals were sampled
+    assert float(in_cell.fitness_std[0]) > 0  # two different individuals were sampled
     # the corrected archive holds each row's best-slot genotype
     np.testing.assert_array_equal(
         np.sort(np.asarray(in_cell.corrected.genotypes[:, 0])), np.float32([0.5, 0.55])
@@ -393,57 +391,99 @@ def test_reevaluate_bad_input(centroids):
 
 
 def test_reproducibility_score_closed_form():
-    variances = jnp.asarray([[0.1, jnp.nan, 0.2], [0.05, 0.3, 0.4]])
+    dispersions = jnp.asarray([[0.1, jnp.nan, 0.2], [0.05, 0.3, 0.4]])
     # V_max = [0.1, 0.3, 0.4]
-    np.testing.assert_allclose(metrics.max_variance_per_cell(variances), [0.1, 0.3, 0.4])
+    np.testing.assert_allclose(metrics.max_dispersion_per_cell(dispersions), [0.1, 0.3, 0.4])
     np.testing.assert_allclose(
-        metrics.reproducibility_score(variances), [0.0 + 0.5, 0.5 + 0.0 + 0.0], atol=1e-6
+        metrics.reproducibility_score(dispersions), [0.0 + 0.5, 0.5 + 0.0 + 0.0], atol=1e-6
     )
-    np.testing.assert_allclose(metrics.fitness_reproducibility_score(variances), [0.5, 0.5])
+    np.testing.assert_allclose(metrics.fitness_reproducibility_score(dispersions), [0.5, 0.5])
 
 
-def test_reproducibility_score_of_zero_variance_counts_filled_cells():
-    variances = jnp.asarray([[0.0, 0.0, jnp.nan], [jnp.nan, 0.0, jnp.nan]])
-    np.testing.assert_array_equal(metrics.reproducibility_score(variances), [2.0, 1.0])
+def test_reproducibility_score_of_zero_dispersion_counts_filled_cells():
+    dispersions = jnp.asarray([[0.0, 0.0, jnp.nan], [jnp.nan, 0.0, jnp.nan]])
+    np.testing.assert_array_equal(metrics.reproducibility_score(dispersions), [2.0, 1.0])
 
 
 def test_reproducibility_with_explicit_occupancy_and_bad_input():
-    variances = jnp.asarray([[0.2, 0.4], [0.1, 0.0]])
+    dispersions = jnp.asarray([[0.2, 0.4], [0.1, 0.0]])
     occupancy = jnp.asarray([[True, False], [True, True]])
     np.testing.assert_allclose(
-        metrics.reproducibility_score(variances, occupancy), [0.0, 0.5 + 1.0]
+        metrics.reproducibility_score(dispersions, occupancy), [0.0, 0.5 + 1.0]
     )
-    with pytest.raises(ValueError, match="variances must have 2 dimensions"):
+    with pytest.raises(ValueError, match="dispersions must have 2 dimensions"):
         metrics.reproducibility_score(jnp.zeros(3))
     with pytest.raises(ValueError, match="finite and >= 0"):
         metrics.reproducibility_score(jnp.asarray([[-1.0, 0.0]]))
     with pytest.raises(ValueError, match="occupancy must have shape"):
-        metrics.reproducibility_score(variances, jnp.ones((2, 3), bool))
+        metrics.reproducibility_score(dispersions, jnp.ones((2, 3), bool))
 
 
-def test_variance_archives_from_a_reevaluation(centroids):
+def test_dispersion_archives_from_a_reevaluation(centroids):
     task = uqd_envs.make("arm-v0")
     original = _single_evaluation_archive(task, centroids)
     result = _reevaluate(task, original, centroids, seed=8, num_reevals=512)
-    variance = metrics.variance_archives(result)
+    dispersion = metrics.dispersion_archives(result)
+    assert dispersion.dispersion == "std"
     filled = np.asarray(original.occupancy)
-    np.testing.assert_array_equal(variance.occupancy, filled)
-    assert np.all(np.isnan(np.asarray(variance.descriptor_variance)[~filled]))
+    np.testing.assert_array_equal(dispersion.occupancy, filled)
+    assert np.all(np.isnan(np.asarray(dispersion.descriptor)[~filled]))
+    # the per-dimension std of N(0, 1e-4) noise is 0.01 (3.1% relative sd per cell)
+    np.testing.assert_allclose(np.mean(np.asarray(dispersion.descriptor)[filled]), 0.01, rtol=0.03)
+    variance = metrics.dispersion_archives(result, dispersion="variance")
     np.testing.assert_allclose(
-        np.mean(np.asarray(variance.descriptor_variance)[filled]), 1e-4, rtol=0.05
+        np.asarray(variance.descriptor)[filled],
+        np.mean(np.asarray(result.descriptor_std)[filled] ** 2, axis=-1),
+        rtol=1e-6,
     )
-    # a pool of one run: each cell's variance is its own maximum, so RS = 0
-    assert float(metrics.reproducibility_score(variance.descriptor_variance[None])[0]) == 0.0
+    np.testing.assert_allclose(
+        np.asarray(variance.fitness)[filled], np.asarray(dispersion.fitness)[filled] ** 2
+    )
+    # a pool of one run: each cell's dispersion is its own maximum, so RS = 0
+    assert float(metrics.reproducibility_score(dispersion.descriptor[None])[0]) == 0.0
     # a pool of two re-evaluations of the same archive: equal noise everywhere, so each cell's
-    # two variances are within sampling error (F(511, 511) ratios, almost surely > 0.75)
-    again = metrics.variance_archives(
+    # two stds are within sampling error (ratios of stds of 512 samples, almost surely > 0.85)
+    again = metrics.dispersion_archives(
         _reevaluate(task, original, centroids, seed=9, num_reevals=512)
     )
-    pool = jnp.stack([variance.descriptor_variance, again.descriptor_variance])
+    pool = jnp.stack([dispersion.descriptor, again.descriptor])
     scores = np.asarray(metrics.reproducibility_score(pool))
-    assert np.all(scores > 0) and scores.sum() < 0.25 * filled.sum()
+    assert np.all(scores > 0) and scores.sum() < 0.15 * filled.sum()
     with pytest.raises(TypeError, match="ReevaluationResult"):
-        metrics.variance_archives(original)
+        metrics.dispersion_archives(original)
+    with pytest.raises(ValueError, match=r"dispersion must be one of \('std', 'variance'\)"):
+        metrics.dispersion_archives(result, dispersion="var")
+
+
+def test_reproducibility_ranks_runs_on_standard_deviations_not_variances():
+    # a reference run fills 1000 cells at sigma = 1 (V_max = 1 everywhere); run A fills the 1000
+    # cells at sigma = 0.5, run B 600 of them at sigma = 0.1, each with two descriptor dims:
+    # on sigma A scores 1000 * 0.5 = 500 and B 600 * 0.9 = 540 (B first); on sigma^2, 750 and
+    # 600 * 0.99 = 594 (A first)
+    cells = 1000
+
+    def run(sigma, filled):
+        occupancy = jnp.arange(cells) < filled
+        std = jnp.where(occupancy, sigma, jnp.nan)
+        return metrics.ReevaluationResult(
+            corrected=None,
+            fitness=jnp.zeros(cells),
+            descriptors=jnp.zeros((cells, 2)),
+            fitness_std=std,
+            descriptor_std=jnp.stack([std, std], axis=-1),
+            occupancy=occupancy,
+        )
+
+    pool = [run(1.0, 1000), run(0.5, 1000), run(0.1, 600)]
+    for dispersion, expected in (("std", [0, 500, 540]), ("variance", [0, 750, 594])):
+        archives = [metrics.dispersion_archives(r, dispersion=dispersion) for r in pool]
+        rs = metrics.reproducibility_score(jnp.stack([a.descriptor for a in archives]))
+        frs = metrics.fitness_reproducibility_score(jnp.stack([a.fitness for a in archives]))
+        np.testing.assert_allclose(rs, expected, rtol=1e-5, atol=1e-3)
+        np.testing.assert_allclose(frs, expected, rtol=1e-5, atol=1e-3)
+    default = [metrics.dispersion_archives(r) for r in pool]
+    scores = metrics.reproducibility_score(jnp.stack([a.descriptor for a in default]))
+    assert scores[2] > scores[1]  # the default (std) ranks B above A
 
 
 # -- time to convergence ------------------------------------------------------------------------

@@ -45,7 +45,7 @@ ALGORITHMS: dict[str, Any] = {
     "parallel-adaptive-sampling": ParallelAdaptiveSamplingConfig(depth=2),
     "adaptive-sampling": AdaptiveSamplingConfig(depth=2),
 }
-"""The registered algorithms with the paper's defaults (spec 0.3)."""
+"""The registered algorithms with the paper's defaults (docs/methodology.md: Algorithms)."""
 
 
 def list_algorithms() -> tuple[str, ...]:

@@ -19,9 +19,9 @@ generation):
    the elite's ("not promising"). If it gets there, it is inserted by the elitist depth rule
    and becomes the elite; the old elite stays in the depth.
 
-The thresholds of the original paper are not given in the UQD paper (spec 9.9); ours are the
-config fields below. The initial population (``S`` individuals, one evaluation each) is inserted
-by the elitist depth rule.
+The thresholds of the original paper are not given in the UQD paper (docs/methodology.md:
+Adaptive-sampling); ours are the config fields below. The initial population (``S`` individuals, one
+evaluation each) is inserted by the elitist depth rule.
 """
 
 from __future__ import annotations

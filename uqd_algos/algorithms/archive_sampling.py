@@ -1,4 +1,6 @@
-"""Archive-sampling (spec 2.8) and the machinery it shares with Parallel-Adaptive-Sampling.
+"""Archive-sampling and the machinery it shares with Parallel-Adaptive-Sampling.
+
+See docs/methodology.md: Archive-sampling.
 
 Every generation, one call evaluates all ``C * D`` archive slots once more *and* the offspring
 (generated from the archive before this re-evaluation, as the authors' code does; App. E of the

@@ -1,11 +1,12 @@
-"""Deep-Grid and Deep-Grid-sampling (spec 2.5, 2.6).
+"""Deep-Grid and Deep-Grid-sampling (docs/methodology.md: Deep-Grid; Deep-Grid-sampling).
 
 Each cell keeps ``D = 32`` solutions. Parents are drawn from a uniformly chosen filled cell by
 the in-cell roulette (min-max normalised fitness, uniform fallback), and every valid offspring is
 added (:func:`~uqd_algos.containers.insert_add_all`): at most ``D`` newcomers per cell per
 generation, into empty slots first, then over random occupants. ``num_samples = N > 1`` is
 Deep-Grid-sampling (``B = S / N``, means over the ``N`` samples). The initial population is
-inserted once. The corrected metrics use the in-cell selector (spec 3.2).
+inserted once. The corrected metrics use the in-cell selector (docs/methodology.md: In-cell
+corrected archive (Deep-Grid)).
 """
 
 from __future__ import annotations

@@ -1,4 +1,6 @@
-"""MAP-Elites, MAP-Elites-Random and MAP-Elites-sampling (spec 2.1-2.3).
+"""MAP-Elites, MAP-Elites-Random and MAP-Elites-sampling.
+
+See docs/methodology.md: MAP-Elites; MAP-Elites-Random; MAP-Elites-sampling.
 
 One elite per cell, elitist insertion. ``num_samples = N > 1`` evaluates every offspring (and
 the initial population) ``N`` times and keeps the means (MAP-Elites-sampling, ``B = S / N``);

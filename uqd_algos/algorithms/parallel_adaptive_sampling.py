@@ -1,11 +1,11 @@
-"""Parallel-Adaptive-Sampling, PAS (spec 2.9).
+"""Parallel-Adaptive-Sampling, PAS (docs/methodology.md: Parallel-Adaptive-Sampling).
 
 Archive-sampling whose offspring are each evaluated ``N_t`` times, where ``N_t`` is the floor of
 the median evaluation count of the filled archive slots, recomputed every generation, and
 ``B_t = (S - C * D) // N_t``. The request always has ``S`` rows: offspring ``b < B_t`` fills rows
 ``[b N_t, (b + 1) N_t)`` of the offspring part and the remaining rows are masked padding, so a
 new ``N_t`` never recompiles anything. Counts are aligned with their solutions (the authors'
-code misaligns them when ``N_t > 1``, spec 2.9).
+code misaligns them when ``N_t > 1``, docs/methodology.md: Parallel-Adaptive-Sampling).
 """
 
 from __future__ import annotations

@@ -2,7 +2,8 @@
 
 * :func:`pareto_plot`: corrected QD-Score (% of the best median) against the time to
   convergence (minutes), one point per (algorithm, sampling size) at the medians over
-  replications, marker size growing with the sampling size, the Pareto front drawn (spec 3.7).
+  replications, marker size growing with the sampling size, the Pareto front drawn
+  (docs/methodology.md: Pareto plot).
 * :func:`metric_vs_sampling_size`: a metric against ``log2 S``, the median over replications
   with the quartile band, one line per algorithm (QD-Score loss, RS, FRS...).
 * :func:`archive_heatmaps`: archives over their CVT cells (each point of the descriptor box
@@ -71,7 +72,7 @@ def pareto_plot(
         axis.scatter([], [], color=colours[label], label=label)
     for size in sizes:
         axis.scatter([], [], s=30 + 40 * sizes.index(size), color="0.6", label=f"S = {size}")
-    axis.set_xlabel("time to convergence (minutes, median)")
+    axis.set_xlabel("time to convergence (minutes, median; algorithm clock, compilation excluded)")
     axis.set_ylabel("corrected QD-Score (% of the best median)")
     axis.set_title(f"{title or task}: Pareto front outlined")
     axis.legend(fontsize=7, loc="best")

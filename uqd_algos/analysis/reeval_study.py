@@ -1,4 +1,6 @@
-"""The re-evaluation-count study of the paper's Appendix B (spec 3.8): how large must M be?
+"""The re-evaluation-count study of the paper's Appendix B): how large must M be?
+
+See docs/methodology.md: Re-evaluation study (Appendix B.
 
 For each of ``replications`` MAP-Elites runs of a task, every solution of the final archive is
 re-evaluated ``M_max`` times for a ground truth (the mean and the median of its fitness, and of

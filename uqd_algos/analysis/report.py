@@ -8,9 +8,9 @@
 * ``wilcoxon.csv`` and ``wilcoxon.md``: the pairwise rank-sum tests of every (task, backend,
   sampling size, metric) family, with Bonferroni-corrected p-values;
 * per task: ``pareto_<task>.png``, ``vs_sampling_size_<task>.png`` (QD-Score loss, RS and FRS
-  against log2 S) and ``archives_<task>.png`` / ``descriptor_variance_<task>.png`` (the
-  corrected archive and the descriptor variance archive of each algorithm at the largest
-  sampling size, lowest seed).
+  against log2 S) and ``archives_<task>.png`` / ``descriptor_std_<task>.png`` (the
+  corrected archive and the descriptor standard-deviation archive of each algorithm at the
+  largest sampling size, lowest seed).
 
 A task run on two backends (Brax and MuJoCo, say) follows different dynamics on each: its runs
 are never pooled or compared across backends. Each backend then has its own rows, tests and
@@ -71,7 +71,14 @@ def _backends(records: Sequence[dict]) -> dict[str, list[str]]:
 
 
 def _summary_markdown(records: Sequence[dict]) -> str:
-    lines = ["# Summary: median [quartiles] over replications", ""]
+    lines = [
+        "# Summary: median [quartiles] over replications",
+        "",
+        "Times are on the algorithm's clock, compilation and metrics excluded "
+        "(`time_to_convergence_s`, also the Pareto plots' axis); `summary.csv` gives them on "
+        "the paper's clock too, compilation included (`wall_s`, `time_to_convergence_wall_s`).",
+        "",
+    ]
     for task, names in _backends(records).items():
         if len(names) > 1:
             lines += [
@@ -208,7 +215,7 @@ def write_report(root: str | os.PathLike, out: str | os.PathLike) -> list[Path]:
                 continue  # the heatmaps are for 2-D descriptors
             for field, stem, colour in (
                 ("corrected_fitness", "archives", "corrected fitness"),
-                ("descriptor_variance", "descriptor_variance", "descriptor variance"),
+                ("descriptor_std", "descriptor_std", "descriptor std"),
             ):
                 size, panels = _archive_panels(runs, task, backend, field)
                 written.append(

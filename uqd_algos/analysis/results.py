@@ -1,13 +1,19 @@
-"""Loading a result store and the per-run figures of the paper's comparison (spec 0.4, 3.5-3.7).
+"""Loading a result store and the per-run figures of the paper's comparison.
+
+See docs/methodology.md: Reproducibility-Score and Fitness-Reproducibility-Score; Time to
+convergence; Pareto plot.
 
 :func:`load_runs` reads the finished runs of a store; :func:`summarise` gives one record per run:
 the final QD-Score and corrected QD-Score, the QD-Score loss, the corrected coverage, the time to
 convergence (the first logged time at which the corrected QD-Score reaches 95% of its final
-value, paper definition), and the Reproducibility-Score and Fitness-Reproducibility-Score with
-the per-cell ``V_max`` pooled over every compared run of the same task. Runs pool only when they
-share an archive geometry and dynamics: same task, backend, number of cells and centroid seed (a
-sweep's default). Runs of one task on two backends (Brax's spring pipeline and MuJoCo, say)
-simulate different dynamics and are never compared with each other.
+value, paper definition) on two clocks (``time_to_convergence_s`` on the algorithm's time,
+compilation excluded, which compares algorithms fairly; ``time_to_convergence_wall_s`` with the
+compilation, the paper's clock), and the Reproducibility-Score and Fitness-Reproducibility-Score
+with the per-cell ``V_max`` pooled over every compared run of the same task.
+
+Runs pool only when they share an archive geometry and dynamics: same task, backend, number of
+cells and centroid seed (a sweep's default). Runs of one task on two backends (Brax's spring
+pipeline and MuJoCo, say) simulate different dynamics and are never compared with each other.
 """
 
 from __future__ import annotations
@@ -35,11 +41,13 @@ SUMMARY_FIELDS = (
     "generations",
     "evaluations",
     "time_s",
+    "wall_s",
     "qd_score",
     "corrected_qd_score",
     "qd_score_loss",
     "corrected_coverage",
     "time_to_convergence_s",
+    "time_to_convergence_wall_s",
     "reproducibility_score",
     "fitness_reproducibility_score",
 )
@@ -115,16 +123,16 @@ def _pooled_scores(runs: Sequence[RunRecord]) -> dict[str, tuple[float, float]]:
         pools[run.pool].append(run)
     scores = {}
     for pool, members in pools.items():
-        loaded = [m.arrays("centroids", "descriptor_variance", "fitness_variance") for m in members]
+        loaded = [m.arrays("centroids", "descriptor_std", "fitness_std") for m in members]
         reference = loaded[0]["centroids"]
         for member, arrays in zip(members, loaded, strict=True):
             if not np.array_equal(arrays["centroids"], reference):
                 raise ValueError(
                     f"runs {members[0].store.run_id} and {member.store.run_id} of pool {pool} "
-                    "have different centroids; their per-cell variances cannot be pooled"
+                    "have different centroids; their per-cell stds cannot be pooled"
                 )
-        descriptor = np.stack([a["descriptor_variance"] for a in loaded])
-        fitness = np.stack([a["fitness_variance"] for a in loaded])
+        descriptor = np.stack([a["descriptor_std"] for a in loaded])
+        fitness = np.stack([a["fitness_std"] for a in loaded])
         rs = np.asarray(metrics.reproducibility_score(descriptor))
         frs = np.asarray(metrics.fitness_reproducibility_score(fitness))
         for member, r, f in zip(members, rs, frs, strict=True):
@@ -157,12 +165,16 @@ def summarise(runs: Sequence[RunRecord], *, fraction: float = 0.95) -> list[dict
                 "generations": int(rows["generation"][-1]),
                 "evaluations": int(rows["evaluations"][-1]),
                 "time_s": float(rows["time_s"][-1]),
+                "wall_s": float(rows["wall_s"][-1]),
                 "qd_score": float(rows["qd_score"][-1]),
                 "corrected_qd_score": float(rows["corrected_qd_score"][-1]),
                 "qd_score_loss": float(rows["qd_score_loss"][-1]),
                 "corrected_coverage": float(rows["corrected_coverage"][-1]),
                 "time_to_convergence_s": metrics.time_to_convergence(
                     rows["time_s"], rows["corrected_qd_score"], fraction=fraction
+                ),
+                "time_to_convergence_wall_s": metrics.time_to_convergence(
+                    rows["wall_s"], rows["corrected_qd_score"], fraction=fraction
                 ),
                 "reproducibility_score": rs,
                 "fitness_reproducibility_score": frs,

@@ -3,8 +3,8 @@
 The test is ``scipy.stats.ranksums`` (two-sided Wilcoxon rank-sum, normal approximation), as in
 the authors' analysis, on the per-replication values of two algorithms. Within one family (a
 task, a sampling size and a metric) the ``m = k (k - 1) / 2`` pairwise p-values of ``k``
-algorithms are Bonferroni-corrected: ``p_adj = min(1, m p)`` (spec 0.4; the authors' code applies
-no correction).
+algorithms are Bonferroni-corrected: ``p_adj = min(1, m p)`` (docs/methodology.md: Metrics; the
+authors' code applies no correction).
 """
 
 from __future__ import annotations
@@ -105,7 +105,9 @@ def quartiles(values: Sequence[float]) -> tuple[float, float, float]:
 
 
 def pareto_front(quality: Sequence[float], time: Sequence[float]) -> np.ndarray:
-    """Which points are on the front of high quality and low time (spec 3.7).
+    """Which points are on the front of high quality and low time.
+
+    See docs/methodology.md: Pareto plot.
 
     A point is dominated when another has ``(quality >=, time <)`` or ``(quality >, time <=)``.
 

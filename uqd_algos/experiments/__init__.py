@@ -13,7 +13,7 @@ checkpoint. ``uqd sweep CONFIG --out DIR`` does the same from the command line.
 """
 
 from uqd_algos.experiments.config import Sweep, expand, load_config
-from uqd_algos.experiments.spec import RunSpec
+from uqd_algos.experiments.spec import RunSpec, run_key
 from uqd_algos.experiments.store import (
     DamagedFileWarning,
     ResultStore,
@@ -47,6 +47,7 @@ __all__ = [
     "expand",
     "load_config",
     "result_arrays",
+    "run_key",
     "run_spec",
     "run_sweep",
     "state_template",

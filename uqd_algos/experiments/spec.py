@@ -14,7 +14,7 @@ import json
 from collections.abc import Mapping
 from typing import Any
 
-__all__ = ["RunSpec"]
+__all__ = ["RunSpec", "run_key"]
 
 _SCALARS = (bool, int, float, str)
 
@@ -66,7 +66,8 @@ class RunSpec:
         algorithm: A registered algorithm name, for example ``"archive-sampling"``.
         sampling_size: ``S``, evaluations per generation.
         generations: Generations after the initial population.
-        seed: The run's seed; the key is ``jax.random.key(seed)``.
+        seed: The run's seed; its key is :func:`run_key` of the seed, task, label and
+            sampling size.
         task_options: Overrides of the task's options (``episode_length``, ``pipeline``,
             ``backend``...), as sorted ``(name, value)`` pairs; give a dict, it is frozen.
         params: Overrides of the algorithm's paper defaults (``num_samples``, ``depth``...),
@@ -157,10 +158,32 @@ class RunSpec:
         return uqd_algos.make_config(self.algorithm, **dict(self.params))
 
     def key(self):
-        """The run's PRNG key."""
-        import jax
+        """The run's PRNG key (see :func:`run_key`)."""
+        return run_key(self.seed, self.task, self.label, self.sampling_size)
 
-        return jax.random.key(self.seed)
+
+def run_key(seed: int, task: str, label: str, sampling_size: int):
+    """The PRNG key of a run: ``seed``'s key folded with a stable hash of its other identifiers.
+
+    ``fold_in(jax.random.key(seed), h)``, ``h`` the first 31 bits of the SHA-256 of
+    ``[task, label, sampling_size]`` as JSON. The runs of two algorithms (or two sampling sizes,
+    or two tasks) at one seed thus draw independent initial populations, variations and metric
+    samples, as the unpaired rank-sum tests of the report assume; the same run always draws the
+    same keys. The archive geometry is not drawn from it: a sweep's runs share their CVT
+    centroids through ``centroid_seed`` (the per-cell ``V_max`` of the Reproducibility-Score
+    compares like cells).
+
+    Args:
+        seed: The replication's seed, ``>= 0``.
+        task: The task id.
+        label: The algorithm's label (its name, with its parameter overrides).
+        sampling_size: ``S``.
+    """
+    import jax
+
+    text = json.dumps([task, label, sampling_size])
+    stream = int.from_bytes(hashlib.sha256(text.encode()).digest()[:4], "little") & 0x7FFFFFFF
+    return jax.random.fold_in(jax.random.key(seed), stream)
 
 
 def _make_task(task_id: str, options: tuple[tuple[str, Any], ...]):

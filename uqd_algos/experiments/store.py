@@ -61,6 +61,7 @@ ROW_FIELDS = (
     "generation",
     "evaluations",
     "time_s",
+    "wall_s",
     "qd_score",
     "coverage",
     "max_fitness",
@@ -70,6 +71,9 @@ ROW_FIELDS = (
     "qd_score_loss",
 )
 
+
+RESULT_ARRAYS = frozenset({"centroids", "corrected_fitness", "fitness_std", "descriptor_std"})
+"""The arrays a finished run's ``result.npz`` must hold to count as finished."""
 
 TEMPORARY = ".tmp"  # the suffix of atomic_write's temporary files
 
@@ -182,9 +186,17 @@ def _rows_to_columns(rows) -> dict[str, np.ndarray]:
     }
 
 
+def _with_wall_clock(columns: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Rows stored before runs logged ``wall_s`` get their ``time_s`` (no compilation known)."""
+    if "wall_s" not in columns and "time_s" in columns:
+        columns = {**columns, "wall_s": columns["time_s"]}
+    return columns
+
+
 def _columns_to_rows(columns: Mapping[str, np.ndarray]):
     from uqd_algos.runner import LogRow
 
+    columns = _with_wall_clock(dict(columns))
     count = len(columns["generation"])
     return tuple(
         LogRow(
@@ -202,7 +214,7 @@ def result_arrays(result) -> dict[str, np.ndarray]:
 
     ``centroids``, the archive's best solution per cell (``genotypes``, ``fitness``,
     ``descriptors``), the corrected archive (``corrected_*``), the per-cell re-evaluation
-    variances (``fitness_variance``, ``descriptor_variance``, on the archive's own cells) and
+    standard deviations (``fitness_std``, ``descriptor_std``, on the archive's own cells) and
     every slot of the cell store (``store_*``).
     """
     return {
@@ -213,8 +225,8 @@ def result_arrays(result) -> dict[str, np.ndarray]:
         "corrected_genotypes": np.asarray(result.corrected.genotypes),
         "corrected_fitness": np.asarray(result.corrected.fitness),
         "corrected_descriptors": np.asarray(result.corrected.descriptors),
-        "fitness_variance": np.asarray(result.variance.fitness_variance),
-        "descriptor_variance": np.asarray(result.variance.descriptor_variance),
+        "fitness_std": np.asarray(result.dispersion.fitness),
+        "descriptor_std": np.asarray(result.dispersion.descriptor),
         "store_genotypes": np.asarray(result.store.genotypes),
         "store_fitness": np.asarray(result.store.fitness),
         "store_descriptors": np.asarray(result.store.descriptors),
@@ -305,7 +317,8 @@ class RunStore:
         path = self.path / "result.npz"
         try:
             with np.load(path, allow_pickle=False) as data:
-                missing = {"centroids", "corrected_fitness"} - set(data.files)
+                # a result stored before runs kept standard deviations lacks them: rerun
+                missing = RESULT_ARRAYS - set(data.files)
         except _DAMAGE as error:
             return path, error
         return (path, KeyError(f"no {sorted(missing)}")) if missing else None
@@ -349,6 +362,8 @@ class RunStore:
         arrays.update({f"rows/{name}": values for name, values in columns.items()})
         arrays["generation"] = np.asarray(checkpoint.generation, np.int64)
         arrays["time_s"] = np.asarray(checkpoint.time_s, np.float64)
+        wall_s = checkpoint.time_s if checkpoint.wall_s is None else checkpoint.wall_s
+        arrays["wall_s"] = np.asarray(wall_s, np.float64)
         _write_npz(self.path / "checkpoint.npz", arrays)
         _write_parquet(self.path / "rows.parquet", columns)
 
@@ -365,8 +380,11 @@ class RunStore:
             return None
         try:
             arrays = _read_npz(path)
-            columns = {name: arrays[f"rows/{name}"] for name in ROW_FIELDS}
+            stored = {name[5:]: a for name, a in arrays.items() if name.startswith("rows/")}
+            columns = _with_wall_clock(stored)
+            columns = {name: columns[name] for name in ROW_FIELDS}
             generation, time_s = int(arrays["generation"]), float(arrays["time_s"])
+            wall_s = float(arrays["wall_s"]) if "wall_s" in arrays else time_s
         except _DAMAGE as error:  # a damaged checkpoint: the run starts again
             _warn_damaged(path, error, f"run {self.run_id} starts again from generation 0")
             path.unlink(missing_ok=True)
@@ -378,6 +396,7 @@ class RunStore:
             time_s=time_s,
             state=_tree_from_arrays(arrays, template),
             rows=_columns_to_rows(columns),
+            wall_s=wall_s,
         )
 
     def write_result(self, result) -> None:
@@ -408,7 +427,8 @@ class RunStore:
         if not path.exists():
             return {name: np.zeros(0) for name in ROW_FIELDS}
         table = pq.read_table(path)
-        return {name: table.column(name).to_numpy() for name in table.column_names}
+        columns = {name: table.column(name).to_numpy() for name in table.column_names}
+        return _with_wall_clock(columns)
 
     def read_rows_or_none(self) -> dict[str, np.ndarray] | None:
         """:meth:`read_rows`, or ``None`` (with a :class:`DamagedFileWarning`) if unreadable.

@@ -1,5 +1,5 @@
 <!--
-  Hexapod for uqdbench (spec 4.2 geometry), written for this project; MIT licensed with it.
+  Hexapod for uqdbench (docs/methodology.md: Hexapod geometry), written for this project; MIT licensed with it.
 
   A box base (5 kg) and six legs of three 1 kg links each: a coxa turned by a vertical hip joint,
   a femur and a tibia turned by two horizontal joints whose axis (the local y axis of the leg) is

@@ -1,10 +1,10 @@
-"""Metrics that score any QD archive given as plain arrays (spec 0.4 and part 3).
+"""Metrics that score any QD archive given as plain arrays (docs/methodology.md: Metrics).
 
 * :mod:`~uqd_envs.metrics.qd`: :func:`qd_score` (with offset), :func:`coverage`,
   :func:`max_fitness`, :func:`qd_metrics`, :func:`qd_score_loss`.
 * :mod:`~uqd_envs.metrics.reevaluation`: :func:`reevaluate`, the corrected archive from ``M``
   re-evaluations, with :func:`roulette_selector` for deep archives.
-* :mod:`~uqd_envs.metrics.reproducibility`: :func:`variance_archives`,
+* :mod:`~uqd_envs.metrics.reproducibility`: :func:`dispersion_archives` (stds by default),
   :func:`reproducibility_score`, :func:`fitness_reproducibility_score`.
 * :mod:`~uqd_envs.metrics.convergence`: :func:`time_to_convergence`.
 """
@@ -26,23 +26,26 @@ from uqd_envs.metrics.reevaluation import (
     roulette_selector,
 )
 from uqd_envs.metrics.reproducibility import (
-    VarianceArchives,
+    DISPERSIONS,
+    DispersionArchives,
+    dispersion_archives,
     fitness_reproducibility_score,
-    max_variance_per_cell,
+    max_dispersion_per_cell,
     reproducibility_score,
-    variance_archives,
 )
 
 __all__ = [
+    "DISPERSIONS",
+    "DispersionArchives",
     "QDMetrics",
     "ReevaluationResult",
     "Selector",
-    "VarianceArchives",
     "best_selector",
     "coverage",
+    "dispersion_archives",
     "fitness_reproducibility_score",
+    "max_dispersion_per_cell",
     "max_fitness",
-    "max_variance_per_cell",
     "qd_metrics",
     "qd_score",
     "qd_score_loss",
@@ -50,5 +53,4 @@ __all__ = [
     "reproducibility_score",
     "roulette_selector",
     "time_to_convergence",
-    "variance_archives",
 ]

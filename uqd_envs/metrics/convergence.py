@@ -1,4 +1,4 @@
-"""Time to convergence from a logged series (spec 0.4, 3.6).
+"""Time to convergence from a logged series (docs/methodology.md: Time to convergence).
 
 The paper's definition: the first logged wall-clock time at which the **corrected** QD-Score
 reaches 95% of its final value. Its resolution is the logging period. (The authors' code

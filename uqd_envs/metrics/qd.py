@@ -1,4 +1,6 @@
-"""QD-Score (with offset), coverage, max fitness and QD-Score loss (spec 0.4, 3.3, 3.4).
+"""QD-Score (with offset), coverage, max fitness and QD-Score loss.
+
+See docs/methodology.md: QD-Score, coverage and max fitness; QD-Score loss.
 
 All functions take plain arrays: the per-cell ``fitness (C,)`` of an archive and, optionally, its
 ``occupancy (C,)``. When ``occupancy`` is omitted, a cell is filled when its fitness is above

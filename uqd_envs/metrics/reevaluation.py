@@ -1,17 +1,20 @@
-"""The corrected archive: re-evaluate each solution M times (spec 0.4, 3.1, 3.2).
+"""The corrected archive: re-evaluate each solution M times.
+
+See docs/methodology.md: Corrected archive; In-cell corrected archive (Deep-Grid).
 
 :func:`reevaluate` takes any archive as plain arrays (genotypes and which rows are filled, plus the
 centroids of its cells) and a task. Each filled row is evaluated ``num_reevals`` times with fresh
 keys; the median (or mean) fitness and per-dimension descriptor give the row's estimate, and the
 estimates are re-inserted by their descriptor into a fresh archive over the same centroids (best
-estimated fitness wins a cell). The same function returns the per-row variances that the
-reproducibility metrics use.
+estimated fitness wins a cell). The same function returns the per-row standard deviations that
+the reproducibility metrics use.
 
 **Deep archives** (``genotypes (N, D, G)`` with slot fitness ``(N, D)``): by default the best slot
 of each row is re-evaluated (the "best-solution" variant). With a ``selector`` (for example
 :func:`roulette_selector`, Deep-Grid's in-cell selector) each of the ``M`` samples first draws a
-slot, so the samples of a row can come from different individuals (the "in-cell" variant of spec
-3.2); the row's best-slot genotype is the one placed in the corrected archive.
+slot, so the samples of a row can come from different individuals (the "in-cell" variant,
+see docs/methodology.md: In-cell corrected archive (Deep-Grid)); the row's best-slot genotype is the
+one placed in the corrected archive.
 
 **Fast path.** When the task declares a deterministic simulator and noise on the outcome only
 (``TaskSpec.has_outcome_only_noise``: the Arm, the Hexapod), each solution is simulated once and
@@ -75,10 +78,11 @@ class ReevaluationResult(NamedTuple):
             placed at its estimated descriptor with its estimated fitness.
         fitness: float32 ``(N,)`` estimated fitness per row (``-inf`` for empty rows).
         descriptors: float32 ``(N, d)`` estimated descriptor per row (zeros for empty rows).
-        fitness_variance: float32 ``(N,)`` variance of the fitness over the valid samples
-            (NaN for empty rows).
-        descriptor_variance: float32 ``(N, d)`` per-dimension variance of the descriptor over
-            the valid samples (NaN for empty rows).
+        fitness_std: float32 ``(N,)`` standard deviation of the fitness over the valid
+            samples (NaN for empty rows); population std (``ddof = 0``), so its square is the
+            variance.
+        descriptor_std: float32 ``(N, d)`` per-dimension standard deviation of the descriptor
+            over the valid samples (NaN for empty rows).
         occupancy: bool ``(N,)`` which source rows were filled.
         uncorrected: With stored ``descriptors``: the same statistic of the stored values of
             the sampled slots, re-inserted the same way (``None`` otherwise).
@@ -87,8 +91,8 @@ class ReevaluationResult(NamedTuple):
     corrected: Archive
     fitness: jax.Array
     descriptors: jax.Array
-    fitness_variance: jax.Array
-    descriptor_variance: jax.Array
+    fitness_std: jax.Array
+    descriptor_std: jax.Array
     occupancy: jax.Array
     uncorrected: Archive | None = None
 
@@ -100,7 +104,9 @@ def best_selector(key: jax.Array, slot_fitness: jax.Array, num_samples: int) -> 
 
 
 def roulette_selector(key: jax.Array, slot_fitness: jax.Array, num_samples: int) -> jax.Array:
-    """Deep-Grid's in-cell selector (spec 2.5): min-max normalised fitness roulette.
+    """Deep-Grid's in-cell selector: min-max normalised fitness roulette.
+
+    See docs/methodology.md: Deep-Grid.
 
     Slot ``k`` is drawn with probability ``w_k / sum(w)``, ``w_k = (F_k - min F) / (max F -
     min F)`` over the filled slots (0 for empty ones), so the worst of two or more distinct
@@ -122,12 +128,12 @@ def roulette_selector(key: jax.Array, slot_fitness: jax.Array, num_samples: int)
 
 
 def _statistics(fitness: np.ndarray, descriptors: np.ndarray, statistic: Statistic):
-    """Per-row estimates and variances of ``fitness (n, M)`` and ``descriptors (n, d, M)``.
+    """Per-row estimates and stds of ``fitness (n, M)`` and ``descriptors (n, d, M)``.
 
     Computed with NumPy on the host: its selection-based median is an order of magnitude faster
     than a sort under XLA on a CPU. Failed samples (fitness ``-inf``) count in the fitness
     estimate (a mostly failing solution gets ``-inf``) but not in the descriptor estimate nor the
-    variances.
+    standard deviations.
     """
     valid = np.isfinite(fitness)
     reduce = np.median if statistic == "median" else np.mean
@@ -135,8 +141,8 @@ def _statistics(fitness: np.ndarray, descriptors: np.ndarray, statistic: Statist
         fitness_estimate = reduce(fitness, axis=-1)
     if valid.all():
         descriptor_estimate = reduce(descriptors, axis=-1)
-        fitness_variance = np.var(fitness, axis=-1)
-        descriptor_variance = np.var(descriptors, axis=-1)
+        fitness_std = np.std(fitness, axis=-1)
+        descriptor_std = np.std(descriptors, axis=-1)
     else:
         nan_reduce = np.nanmedian if statistic == "median" else np.nanmean
         masked_f = np.where(valid, fitness, np.nan)
@@ -144,12 +150,12 @@ def _statistics(fitness: np.ndarray, descriptors: np.ndarray, statistic: Statist
         with np.errstate(invalid="ignore"), warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # all-failed rows give NaN
             descriptor_estimate = np.nan_to_num(nan_reduce(masked_d, axis=-1), nan=0.0)
-            fitness_variance = np.nanvar(masked_f, axis=-1)
-            descriptor_variance = np.nanvar(masked_d, axis=-1)
+            fitness_std = np.nanstd(masked_f, axis=-1)
+            descriptor_std = np.nanstd(masked_d, axis=-1)
     fitness_estimate = np.where(np.isnan(fitness_estimate), -np.inf, fitness_estimate)
     return tuple(
         np.asarray(x, np.float32)
-        for x in (fitness_estimate, descriptor_estimate, fitness_variance, descriptor_variance)
+        for x in (fitness_estimate, descriptor_estimate, fitness_std, descriptor_std)
     )
 
 
@@ -449,7 +455,7 @@ def reevaluate(
         pending = (start, samples)
     if pending is not None:
         store(*pending)
-    estimate_f, estimate_d, variance_f, variance_d = (jnp.asarray(e) for e in estimates)
+    estimate_f, estimate_d, std_f, std_d = (jnp.asarray(e) for e in estimates)
 
     best_slot = jnp.argmax(slot_fitness, axis=1)
     top_genotypes = jnp.take_along_axis(genotypes, best_slot[:, None, None], axis=1)[:, 0]
@@ -468,8 +474,8 @@ def reevaluate(
         corrected=corrected,
         fitness=estimate_f,
         descriptors=estimate_d,
-        fitness_variance=variance_f,
-        descriptor_variance=variance_d,
+        fitness_std=std_f,
+        descriptor_std=std_d,
         occupancy=jnp.asarray(row_occupancy),
         uncorrected=uncorrected,
     )

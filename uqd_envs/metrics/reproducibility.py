@@ -1,22 +1,29 @@
-"""Variance archives, Reproducibility-Score and Fitness-Reproducibility-Score (spec 0.4, 3.5).
+"""Dispersion archives, Reproducibility-Score and Fitness-Reproducibility-Score.
 
 For a run ``r`` and a cell ``c``, ``v_r(c)`` is the dispersion of ``r``'s solution in ``c`` over
-its ``M`` re-evaluations: the per-dimension descriptor variance averaged over dimensions (the
-*descriptor variance archive*) or the fitness variance (the *fitness variance archive*), kept in
-the solution's own cell. Over a pool ``P`` of runs of one task (all the runs being compared):
+its ``M`` re-evaluations: the per-dimension descriptor standard deviation averaged over
+dimensions (the *descriptor dispersion archive*) or the fitness standard deviation (the
+*fitness dispersion archive*), kept in the solution's own cell. Over a pool ``P`` of runs of one
+task (all the runs being compared):
 
     V_max(c) = max_{r in P, c filled in r} v_r(c)
     RS(r)    = sum_{c filled in r} (1 - v_r(c) / V_max(c)),   with 0 / 0 := 0
 
-so RS is the number of filled cells when every variance is 0, and a run is not penalised for
-filling more cells. The FRS is the same on the fitness variance. The paper defines these with
-variances (spec 0.4); the authors' code reports a per-run mean std instead (spec 3.5), which this
-module does not reproduce.
+so RS is the number of filled cells when every dispersion is 0, and a run is not penalised for
+filling more cells. The FRS is the same on the fitness dispersion.
+
+**Standard deviations, not variances.** The paper's reproducibility figures were computed on
+per-solution standard deviations (its Walker descriptor value of 0.31 in Table IV cannot be the
+variance of a quantity in ``[0, 1]``, and its authors' re-evaluation code stores stds), so the
+std is the default. The normalisation ``1 - v / V_max`` ranks runs differently on ``sigma`` and
+``sigma^2``: against a reference at ``V_max = 1``, 1000 cells at ``sigma = 0.5`` score 500 and 600
+cells at ``sigma = 0.1`` score 540, but 750 and 594 on the variance. ``dispersion="variance"``
+of :func:`dispersion_archives` gives the variance form (see ``docs/methodology.md``).
 """
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -25,100 +32,120 @@ from uqd_envs import _validation
 from uqd_envs.metrics.reevaluation import ReevaluationResult
 
 __all__ = [
-    "VarianceArchives",
-    "variance_archives",
+    "DISPERSIONS",
+    "DispersionArchives",
+    "dispersion_archives",
     "reproducibility_score",
     "fitness_reproducibility_score",
-    "max_variance_per_cell",
+    "max_dispersion_per_cell",
 ]
 
+DISPERSIONS = ("std", "variance")
+"""The dispersions :func:`dispersion_archives` offers; ``"std"`` is the paper's (and default)."""
 
-class VarianceArchives(NamedTuple):
-    """Per-cell variances of one archive's solutions, NaN in empty cells.
+Dispersion = Literal["std", "variance"]
+
+
+class DispersionArchives(NamedTuple):
+    """Per-cell dispersions of one archive's solutions, NaN in empty cells.
 
     Attributes:
-        fitness_variance: float32 ``(C,)``.
-        descriptor_variance: float32 ``(C,)``, the per-dimension variance averaged over dims.
+        fitness: float32 ``(C,)``, the fitness std (or variance).
+        descriptor: float32 ``(C,)``, the per-dimension descriptor std (or variance) averaged
+            over the dimensions.
         occupancy: bool ``(C,)``.
+        dispersion: ``"std"`` or ``"variance"``: what the two archives hold.
     """
 
-    fitness_variance: jax.Array
-    descriptor_variance: jax.Array
+    fitness: jax.Array
+    descriptor: jax.Array
     occupancy: jax.Array
+    dispersion: str = "std"
 
 
-def variance_archives(result: ReevaluationResult) -> VarianceArchives:
-    """The variance archives of a re-evaluated archive (rows are the archive's cells).
+def dispersion_archives(
+    result: ReevaluationResult, dispersion: Dispersion = "std"
+) -> DispersionArchives:
+    """The dispersion archives of a re-evaluated archive (rows are the archive's cells).
 
     Args:
         result: :func:`~uqd_envs.metrics.reevaluate` of an archive whose row ``c`` is cell ``c``.
+        dispersion: ``"std"`` (the paper's, the default) or ``"variance"`` (the square of each
+            per-dimension std, then averaged): the one switch between the two forms of the
+            Reproducibility-Scores (see the module docstring).
+
+    Raises:
+        TypeError: If ``result`` is not a ``ReevaluationResult``.
+        ValueError: For another ``dispersion``.
     """
     if not isinstance(result, ReevaluationResult):
         raise TypeError(f"result must be a ReevaluationResult, got {type(result).__name__}")
+    if dispersion not in DISPERSIONS:
+        raise ValueError(f"dispersion must be one of {DISPERSIONS}, got {dispersion!r}")
+    power = 1 if dispersion == "std" else 2
     occupancy = result.occupancy
-    return VarianceArchives(
-        fitness_variance=jnp.where(occupancy, result.fitness_variance, jnp.nan),
-        descriptor_variance=jnp.where(
-            occupancy, jnp.mean(result.descriptor_variance, axis=-1), jnp.nan
-        ),
+    return DispersionArchives(
+        fitness=jnp.where(occupancy, result.fitness_std**power, jnp.nan),
+        descriptor=jnp.where(occupancy, jnp.mean(result.descriptor_std**power, axis=-1), jnp.nan),
         occupancy=occupancy,
+        dispersion=dispersion,
     )
 
 
-def _pool(variances: Any, occupancy: Any | None) -> tuple[jax.Array, jax.Array]:
-    variances = _validation.as_float_array("variances", variances, ndim=2)
-    if variances.shape[0] == 0:
+def _pool(dispersions: Any, occupancy: Any | None) -> tuple[jax.Array, jax.Array]:
+    dispersions = _validation.as_float_array("dispersions", dispersions, ndim=2)
+    if dispersions.shape[0] == 0:
         raise ValueError(
-            "variances must hold at least one run (shape (R, C) with R >= 1), got shape "
-            f"{variances.shape}: a pool of no runs has no V_max"
+            "dispersions must hold at least one run (shape (R, C) with R >= 1), got shape "
+            f"{dispersions.shape}: a pool of no runs has no V_max"
         )
     if occupancy is None:
-        occupancy = ~jnp.isnan(variances)
+        occupancy = ~jnp.isnan(dispersions)
     else:
-        occupancy = _validation.as_bool_mask("occupancy", occupancy, variances.shape)
-    if not _validation.is_traced(variances):
-        filled = jnp.where(occupancy, variances, 0.0)
+        occupancy = _validation.as_bool_mask("occupancy", occupancy, dispersions.shape)
+    if not _validation.is_traced(dispersions):
+        filled = jnp.where(occupancy, dispersions, 0.0)
         if bool(jnp.any(~jnp.isfinite(filled))) or bool(jnp.any(filled < 0)):
-            raise ValueError("variances must be finite and >= 0 in every filled cell (occupancy)")
-    return jnp.where(occupancy, variances, 0.0), occupancy
+            raise ValueError("dispersions must be finite and >= 0 in every filled cell (occupancy)")
+    return jnp.where(occupancy, dispersions, 0.0), occupancy
 
 
-def max_variance_per_cell(variances: Any, occupancy: Any | None = None) -> jax.Array:
+def max_dispersion_per_cell(dispersions: Any, occupancy: Any | None = None) -> jax.Array:
     """``V_max(c)`` over a pool of runs.
 
     Args:
-        variances: float ``(R, C)`` per-run, per-cell variances (NaN where empty).
+        dispersions: float ``(R, C)`` per-run, per-cell dispersions (NaN where empty).
         occupancy: Optional bool ``(R, C)``; by default the non-NaN entries.
 
     Returns:
         float32 ``(C,)``; 0 for cells that no run filled.
     """
-    variances, occupancy = _pool(variances, occupancy)
-    return jnp.max(jnp.where(occupancy, variances, 0.0), axis=0)
+    dispersions, occupancy = _pool(dispersions, occupancy)
+    return jnp.max(jnp.where(occupancy, dispersions, 0.0), axis=0)
 
 
-def reproducibility_score(variances: Any, occupancy: Any | None = None) -> jax.Array:
-    """Reproducibility-Score of each run of a pool, from its descriptor variance archive.
+def reproducibility_score(dispersions: Any, occupancy: Any | None = None) -> jax.Array:
+    """Reproducibility-Score of each run of a pool, from its descriptor dispersion archive.
 
     Args:
-        variances: float ``(R, C)`` descriptor variance per run and cell (the
-            ``descriptor_variance`` of :func:`variance_archives`, stacked over the ``R`` runs of
-            the pool), NaN where empty.
+        dispersions: float ``(R, C)`` descriptor dispersion per run and cell (the
+            ``descriptor`` field of :func:`dispersion_archives`, stacked over the ``R`` runs of
+            the pool: stds by default), NaN where empty.
         occupancy: Optional bool ``(R, C)``; by default the non-NaN entries.
 
     Returns:
         float32 ``(R,)`` scores, each in ``[0, filled cells of that run]``.
 
     Raises:
-        ValueError: For an empty pool (``R = 0``), or a negative or non-finite variance in a
+        ValueError: For an empty pool (``R = 0``), or a negative or non-finite dispersion in a
             filled cell.
     """
-    variances, occupancy = _pool(variances, occupancy)
-    v_max = jnp.max(jnp.where(occupancy, variances, 0.0), axis=0)
-    ratio = jnp.where(v_max > 0, variances / jnp.where(v_max > 0, v_max, 1.0), 0.0)
+    dispersions, occupancy = _pool(dispersions, occupancy)
+    v_max = jnp.max(jnp.where(occupancy, dispersions, 0.0), axis=0)
+    ratio = jnp.where(v_max > 0, dispersions / jnp.where(v_max > 0, v_max, 1.0), 0.0)
     return jnp.sum(jnp.where(occupancy, 1.0 - ratio, 0.0), axis=1)
 
 
-def fitness_reproducibility_score(variances: Any, occupancy: Any | None = None) -> jax.Array:
-    """Fitness-Reproducibility-Score: :func:`reproducibility_score` on fitness variances."""
-    return reproducibility_score(variances, occupancy)
+def fitness_reproducibility_score(dispersions: Any, occupancy: Any | None = None) -> jax.Array:
+    """Fitness-Reproducibility-Score: :func:`reproducibility_score` on fitness dispersions."""
+    return reproducibility_score(dispersions, occupancy)

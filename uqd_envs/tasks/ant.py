@@ -1,4 +1,4 @@
-"""Ant omni-directional (spec 0.2 and 4.4) on the Brax backend.
+"""Ant omni-directional (docs/methodology.md: Ant) on the Brax backend.
 
 Brax's ``ant`` model (``brax/envs/assets/ant.xml``, loaded by ``brax.envs``), 0.05 s control steps,
 an MLP policy 27 -> 8 (ReLU) -> 8 (tanh) of 296 genes. Per step, the reward is the survival bonus

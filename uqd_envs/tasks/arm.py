@@ -1,4 +1,4 @@
-"""The planar redundant Arm (spec 0.2 and 4.1), pure JAX.
+"""The planar redundant Arm (docs/methodology.md: Arm), pure JAX.
 
 A chain of ``n`` links of length ``1 / (2n)`` anchored at ``(0.5, 0.5)``. Gene ``x_k`` in
 ``[0, 1]`` (clipped) sets joint angle ``theta_k = 2 pi x_k - pi``; the absolute angle of link ``j``

@@ -1,4 +1,6 @@
-"""Hexapod omni-directional (spec 0.2 and 4.2): our own MJCF model, an open-loop controller.
+"""Hexapod omni-directional: our own MJCF model, an open-loop controller.
+
+See docs/methodology.md: Hexapod.
 
 The model (``uqd_envs/assets/hexapod.xml``) is a 5 kg box base with six three-link legs, 18 hinge
 joints held by position actuators, and contacts between the floor and the feet or the base only.

@@ -1,4 +1,4 @@
-"""Walker uni-directional (spec 0.2 and 4.3) on the Brax backend.
+"""Walker uni-directional (docs/methodology.md: Walker) on the Brax backend.
 
 Brax's ``walker2d`` model (``brax/envs/assets/walker2d.xml``, loaded by ``brax.envs``), 0.008 s
 control steps, an MLP policy 17 -> 8 (ReLU) -> 6 (tanh) of 198 genes. Per step, the reward is
