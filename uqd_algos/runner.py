@@ -191,14 +191,6 @@ def _round(algorithm: Algorithm, task: Task, state, key):
 
 
 @functools.lru_cache(maxsize=64)
-def _cached_task(task_id: str) -> Task:
-    """One task object per id, so that compiled functions are reused across runs."""
-    import uqd_envs
-
-    return uqd_envs.make(task_id)
-
-
-@functools.lru_cache(maxsize=64)
 def _cached_build(config: Any, problem: Problem) -> Algorithm:
     return config.build(problem)
 
@@ -478,8 +470,10 @@ def _score(algorithm: Algorithm, task: Task, state, centroids, key, num_reevals)
 
 def _setup(algorithm, task, sampling_size, num_cells):
     """``(task, config, algorithm, sampling_size)``, the size a numpy integer made an int."""
-    if isinstance(task, str):
-        task = _cached_task(task)
+    if isinstance(task, str):  # the registry hands out one shared object per jittable task
+        import uqd_envs
+
+        task = uqd_envs.make(task)
     if not isinstance(task, Task):
         raise TypeError(f"task must be a task id or a uqd_envs Task, got {type(task).__name__}")
     config = make_config(algorithm) if isinstance(algorithm, str) else algorithm

@@ -201,6 +201,14 @@ class Task:
         """
         params = _validation.as_genotypes("params", params, self._spec.genotype_size)
         keys = _validation.as_keys("keys", keys, params.shape[0], count_name="params.shape[0]")
+        return self._evaluate_checked(params, keys)
+
+    def _evaluate_checked(self, params: jax.Array, keys: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """:meth:`evaluate` of inputs already checked (float32 ``(B, G)``, typed ``(B,)`` keys).
+
+        For :mod:`uqd_envs.metrics`, whose per-chunk inputs are built from checked archives: the
+        NaN check would copy every chunk's genotypes to the host.
+        """
         if self._spec.jittable:
             params, keys = sharding.shard_batch(params, keys, on_cpu=self._shards_on_cpu)
         if self._jitted_evaluate is not None:

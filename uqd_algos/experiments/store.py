@@ -196,7 +196,6 @@ def _with_wall_clock(columns: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
 def _columns_to_rows(columns: Mapping[str, np.ndarray]):
     from uqd_algos.runner import LogRow
 
-    columns = _with_wall_clock(dict(columns))
     count = len(columns["generation"])
     return tuple(
         LogRow(

@@ -256,7 +256,7 @@ def _chunk_fn(task: Task, num_reevals: int, statistic: Statistic, selector, fast
                 jax.jit(_samples_last, static_argnums=2),
             ),
             simulate=task.simulate_stage if task.spec.jittable else host_simulate,
-            evaluate=task.evaluate,
+            evaluate=task._evaluate_checked,  # the archive's genotypes were checked on entry
         )
 
     def reduce(samples):
