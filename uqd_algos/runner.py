@@ -21,7 +21,9 @@ re-evaluations, median), and the QD-Score loss. For Deep-Grid(-sampling) both si
 (docs/methodology.md: In-cell corrected archive (Deep-Grid)): each cell's M samples come from slots
 drawn by the in-cell selector, and the uncorrected side takes the same statistic of the *stored*
 values of the same draws, so that the loss compares like with like (and is exactly zero on a
-deterministic task). The time column is the algorithm's own wall-clock time. Metric computation is
+deterministic task). Deep-Grid's rows also hold the best-solution series of the paper's appendix
+(each cell's best solution re-evaluated, ``best_*``); for the other algorithms it is the main one.
+The time column is the algorithm's own wall-clock time. Metric computation is
 excluded, and so is XLA compilation (the paper's times include it): every compiled stage of a
 jittable task is compiled ahead of the clock, so a run's times do not depend on what its process
 compiled before, and runs of one sweep compare fairly. :attr:`RunResult.compile_s` reports the
@@ -33,9 +35,10 @@ from __future__ import annotations
 import collections
 import dataclasses
 import functools
+import math
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -76,6 +79,13 @@ class LogRow:
         corrected_coverage: Coverage of the corrected archive.
         corrected_max_fitness: Max fitness of the corrected archive.
         qd_score_loss: ``(QD - corrected QD) / QD``.
+        best_qd_score: The paper's "best-solution" variant (its appendix "Notes on metric
+            computation"): the QD-Score of each cell's best solution. The same as ``qd_score``
+            except for Deep-Grid, whose main metrics are in-cell. NaN in rows stored before it
+            was logged.
+        best_corrected_qd_score: The corrected QD-Score of each cell's best solution
+            re-evaluated (Deep-Grid: beside its in-cell one).
+        best_qd_score_loss: ``(best QD - best corrected QD) / best QD``.
     """
 
     generation: int
@@ -89,6 +99,9 @@ class LogRow:
     corrected_coverage: float
     corrected_max_fitness: float
     qd_score_loss: float
+    best_qd_score: float = math.nan
+    best_corrected_qd_score: float = math.nan
+    best_qd_score_loss: float = math.nan
 
 
 @dataclasses.dataclass(frozen=True)
@@ -434,14 +447,43 @@ class _StagedSegment:
         return state, used.reshape(-1, self._rounds).sum(axis=1)
 
 
-def _score(algorithm: Algorithm, task: Task, state, centroids, key, num_reevals):
+class _Scores(NamedTuple):
+    """The metrics of one log point (see :class:`LogRow`)."""
+
+    elites: Any
+    result: Any
+    plain: Any
+    corrected: Any
+    loss: Any
+    best_plain: Any
+    best_corrected: Any
+    best_loss: Any
+
+
+def _score(algorithm: Algorithm, task: Task, state, centroids, key, num_reevals) -> _Scores:
     store = state.store
     elites = top_layer(store)
     offset = task.spec.qd_offset
+
+    def best_solution(best_key):
+        """Each cell's best solution re-evaluated (the paper's appendix "best-solution")."""
+        result = metrics.reevaluate(
+            task,
+            elites.genotypes,
+            key=best_key,
+            centroids=centroids,
+            occupancy=elites.occupancy,
+            num_reevals=num_reevals,
+        )
+        plain = metrics.qd_metrics(elites.fitness, qd_offset=offset)
+        corrected = metrics.qd_metrics(result.corrected.fitness, qd_offset=offset)
+        return result, plain, corrected, metrics.qd_score_loss(plain.qd_score, corrected.qd_score)
+
     if algorithm.metric_selector is not None and store.depth > 1:
         # in-cell metrics (docs/methodology.md: In-cell corrected archive (Deep-Grid)): M slots per
         # cell drawn by the selector; the uncorrected side is the same statistic of the stored
-        # values of the same draws
+        # values of the same draws. The best-solution series is logged beside them.
+        best_key = jax.random.fold_in(key, 1)
         result = metrics.reevaluate(
             task,
             store.genotypes,
@@ -453,19 +495,13 @@ def _score(algorithm: Algorithm, task: Task, state, centroids, key, num_reevals)
             selector=algorithm.metric_selector,
         )
         plain = metrics.qd_metrics(result.uncorrected.fitness, qd_offset=offset)
-    else:
-        result = metrics.reevaluate(
-            task,
-            elites.genotypes,
-            key=key,
-            centroids=centroids,
-            occupancy=elites.occupancy,
-            num_reevals=num_reevals,
-        )
-        plain = metrics.qd_metrics(elites.fitness, qd_offset=offset)
-    corrected = metrics.qd_metrics(result.corrected.fitness, qd_offset=offset)
-    loss = metrics.qd_score_loss(plain.qd_score, corrected.qd_score)
-    return elites, result, plain, corrected, loss
+        corrected = metrics.qd_metrics(result.corrected.fitness, qd_offset=offset)
+        loss = metrics.qd_score_loss(plain.qd_score, corrected.qd_score)
+        _, *best = best_solution(best_key)
+        return _Scores(elites, result, plain, corrected, loss, *best)
+    # one solution per cell: the best-solution metrics are the metrics
+    result, plain, corrected, loss = best_solution(key)
+    return _Scores(elites, result, plain, corrected, loss, plain, corrected, loss)
 
 
 def _setup(algorithm, task, sampling_size, num_cells):
@@ -638,7 +674,7 @@ def run(
         scored = _score(
             built, task, state, centroids, jax.random.fold_in(metric_key, generation), num_reevals
         )
-        _, _, plain, corrected, loss = scored
+        plain, corrected, loss = scored.plain, scored.corrected, scored.loss
         rows.append(
             LogRow(
                 generation=generation,
@@ -652,6 +688,9 @@ def run(
                 corrected_coverage=float(corrected.coverage),
                 corrected_max_fitness=float(corrected.max_fitness),
                 qd_score_loss=float(loss),
+                best_qd_score=float(scored.best_plain.qd_score),
+                best_corrected_qd_score=float(scored.best_corrected.qd_score),
+                best_qd_score_loss=float(scored.best_loss),
             )
         )
         if on_log is not None:
@@ -732,7 +771,7 @@ def run(
         scored = _score(
             built, task, state, centroids, jax.random.fold_in(metric_key, done), num_reevals
         )
-    elites, result, _, _, _ = scored
+    elites, result = scored.elites, scored.result
     return RunResult(
         algorithm=built.name,
         config=config,

@@ -219,6 +219,21 @@ def test_every_algorithm_runs_within_budget_and_is_deterministic(name):
     assert first.dispersion.fitness.shape == (64,) and first.dispersion.dispersion == "std"
 
 
+def test_deep_grid_logs_the_best_solution_series_beside_the_in_cell_one():
+    kwargs = dict(log_every=2, num_reevals=8, num_cells=64, progress=False)
+    exact = uqd_algos.run("deep-grid", "arm-deterministic-v0", 256, 2, jax.random.key(0), **kwargs)
+    columns = exact.columns()
+    # deterministic: re-evaluating each cell's best solution gives back its stored fitness
+    np.testing.assert_allclose(columns["best_corrected_qd_score"], columns["best_qd_score"])
+    np.testing.assert_allclose(columns["best_qd_score_loss"], 0.0, atol=1e-6)
+    noisy = uqd_algos.run("deep-grid", "arm-v0", 256, 2, jax.random.key(0), **kwargs).columns()
+    assert np.all(noisy["best_qd_score"] != noisy["qd_score"])  # in-cell: other draws
+    assert np.all(noisy["best_qd_score_loss"] > 0)  # lucky single evaluations are corrected
+    plain = uqd_algos.run("map-elites", "arm-v0", 256, 2, jax.random.key(0), **kwargs).columns()
+    for name in ("qd_score", "corrected_qd_score", "qd_score_loss"):
+        np.testing.assert_array_equal(plain[f"best_{name}"], plain[name])
+
+
 # -- a small qualitative replication of the paper (noisy and deterministic Arm) -----------------
 
 REPLICATION = dict(log_every=30, num_reevals=64, num_cells=256, progress=False)

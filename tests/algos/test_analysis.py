@@ -93,6 +93,20 @@ def test_summary_takes_the_final_rows_and_pools_v_max_over_the_task(store):
     # pooled: the per-cell maximum over all 8 runs, so no run scores above its filled cells
     filled = (~np.isnan(stds)).sum(axis=1)
     assert np.all(expected <= filled) and np.all(expected >= 0)
+    # the per-cell archives the report draws sum to the scores, and V_max is their pool's
+    (pool,) = analysis.pool_archives(runs)
+    assert pool.run_ids == tuple(r.store.run_id for r in runs)
+    np.testing.assert_allclose(np.nansum(pool.reproducibility, axis=1), expected, rtol=1e-6)
+    np.testing.assert_array_equal(np.isnan(pool.reproducibility), np.isnan(stds))
+    # (0 in the cells no run filled)
+    np.testing.assert_allclose(pool.max_descriptor_std, np.max(np.nan_to_num(stds), axis=0))
+    # best-solution series: the main one for MAP-Elites, its own for Deep-Grid
+    for record in records:
+        if record["algorithm"] == "map-elites":
+            assert record["best_corrected_qd_score"] == record["corrected_qd_score"]
+            assert record["best_time_to_convergence_s"] == record["time_to_convergence_s"]
+        else:
+            assert np.isfinite(record["best_corrected_qd_score"])
 
 
 @pytest.mark.xdist_group("test_analysis-store")  # one computation of the fixture
@@ -103,12 +117,19 @@ def test_report_writes_the_tables_and_figures(store, tmp_path):
     assert names == [
         "archives_arm-v0.png",
         "descriptor_std_arm-v0.png",
+        "fitness_reproducibility_arm-v0.png",
+        "max_descriptor_std_arm-v0.png",
+        "max_fitness_std_arm-v0.png",
         "pareto_arm-v0.png",
+        "pareto_best_arm-v0.png",
+        "reproducibility_arm-v0.png",
         "summary.csv",
         "summary.md",
         "vs_sampling_size_arm-v0.png",
         "wilcoxon.csv",
         "wilcoxon.md",
+        "wilcoxon_general.csv",
+        "wilcoxon_general.md",
     ]
     for name in names:
         if name.endswith(".png"):
@@ -134,6 +155,15 @@ def test_report_writes_the_tables_and_figures(store, tmp_path):
             continue
         assert float(test["p"]) == pytest.approx(p)
         assert float(test["p_bonferroni"]) == pytest.approx(min(1.0, p))
+    # the general p-value of a pair is its largest corrected p over the sampling sizes
+    with (out / "wilcoxon_general.csv").open() as handle:
+        general = list(csv.DictReader(handle))
+    assert len(general) == 5  # one pair, five metrics
+    for row in general:
+        sizes = [t for t in tests if t["metric"] == row["metric"]]
+        assert row["sampling_sizes"] == "64 512"
+        expected = max(float(t["p_bonferroni"]) for t in sizes)
+        assert float(row["p_general"]) == pytest.approx(expected, nan_ok=True)
     table = (out / "summary.md").read_text()
     assert "| arm-v0 | jax | deep-grid[depth=4] | 512 | 2 |" in table
     assert "backends" not in table  # one backend: nothing to say

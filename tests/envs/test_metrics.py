@@ -340,6 +340,71 @@ def test_deep_archive_best_and_in_cell_variants():
     )
 
 
+def _deep_archive_with_stored_values(stored_fitness, cells_of_rows, grid):
+    """Rows of identical valid genotypes whose *stored* values the test chooses."""
+    rows, depth = stored_fitness.shape
+    centroids = jnp.asarray(
+        [[(i + 0.5) / grid, (j + 0.5) / grid] for i in range(grid) for j in range(grid)]
+    )
+    descriptors = jnp.repeat(centroids[jnp.asarray(cells_of_rows)][:, None], depth, axis=1)
+    genotypes = jnp.full((rows, depth, 8), 0.5)
+    return genotypes, jnp.asarray(stored_fitness, jnp.float32), descriptors, centroids
+
+
+def test_the_authors_uncorrected_deep_archive_averages_d_in_cell_draws():
+    task = uqd_envs.make("arm-deterministic-v0")
+    rows = 64
+    # every row: stored fitness (0, 0.5, 1); the roulette draws slot 2 w.p. 2/3, slot 1 w.p. 1/3
+    genotypes, fitness, descriptors, centroids = _deep_archive_with_stored_values(
+        np.tile([0.0, 0.5, 1.0], (rows, 1)), np.arange(rows), 8
+    )
+    common = dict(
+        centroids=centroids,
+        fitness=fitness,
+        descriptors=descriptors,
+        num_reevals=64,
+        selector=metrics.roulette_selector,
+    )
+    authors = metrics.reevaluate(
+        task, genotypes, key=jax.random.key(3), uncorrected="authors", **common
+    )
+    means = np.asarray(authors.uncorrected.fitness)
+    # each cell's value is the mean of D = 3 draws of {0.5, 1}
+    np.testing.assert_allclose(
+        np.min(np.abs(means[:, None] - np.asarray([0.5, 2 / 3, 5 / 6, 1.0])), axis=1), 0, atol=1e-6
+    )
+    # E = 1/3 * 0.5 + 2/3 * 1 = 5/6; the mean of 64 cells has std 0.017 (bound: 4 std)
+    assert abs(means.mean() - 5 / 6) < 0.07
+    matched = metrics.reevaluate(task, genotypes, key=jax.random.key(3), **common)
+    # the default takes the median of the M = 64 draws: 1 unless half the draws hit 0.5
+    assert np.mean(np.asarray(matched.uncorrected.fitness) == 1.0) > 0.9
+    np.testing.assert_array_equal(matched.corrected.fitness, authors.corrected.fitness)
+    with pytest.raises(ValueError, match="uncorrected must be 'matched' or 'authors', got 'paper'"):
+        metrics.reevaluate(task, genotypes, key=jax.random.key(3), uncorrected="paper", **common)
+
+
+def test_the_authors_uncorrected_archive_keeps_the_first_d_rows_of_a_cell():
+    task = uqd_envs.make("arm-deterministic-v0")
+    # five rows in cell 0, row r with stored fitness r in each of its 3 slots; depth D = 3
+    genotypes, fitness, descriptors, centroids = _deep_archive_with_stored_values(
+        np.repeat(np.arange(5.0)[:, None], 3, axis=1), [0] * 5, 2
+    )
+    common = dict(
+        centroids=centroids,
+        fitness=fitness,
+        descriptors=descriptors,
+        num_reevals=16,
+        selector=metrics.roulette_selector,
+    )
+    authors = metrics.reevaluate(
+        task, genotypes, key=jax.random.key(3), uncorrected="authors", **common
+    )
+    matched = metrics.reevaluate(task, genotypes, key=jax.random.key(3), **common)
+    # add-all into an empty depth-3 archive keeps rows 0, 1 and 2: the cell's best is 2
+    assert float(authors.uncorrected.fitness[0]) == 2.0
+    assert float(matched.uncorrected.fitness[0]) == 4.0  # elitist: the best row
+
+
 def test_roulette_selector_never_picks_the_worst_and_falls_back_to_uniform():
     key_a, key_b, key_c = jax.random.split(jax.random.key(0), 3)
     picks = metrics.roulette_selector(key_a, jnp.asarray([1.0, 3.0, -jnp.inf, 2.0]), 20_000)

@@ -39,13 +39,31 @@ def _colours(labels: Sequence[str]) -> dict[str, Any]:
 
 
 def pareto_plot(
-    records: Sequence[Mapping[str, Any]], task: str, path: Path, *, title: str | None = None
+    records: Sequence[Mapping[str, Any]],
+    task: str,
+    path: Path,
+    *,
+    title: str | None = None,
+    quality: str = "corrected_qd_score",
+    time_field: str = "time_to_convergence_s",
+    quality_label: str = "corrected QD-Score",
 ) -> Path:
-    """The Pareto plot of one task (see the module docstring); ``title`` names it (the task)."""
+    """The Pareto plot of one task (see the module docstring).
+
+    Args:
+        records: Per-run summaries.
+        task: The task to plot.
+        path: The figure's file.
+        title: What the title calls the task (default: its id).
+        quality: The summary field on the quality axis (``"best_corrected_qd_score"`` with
+            ``time_field="best_time_to_convergence_s"`` gives the paper's best-solution plot).
+        time_field: The summary field of the time to convergence, in seconds.
+        quality_label: The quality axis's name.
+    """
     plt = _pyplot()
     rows = [r for r in records if r["task"] == task]
-    qd = group_values(rows, ("label", "sampling_size"), "corrected_qd_score")
-    time = group_values(rows, ("label", "sampling_size"), "time_to_convergence_s")
+    qd = group_values(rows, ("label", "sampling_size"), quality)
+    time = group_values(rows, ("label", "sampling_size"), time_field)
     points = sorted(qd)
     median_qd = np.array([np.median(qd[p]) for p in points])
     median_minutes = np.array([np.median(time[p]) / 60.0 for p in points])
@@ -73,7 +91,7 @@ def pareto_plot(
     for size in sizes:
         axis.scatter([], [], s=30 + 40 * sizes.index(size), color="0.6", label=f"S = {size}")
     axis.set_xlabel("time to convergence (minutes, median; algorithm clock, compilation excluded)")
-    axis.set_ylabel("corrected QD-Score (% of the best median)")
+    axis.set_ylabel(f"{quality_label} (% of the best median)")
     axis.set_title(f"{title or task}: Pareto front outlined")
     axis.legend(fontsize=7, loc="best")
     figure.tight_layout()

@@ -7,10 +7,18 @@
   over replications of the corrected QD-Score, QD-Score loss, time to convergence, RS and FRS;
 * ``wilcoxon.csv`` and ``wilcoxon.md``: the pairwise rank-sum tests of every (task, backend,
   sampling size, metric) family, with Bonferroni-corrected p-values;
-* per task: ``pareto_<task>.png``, ``vs_sampling_size_<task>.png`` (QD-Score loss, RS and FRS
-  against log2 S) and ``archives_<task>.png`` / ``descriptor_std_<task>.png`` (the
-  corrected archive and the descriptor standard-deviation archive of each algorithm at the
-  largest sampling size, lowest seed).
+* ``wilcoxon_general.csv`` and ``wilcoxon_general.md``: the "general" p-value of each pair
+  of algorithms on a task and metric, the largest corrected p over the task's sampling sizes
+  (the value the paper quotes when it calls a difference significant at every sampling size);
+* per task: ``pareto_<task>.png``, ``pareto_best_<task>.png`` (the paper's appendix
+  best-solution Pareto plot: every algorithm scored on each cell's best solution),
+  ``vs_sampling_size_<task>.png`` (QD-Score loss, RS and FRS against log2 S) and, for 2-D
+  descriptors, archives of each algorithm at the largest sampling size, lowest seed:
+  ``archives_<task>.png`` (corrected fitness), ``descriptor_std_<task>.png``,
+  ``reproducibility_<task>.png`` and ``fitness_reproducibility_<task>.png`` (the per-cell
+  terms ``1 - v / V_max`` of the RS and FRS), and ``max_descriptor_std_<task>.png`` /
+  ``max_fitness_std_<task>.png`` (per algorithm, the largest std each cell showed over all its
+  runs, and ``V_max`` over the whole pool).
 
 A task run on two backends (Brax and MuJoCo, say) follows different dynamics on each: its runs
 are never pooled or compared across backends. Each backend then has its own rows, tests and
@@ -29,7 +37,13 @@ from typing import Any
 import numpy as np
 
 from uqd_algos.analysis import plots
-from uqd_algos.analysis.results import SUMMARY_FIELDS, RunRecord, load_runs, summarise
+from uqd_algos.analysis.results import (
+    SUMMARY_FIELDS,
+    RunRecord,
+    load_runs,
+    pool_archives,
+    summarise,
+)
 from uqd_algos.analysis.statistics import (
     COMPARED_METRICS,
     group_values,
@@ -56,6 +70,60 @@ _WILCOXON_FIELDS = (
     "p_bonferroni",
     "family_size",
 )
+
+
+_GENERAL_FIELDS = ("task", "backend", "metric", "a", "b", "sampling_sizes", "p_general")
+
+
+def _general(tests: Sequence[dict]) -> list[dict[str, Any]]:
+    """Per (task, backend, metric, pair): the largest Bonferroni-corrected p over the sizes."""
+    groups: dict[tuple, list[dict]] = {}
+    for test in tests:
+        key = (test["task"], test["backend"], test["metric"], test["a"], test["b"])
+        groups.setdefault(key, []).append(test)
+    rows = []
+    for (task, backend, metric, a, b), members in sorted(groups.items()):
+        rows.append(
+            {
+                "task": task,
+                "backend": backend,
+                "metric": metric,
+                "a": a,
+                "b": b,
+                "sampling_sizes": " ".join(str(t["sampling_size"]) for t in members),
+                "p_general": max(t["p_bonferroni"] for t in members),
+            }
+        )
+    return rows
+
+
+def _general_markdown(rows: Sequence[dict]) -> str:
+    lines = [
+        "# General p-values: the largest corrected p over the sampling sizes",
+        "",
+        "For each task, metric and pair of algorithms, the largest Bonferroni-corrected p of the "
+        'sampling sizes both ran at (the paper\'s "general" p-value): below 0.05, the '
+        "difference is significant at every one of them. Pairs with `p < 0.05` are in bold.",
+    ]
+    fields = ("task", "backend", "metric")
+    for family in sorted({tuple(r[f] for f in fields) for r in rows}):
+        task, backend, metric = family
+        lines += [
+            "",
+            f"## {task} ({backend}), {metric}",
+            "",
+            "| a | b | sampling sizes | p |",
+            "|---|---|---|---|",
+        ]
+        for r in (r for r in rows if tuple(r[f] for f in fields) == family):
+            mark = "**" if r["p_general"] < 0.05 else ""
+            lines.append(
+                f"| {r['a']} | {r['b']} | {r['sampling_sizes']} | "
+                f"{mark}{_format(r['p_general'])}{mark} |"
+            )
+    if not rows:
+        lines += ["", "No family has two algorithms with at least two replications each."]
+    return "\n".join(lines) + "\n"
 
 
 def _format(value: float) -> str:
@@ -151,18 +219,56 @@ def _wilcoxon_markdown(tests: Sequence[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _archive_panels(runs: Sequence[RunRecord], task: str, backend: str, field: str):
+def _chosen_runs(runs: Sequence[RunRecord], task: str, backend: str):
+    """Per algorithm label, its run at the largest sampling size with the lowest seed."""
     mine = [r for r in runs if (r.spec.task, r.backend) == (task, backend)]
     largest = max(r.spec.sampling_size for r in mine)
     chosen: dict[str, RunRecord] = {}
     for run in sorted(mine, key=lambda r: r.spec.seed):
         if run.spec.sampling_size == largest:
             chosen.setdefault(run.spec.label, run)
+    return largest, dict(sorted(chosen.items()))
+
+
+def _archive_panels(runs: Sequence[RunRecord], task: str, backend: str, field: str):
+    largest, chosen = _chosen_runs(runs, task, backend)
     panels = []
-    for label in sorted(chosen):
-        arrays = chosen[label].arrays("centroids", field)
+    for label, run in chosen.items():
+        arrays = run.arrays("centroids", field)
         panels.append((label, arrays["centroids"], arrays[field]))
     return largest, panels
+
+
+def _reproducibility_panels(runs, pools, task: str, backend: str, field: str):
+    """The per-cell RS (or FRS) archive of each chosen run, from its pool."""
+    largest, chosen = _chosen_runs(runs, task, backend)
+    panels = []
+    for label, run in chosen.items():
+        pool = next(p for p in pools if run.store.run_id in p.run_ids)
+        row = pool.run_ids.index(run.store.run_id)
+        panels.append((label, pool.centroids, getattr(pool, field)[row]))
+    return largest, panels
+
+
+def _max_std_panels(runs, pools, task: str, backend: str, field: str):
+    """Per algorithm, each cell's largest std over all its runs; then ``V_max`` per pool."""
+    labels = {r.store.run_id: r.spec.label for r in runs}
+    panels = []
+    mine = [p for p in pools if p.pool[:2] == (task, backend)]
+    for pool in mine:
+        values = getattr(pool, field)
+        for label in sorted({labels[i] for i in pool.run_ids}):
+            rows = [k for k, i in enumerate(pool.run_ids) if labels[i] == label]
+            filled = ~np.isnan(values[rows])
+            top = np.max(np.where(filled, values[rows], -np.inf), axis=0)
+            panels.append((label, pool.centroids, np.where(np.any(filled, 0), top, np.nan)))
+        suffix = f" ({pool.pool[2]} cells)" if len(mine) > 1 else ""
+        pooled = getattr(pool, "max_" + field)
+        filled = np.any(~np.isnan(values), axis=0)
+        panels.append(
+            (f"all runs: V_max{suffix}", pool.centroids, np.where(filled, pooled, np.nan))
+        )
+    return panels
 
 
 def write_report(root: str | os.PathLike, out: str | os.PathLike) -> list[Path]:
@@ -182,12 +288,16 @@ def write_report(root: str | os.PathLike, out: str | os.PathLike) -> list[Path]:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     records = summarise(runs)
+    pools = pool_archives(runs)
     tests = _wilcoxon(records)
+    general = _general(tests)
     written = [
         write_csv(out / "summary.csv", SUMMARY_FIELDS, records),
         write_text(out / "summary.md", _summary_markdown(records)),
         write_csv(out / "wilcoxon.csv", _WILCOXON_FIELDS, tests),
         write_text(out / "wilcoxon.md", _wilcoxon_markdown(tests)),
+        write_csv(out / "wilcoxon_general.csv", _GENERAL_FIELDS, general),
+        write_text(out / "wilcoxon_general.md", _general_markdown(general)),
     ]
     for task, backends in _backends(records).items():
         for backend in backends:
@@ -197,6 +307,20 @@ def write_report(root: str | os.PathLike, out: str | os.PathLike) -> list[Path]:
             title = f"{task} ({backend})" if several else task
             mine = [r for r in records if (r["task"], r["backend"]) == (task, backend)]
             written.append(plots.pareto_plot(mine, task, out / f"pareto_{name}.png", title=title))
+            # the best-solution series exists for runs stored since it was logged
+            best = [r for r in mine if np.isfinite(r["best_time_to_convergence_s"])]
+            if best:
+                written.append(
+                    plots.pareto_plot(
+                        best,
+                        task,
+                        out / f"pareto_best_{name}.png",
+                        title=f"{title}, best solution of each cell",
+                        quality="best_corrected_qd_score",
+                        time_field="best_time_to_convergence_s",
+                        quality_label="corrected QD-Score of the best solutions",
+                    )
+                )
             written.append(
                 plots.metric_vs_sampling_size(
                     mine,
@@ -213,17 +337,32 @@ def write_report(root: str | os.PathLike, out: str | os.PathLike) -> list[Path]:
             bounds = uqd_envs.get_spec(task).descriptor_bounds
             if np.asarray(bounds[0]).size != 2:
                 continue  # the heatmaps are for 2-D descriptors
+            figures = []
             for field, stem, colour in (
                 ("corrected_fitness", "archives", "corrected fitness"),
                 ("descriptor_std", "descriptor_std", "descriptor std"),
             ):
                 size, panels = _archive_panels(runs, task, backend, field)
+                figures.append((panels, stem, f"S = {size}: {colour}", colour))
+            for field, stem, colour in (
+                ("reproducibility", "reproducibility", "per-cell RS, 1 - v / V_max"),
+                ("fitness_reproducibility", "fitness_reproducibility", "per-cell FRS"),
+            ):
+                size, panels = _reproducibility_panels(runs, pools, task, backend, field)
+                figures.append((panels, stem, f"S = {size}: {colour}", colour))
+            for field, colour in (
+                ("descriptor_std", "largest descriptor std"),
+                ("fitness_std", "largest fitness std"),
+            ):
+                panels = _max_std_panels(runs, pools, task, backend, field)
+                figures.append((panels, f"max_{field}", f"every run: {colour}", colour))
+            for panels, stem, subtitle, colour in figures:
                 written.append(
                     plots.archive_heatmaps(
                         panels,
                         bounds,
                         out / f"{stem}_{name}.png",
-                        title=f"{title}, S = {size}: {colour}",
+                        title=f"{title}, {subtitle}",
                         colour_label=colour,
                     )
                 )

@@ -9,7 +9,10 @@ convergence (the first logged time at which the corrected QD-Score reaches 95% o
 value, paper definition) on two clocks (``time_to_convergence_s`` on the algorithm's time,
 compilation excluded, which compares algorithms fairly; ``time_to_convergence_wall_s`` with the
 compilation, the paper's clock), and the Reproducibility-Score and Fitness-Reproducibility-Score
-with the per-cell ``V_max`` pooled over every compared run of the same task.
+with the per-cell ``V_max`` pooled over every compared run of the same task
+(:func:`pool_archives` gives the per-cell terms and ``V_max`` themselves). The ``best_*`` fields
+are the paper's best-solution variant (its appendix "Notes on metric computation"): each cell's
+best solution re-evaluated, which differs from the main fields only for Deep-Grid.
 
 Runs pool only when they share an archive geometry and dynamics: same task, backend, number of
 cells and centroid seed (a sweep's default). Runs of one task on two backends (Brax's spring
@@ -29,7 +32,7 @@ import numpy as np
 from uqd_algos.experiments.spec import RunSpec
 from uqd_algos.experiments.store import ResultStore, RunStore
 
-__all__ = ["SUMMARY_FIELDS", "RunRecord", "load_runs", "summarise"]
+__all__ = ["SUMMARY_FIELDS", "PoolArchives", "RunRecord", "load_runs", "pool_archives", "summarise"]
 
 SUMMARY_FIELDS = (
     "task",
@@ -50,6 +53,9 @@ SUMMARY_FIELDS = (
     "time_to_convergence_wall_s",
     "reproducibility_score",
     "fitness_reproducibility_score",
+    "best_corrected_qd_score",
+    "best_qd_score_loss",
+    "best_time_to_convergence_s",
 )
 
 
@@ -114,14 +120,46 @@ def _declared_backend(spec: RunSpec) -> str:
     return uqd_envs.make(spec.task, **dict(spec.task_options)).spec.backends[0]
 
 
-def _pooled_scores(runs: Sequence[RunRecord]) -> dict[str, tuple[float, float]]:
-    """``run_id -> (RS, FRS)`` with ``V_max`` pooled within each geometry pool."""
+@dataclasses.dataclass(frozen=True)
+class PoolArchives:
+    """The per-cell reproducibility terms of one pool of compared runs.
+
+    Attributes:
+        pool: ``(task, backend, cells, centroid seed)``.
+        centroids: float32 ``(C, d)``, shared by the pool.
+        run_ids: The ``R`` runs, in the row order of the arrays below.
+        descriptor_std: float32 ``(R, C)`` each run's descriptor std archive (NaN where empty).
+        fitness_std: float32 ``(R, C)``.
+        reproducibility: float32 ``(R, C)`` each run's per-cell RS terms
+            ``1 - v / V_max`` (NaN where empty); their sum over a run's cells is its RS.
+        fitness_reproducibility: float32 ``(R, C)``, the same on fitness (FRS).
+        max_descriptor_std: float32 ``(C,)``, ``V_max`` of the descriptor stds.
+        max_fitness_std: float32 ``(C,)``, ``V_max`` of the fitness stds.
+    """
+
+    pool: tuple
+    centroids: np.ndarray
+    run_ids: tuple[str, ...]
+    descriptor_std: np.ndarray
+    fitness_std: np.ndarray
+    reproducibility: np.ndarray
+    fitness_reproducibility: np.ndarray
+    max_descriptor_std: np.ndarray
+    max_fitness_std: np.ndarray
+
+
+def pool_archives(runs: Sequence[RunRecord]) -> list[PoolArchives]:
+    """The per-cell reproducibility archives of every pool (see the module docstring).
+
+    Raises:
+        ValueError: If two runs of a pool have different centroids.
+    """
     from uqd_envs import metrics
 
     pools: dict[tuple, list[RunRecord]] = defaultdict(list)
     for run in runs:
         pools[run.pool].append(run)
-    scores = {}
+    archives = []
     for pool, members in pools.items():
         loaded = [m.arrays("centroids", "descriptor_std", "fitness_std") for m in members]
         reference = loaded[0]["centroids"]
@@ -133,10 +171,32 @@ def _pooled_scores(runs: Sequence[RunRecord]) -> dict[str, tuple[float, float]]:
                 )
         descriptor = np.stack([a["descriptor_std"] for a in loaded])
         fitness = np.stack([a["fitness_std"] for a in loaded])
-        rs = np.asarray(metrics.reproducibility_score(descriptor))
-        frs = np.asarray(metrics.fitness_reproducibility_score(fitness))
-        for member, r, f in zip(members, rs, frs, strict=True):
-            scores[member.store.run_id] = (float(r), float(f))
+        archives.append(
+            PoolArchives(
+                pool=pool,
+                centroids=reference,
+                run_ids=tuple(m.store.run_id for m in members),
+                descriptor_std=descriptor,
+                fitness_std=fitness,
+                reproducibility=np.asarray(metrics.reproducibility_per_cell(descriptor)),
+                fitness_reproducibility=np.asarray(metrics.reproducibility_per_cell(fitness)),
+                max_descriptor_std=np.asarray(metrics.max_dispersion_per_cell(descriptor)),
+                max_fitness_std=np.asarray(metrics.max_dispersion_per_cell(fitness)),
+            )
+        )
+    return archives
+
+
+def _pooled_scores(runs: Sequence[RunRecord]) -> dict[str, tuple[float, float]]:
+    """``run_id -> (RS, FRS)`` with ``V_max`` pooled within each geometry pool."""
+    from uqd_envs import metrics
+
+    scores = {}
+    for pool in pool_archives(runs):
+        rs = np.asarray(metrics.reproducibility_score(pool.descriptor_std))
+        frs = np.asarray(metrics.fitness_reproducibility_score(pool.fitness_std))
+        for run_id, r, f in zip(pool.run_ids, rs, frs, strict=True):
+            scores[run_id] = (float(r), float(f))
     return scores
 
 
@@ -178,6 +238,20 @@ def summarise(runs: Sequence[RunRecord], *, fraction: float = 0.95) -> list[dict
                 ),
                 "reproducibility_score": rs,
                 "fitness_reproducibility_score": frs,
+                "best_corrected_qd_score": float(rows["best_corrected_qd_score"][-1]),
+                "best_qd_score_loss": float(rows["best_qd_score_loss"][-1]),
+                "best_time_to_convergence_s": _convergence_or_nan(
+                    rows["time_s"], rows["best_corrected_qd_score"], fraction
+                ),
             }
         )
     return records
+
+
+def _convergence_or_nan(times, values, fraction: float) -> float:
+    """Time to convergence of a series, NaN for one stored before it was logged."""
+    from uqd_envs import metrics
+
+    if np.any(np.isnan(values)):
+        return float("nan")
+    return metrics.time_to_convergence(times, values, fraction=fraction)

@@ -69,6 +69,9 @@ ROW_FIELDS = (
     "corrected_coverage",
     "corrected_max_fitness",
     "qd_score_loss",
+    "best_qd_score",
+    "best_corrected_qd_score",
+    "best_qd_score_loss",
 )
 
 
@@ -186,10 +189,19 @@ def _rows_to_columns(rows) -> dict[str, np.ndarray]:
     }
 
 
-def _with_wall_clock(columns: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Rows stored before runs logged ``wall_s`` get their ``time_s`` (no compilation known)."""
+def _with_later_columns(columns: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The columns of rows stored before some were logged.
+
+    Before ``wall_s``: its ``time_s`` (no compilation known). Before the best-solution series:
+    NaN (unknown for Deep-Grid).
+    """
     if "wall_s" not in columns and "time_s" in columns:
         columns = {**columns, "wall_s": columns["time_s"]}
+    if "generation" in columns:
+        missing = np.full(len(columns["generation"]), np.nan)
+        for name in ("best_qd_score", "best_corrected_qd_score", "best_qd_score_loss"):
+            if name not in columns:
+                columns = {**columns, name: missing}
     return columns
 
 
@@ -380,7 +392,7 @@ class RunStore:
         try:
             arrays = _read_npz(path)
             stored = {name[5:]: a for name, a in arrays.items() if name.startswith("rows/")}
-            columns = _with_wall_clock(stored)
+            columns = _with_later_columns(stored)
             columns = {name: columns[name] for name in ROW_FIELDS}
             generation, time_s = int(arrays["generation"]), float(arrays["time_s"])
             wall_s = float(arrays["wall_s"]) if "wall_s" in arrays else time_s
@@ -427,7 +439,7 @@ class RunStore:
             return {name: np.zeros(0) for name in ROW_FIELDS}
         table = pq.read_table(path)
         columns = {name: table.column(name).to_numpy() for name in table.column_names}
-        return _with_wall_clock(columns)
+        return _with_later_columns(columns)
 
     def read_rows_or_none(self) -> dict[str, np.ndarray] | None:
         """:meth:`read_rows`, or ``None`` (with a :class:`DamagedFileWarning`) if unreadable.

@@ -5,7 +5,8 @@
 * :mod:`~uqd_envs.metrics.reevaluation`: :func:`reevaluate`, the corrected archive from ``M``
   re-evaluations, with :func:`roulette_selector` for deep archives.
 * :mod:`~uqd_envs.metrics.reproducibility`: :func:`dispersion_archives` (stds by default),
-  :func:`reproducibility_score`, :func:`fitness_reproducibility_score`.
+  :func:`reproducibility_score`, :func:`fitness_reproducibility_score`, their per-cell terms
+  :func:`reproducibility_per_cell` and :func:`max_dispersion_per_cell` (``V_max``).
 * :mod:`~uqd_envs.metrics.convergence`: :func:`time_to_convergence`.
 """
 
@@ -31,6 +32,7 @@ from uqd_envs.metrics.reproducibility import (
     dispersion_archives,
     fitness_reproducibility_score,
     max_dispersion_per_cell,
+    reproducibility_per_cell,
     reproducibility_score,
 )
 
@@ -50,6 +52,7 @@ __all__ = [
     "qd_score",
     "qd_score_loss",
     "reevaluate",
+    "reproducibility_per_cell",
     "reproducibility_score",
     "roulette_selector",
     "time_to_convergence",

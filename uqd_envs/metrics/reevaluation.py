@@ -36,6 +36,16 @@ compilation.
 
 **Keys.** ``key`` is split into one key per row (by row index), so the samples of a row do not
 depend on the chunk size or on which other rows are filled.
+
+**The uncorrected archive of a deep archive** (the denominator of the in-cell QD-Score loss;
+docs/methodology.md: In-cell corrected archive (Deep-Grid)). ``uncorrected="matched"`` (the
+default) takes the same statistic of the *stored* values of the same ``M`` slots the corrected
+archive drew, and inserts them the same way, so the loss measures the re-evaluation alone: on a
+deterministic task it is exactly 0. ``uncorrected="authors"`` is the authors' code: the *mean* of
+the stored values of ``D`` fresh in-cell draws per cell, inserted by Deep-Grid's add-all rule
+into an empty depth-``D`` archive (at most ``D`` rows per cell, in row order); its loss also
+counts the noise of those ``D`` draws and the change of statistic, so it is not 0 on a
+deterministic task. Use it to compare with the paper's figures.
 """
 
 from __future__ import annotations
@@ -62,6 +72,7 @@ __all__ = [
 ]
 
 Statistic = Literal["median", "mean"]
+Uncorrected = Literal["matched", "authors"]
 
 Selector = Callable[[jax.Array, jax.Array, int], jax.Array]
 """``selector(key, slot_fitness (D,), num_samples) -> (num_samples,) int32`` slot indices.
@@ -328,6 +339,7 @@ def reevaluate(
     num_reevals: int = 512,
     statistic: Statistic = "median",
     selector: Selector | None = None,
+    uncorrected: Uncorrected = "matched",
     max_evaluations_per_chunk: int = 65_536,
 ) -> ReevaluationResult:
     """Re-evaluates an archive ``num_reevals`` times and builds its corrected archive.
@@ -350,6 +362,10 @@ def reevaluate(
         statistic: ``"median"`` (the paper) or ``"mean"``.
         selector: For deep archives, draws the slot of each sample (see :data:`Selector`);
             ``None`` re-evaluates the best slot.
+        uncorrected: How the ``uncorrected`` archive is built from the stored values:
+            ``"matched"`` (the same ``M`` draws and statistic as the corrected archive) or
+            ``"authors"`` (the mean of ``D`` fresh draws, add-all insertion); see the module
+            docstring.
         max_evaluations_per_chunk: Bound on the evaluations materialised at once.
 
     Returns:
@@ -396,6 +412,8 @@ def reevaluate(
         raise ValueError(f"statistic must be 'median' or 'mean', got {statistic!r}")
     if selector is not None and not callable(selector):
         raise TypeError(f"selector must be callable, got {type(selector).__name__}")
+    if uncorrected not in ("matched", "authors"):
+        raise ValueError(f"uncorrected must be 'matched' or 'authors', got {uncorrected!r}")
 
     num_rows, num_slots, genes = genotypes.shape
     host_fitness = np.asarray(slot_fitness)
@@ -415,7 +433,11 @@ def reevaluate(
     padding = num_chunks * chunk - num_filled
     row_root, pad_root = jax.random.split(key)
     row_keys = np.asarray(jax.random.key_data(jax.random.split(row_root, num_rows)))
-    pad_keys = np.asarray(jax.random.key_data(jax.random.split(pad_root, max(padding, 1))))
+    # (the last padding key draws the slots of the authors' uncorrected archive: padding rows'
+    # results are discarded, so this leaves every sample as it was)
+    pad_keys = jax.random.split(pad_root, max(padding, 1) + 1)
+    draw_root = pad_keys[-1]
+    pad_keys = np.asarray(jax.random.key_data(pad_keys[:-1]))
     keys = np.concatenate([row_keys[filled_rows], pad_keys[:padding]])
     block_genotypes = np.zeros((num_chunks * chunk, num_slots, genes), np.float32)
     block_genotypes[:num_filled] = np.asarray(genotypes)[filled_rows]
@@ -460,16 +482,32 @@ def reevaluate(
     best_slot = jnp.argmax(slot_fitness, axis=1)
     top_genotypes = jnp.take_along_axis(genotypes, best_slot[:, None, None], axis=1)[:, 0]
     corrected = fill_archive(centroids, top_genotypes, estimate_f, estimate_d)
-    uncorrected = None
+    uncorrected_archive = None
     if stored_descriptors is not None:
-        draws = slot_draws[filled_rows]
+        if uncorrected == "matched":
+            draws = slot_draws[filled_rows]
+        else:
+            draw = selector if selector is not None else best_selector
+            row_draws = jax.random.split(draw_root, max(num_filled, 1))[:num_filled]
+            draws = np.asarray(
+                jax.vmap(lambda k, f: draw(k, f, num_slots))(
+                    row_draws, jnp.asarray(host_fitness[filled_rows])
+                )
+            )
         stored_f = np.take_along_axis(host_fitness[filled_rows], draws, axis=1)
         stored_d = np.take_along_axis(stored_descriptors[filled_rows], draws[..., None], axis=1)
-        f, d, _, _ = _statistics(stored_f, np.swapaxes(stored_d, 1, 2), statistic)
+        stored_statistic = statistic if uncorrected == "matched" else "mean"
+        f, d, _, _ = _statistics(stored_f, np.swapaxes(stored_d, 1, 2), stored_statistic)
         stored_estimate_f = np.full((num_rows,), -np.inf, np.float32)
         stored_estimate_d = np.zeros((num_rows, descriptor_size), np.float32)
         stored_estimate_f[filled_rows], stored_estimate_d[filled_rows] = f, d
-        uncorrected = fill_archive(centroids, top_genotypes, stored_estimate_f, stored_estimate_d)
+        if uncorrected == "authors":
+            stored_estimate_f = _add_all_cap(
+                stored_estimate_f, stored_estimate_d, centroids, num_slots
+            )
+        uncorrected_archive = fill_archive(
+            centroids, top_genotypes, stored_estimate_f, stored_estimate_d
+        )
     return ReevaluationResult(
         corrected=corrected,
         fitness=estimate_f,
@@ -477,5 +515,23 @@ def reevaluate(
         fitness_std=std_f,
         descriptor_std=std_d,
         occupancy=jnp.asarray(row_occupancy),
-        uncorrected=uncorrected,
+        uncorrected=uncorrected_archive,
     )
+
+
+def _add_all_cap(fitness: np.ndarray, descriptors: np.ndarray, centroids, depth: int) -> np.ndarray:
+    """Drops (fitness ``-inf``) the rows after the ``depth``-th, in row order, of each cell.
+
+    Into an empty archive, Deep-Grid's add-all rule keeps the first ``depth`` newcomers of a
+    cell; the cell's best is then the best of those, which an elitist fill of the kept rows gives.
+    """
+    from uqd_envs.archive import cell_index
+
+    filled = np.flatnonzero(fitness > -np.inf)
+    cells = np.asarray(cell_index(jnp.asarray(descriptors[filled]), centroids))
+    order = np.argsort(cells, kind="stable")
+    sorted_cells = cells[order]
+    rank = np.arange(len(order)) - np.searchsorted(sorted_cells, sorted_cells, side="left")
+    fitness = fitness.copy()
+    fitness[filled[order[rank >= depth]]] = -np.inf
+    return fitness

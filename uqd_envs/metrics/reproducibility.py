@@ -38,6 +38,7 @@ __all__ = [
     "reproducibility_score",
     "fitness_reproducibility_score",
     "max_dispersion_per_cell",
+    "reproducibility_per_cell",
 ]
 
 DISPERSIONS = ("std", "variance")
@@ -141,9 +142,33 @@ def reproducibility_score(dispersions: Any, occupancy: Any | None = None) -> jax
             filled cell.
     """
     dispersions, occupancy = _pool(dispersions, occupancy)
+    return jnp.sum(jnp.where(occupancy, _per_cell(dispersions, occupancy), 0.0), axis=1)
+
+
+def _per_cell(dispersions: jax.Array, occupancy: jax.Array) -> jax.Array:
     v_max = jnp.max(jnp.where(occupancy, dispersions, 0.0), axis=0)
     ratio = jnp.where(v_max > 0, dispersions / jnp.where(v_max > 0, v_max, 1.0), 0.0)
-    return jnp.sum(jnp.where(occupancy, 1.0 - ratio, 0.0), axis=1)
+    return jnp.where(occupancy, 1.0 - ratio, jnp.nan)
+
+
+def reproducibility_per_cell(dispersions: Any, occupancy: Any | None = None) -> jax.Array:
+    """Each run's per-cell terms ``1 - v_r(c) / V_max(c)`` of its (Fitness-)Reproducibility-Score.
+
+    The per-cell RS (or FRS, on fitness dispersions) archive of each run of a pool: its sum
+    over a run's filled cells is :func:`reproducibility_score`.
+
+    Args:
+        dispersions: float ``(R, C)`` per-run, per-cell dispersions (NaN where empty).
+        occupancy: Optional bool ``(R, C)``; by default the non-NaN entries.
+
+    Returns:
+        float32 ``(R, C)`` in ``[0, 1]``, NaN in the cells a run left empty.
+
+    Raises:
+        ValueError: As :func:`reproducibility_score`.
+    """
+    dispersions, occupancy = _pool(dispersions, occupancy)
+    return _per_cell(dispersions, occupancy)
 
 
 def fitness_reproducibility_score(dispersions: Any, occupancy: Any | None = None) -> jax.Array:
