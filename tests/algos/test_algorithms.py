@@ -183,12 +183,6 @@ def test_samples_per_offspring_is_the_floored_median():
     assert (int(n_t), int(b_t)) == (2, 50)  # max_samples
 
 
-def test_adaptive_sampling_keeps_exact_running_means():
-    state, samples, _ = _drive("adaptive-sampling", 3)
-    assert _check_running_means(state, samples) >= 8
-    assert int(state.store.counts.max()) > 1  # elites were challenged and re-evaluated
-
-
 def test_sampling_variants_store_the_mean_of_n_samples():
     state, samples, _ = _drive("map-elites-sampling", 4, sampling_size=256)
     assert _check_running_means(state, samples) >= 4

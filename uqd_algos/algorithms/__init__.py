@@ -9,7 +9,7 @@
 | ``deep-grid-sampling`` | :class:`DeepGridConfig` | ``depth=32, num_samples=8`` |
 | ``archive-sampling`` | :class:`ArchiveSamplingConfig` | ``depth=2`` |
 | ``parallel-adaptive-sampling`` | :class:`ParallelAdaptiveSamplingConfig` | ``depth=2`` |
-| ``adaptive-sampling`` | :class:`AdaptiveSamplingConfig` | ``depth=2`` (Justesen et al. 2019) |
+| ``adaptive-sampling`` | :class:`AdaptiveSamplingConfig` | ``depth=10`` (Justesen et al. 2019) |
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ ALGORITHMS: dict[str, Any] = {
     "deep-grid-sampling": DeepGridConfig(depth=32, num_samples=8),
     "archive-sampling": ArchiveSamplingConfig(depth=2),
     "parallel-adaptive-sampling": ParallelAdaptiveSamplingConfig(depth=2),
-    "adaptive-sampling": AdaptiveSamplingConfig(depth=2),
+    "adaptive-sampling": AdaptiveSamplingConfig(depth=10),
 }
 """The registered algorithms with the paper's defaults (docs/methodology.md: Algorithms)."""
 

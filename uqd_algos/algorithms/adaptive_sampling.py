@@ -1,27 +1,53 @@
-"""Adaptive-sampling (Justesen, Risi and Mouret 2019), sequential, with a per-generation budget.
+"""Adaptive-sampling (Justesen, Risi and Mouret 2019) as the UQD authors implemented it.
 
-The authors of the UQD paper describe it (their section IV-B) but never implemented it. Each cell
-keeps ``D`` solutions with running means of fitness and descriptor and an evaluation count,
-sorted best first (slot 0 is the elite). Offspring are processed **one at a time**, one
-evaluation per ``ask``/``tell`` round, ``S`` rounds per generation (so a generation spends
-exactly ``S`` evaluations, and an offspring still under evaluation carries over to the next
-generation):
+See docs/methodology.md: Adaptive-sampling. The UQD paper describes the algorithm (its section
+IV-B) without running it; its authors implemented it later, in their Extract-QD code base
+(``core/containers/adaptive_sampling_repertoire.py``). This module follows that implementation,
+with its refill bug fixed, as a state machine of one evaluation per ``ask``/``tell`` round.
 
-1. A new offspring (Iso+LineDD from the elites) is evaluated once. Its cell ``c`` is the cell of
-   its mean descriptor. If ``c`` is empty, it is inserted and the round ends.
-2. Otherwise the elite ``e`` of ``c`` is challenged: it is re-evaluated once more (its means and
-   count updated). If its mean descriptor now maps to another cell it moves there (elitist
-   depth insertion); if it has been evaluated "too many times outside its cell" (more than
-   ``max_outside_fraction`` of its evaluations, once it has at least ``min_evaluations``), it is
-   discarded. Either way the next solution of ``c``'s depth becomes the elite.
-3. The offspring is then re-evaluated until it has as many evaluations as the elite of its
-   (current) cell, or ``max_samples``; it is discarded as soon as its mean fitness falls below
-   the elite's ("not promising"). If it gets there, it is inserted by the elitist depth rule
-   and becomes the elite; the old elite stays in the depth.
+Each cell keeps ``D`` solutions (``depth``, 10 by default) sorted best first, each with the
+running mean of its fitness and descriptor samples and their count. A generation draws ``S``
+offspring (Iso+LineDD from uniform filled cells' best slots) and considers them **one at a
+time**, spending at most ``S`` evaluations. Considering a solution ``x`` (an offspring after its
+first evaluation, or an archive member that drifted out of its cell):
 
-The thresholds of the original paper are not given in the UQD paper (docs/methodology.md:
-Adaptive-sampling); ours are the config fields below. The initial population (``S`` individuals, one
-evaluation each) is inserted by the elitist depth rule.
+1. ``c`` is the cell of ``x``'s mean descriptor and ``L`` the **worst** slot of ``c`` (slot
+   ``D - 1``), with ``n_L`` samples. If ``n_L = 0`` the cell has room: ``x`` is inserted.
+2. If ``x``'s mean fitness is not above ``L``'s and ``L`` holds fewer than ``E`` samples, every
+   member of ``c`` is evaluated once more; the cell is emptied, the members whose new mean
+   descriptor still falls in ``c`` are put back (sorted), and each member that drifted to
+   another cell is considered there in turn, by this same procedure (steps 1-4), before ``x``
+   goes on.
+3. With ``c``'s worst slot read again: ``x`` is inserted if the cell now has room, and
+   discarded if its mean fitness is not above the worst's.
+4. While ``x`` has fewer samples than the worst slot, it is evaluated once more (its cell
+   recomputed) and goes back to step 1; when it has as many, it is inserted by the elitist depth
+   rule (it beats the worst slot, so it stays).
+
+A candidate whose next evaluation would exceed the generation's ``S`` is **rolled back**: the
+archive returns to its state before the candidate (the members' re-evaluations it caused are
+undone with it, as in the authors' code) and the generation ends. The evaluations it spent are
+counted.
+
+Where we differ from the authors' code, and why:
+
+* **Emptied slots are empty.** Their code refills an emptied cell with ``-inf`` sample buffers,
+  which count as 500 samples, so every later newcomer of that cell is re-evaluated up to 500
+  times; here an emptied slot has count 0 (the fix the authors' own data structure intended, a
+  NaN buffer).
+* **At most ``E`` samples per solution** (``max_samples_per_solution``, 500 as in their code).
+  Their solutions keep a sliding window of the last ``E`` samples; ours keep exact running means
+  over all their samples (as the paper's Archive-sampling), so instead a member that already
+  holds ``E`` samples is not evaluated again when its cell is re-evaluated (its row is padding
+  and costs nothing). Until a solution reaches ``E`` samples the two are the same.
+* **Drifted members wait on a stack** of ``D * max_drift_depth`` entries (their code recurses
+  without bound). A member that drifts when the stack is full is dropped and counted in
+  ``AdaptiveState.dropped``.
+* A failed sample (non-finite fitness or descriptor) ends the solution: it is discarded (their
+  code turns a NaN fitness into ``-inf`` and lets the insertion drop it).
+
+The initial population (``S`` individuals, one evaluation each) is inserted by the elitist
+depth rule.
 """
 
 from __future__ import annotations
@@ -48,38 +74,73 @@ from uqd_envs.archive import CellLookup
 
 __all__ = ["AdaptiveSamplingConfig", "AdaptiveState"]
 
-NEW, CHALLENGE, RESAMPLE = 0, 1, 2
+# what the next round evaluates
+SETTLE, NEW, SUBJECT, MEMBER, IDLE = 0, 1, 2, 3, 4
+# where a solution under consideration stands: step 1 next, or step 3 next
+CHECK, RESUME = 0, 1
+
+
+class Subjects(NamedTuple):
+    """The stack of solutions under consideration (the top one is worked on).
+
+    Attributes:
+        genotypes: float32 ``(K, G)``.
+        fitness: float32 ``(K,)`` mean fitness.
+        descriptors: float32 ``(K, d)`` mean descriptor.
+        counts: int32 ``(K,)`` samples behind the means.
+        cells: int32 ``(K,)`` the cell each competes for (set at step 1).
+        stages: int32 ``(K,)`` ``CHECK`` or ``RESUME``.
+        size: int32 entries in use.
+    """
+
+    genotypes: jax.Array
+    fitness: jax.Array
+    descriptors: jax.Array
+    counts: jax.Array
+    cells: jax.Array
+    stages: jax.Array
+    size: jax.Array
 
 
 class AdaptiveState(NamedTuple):
-    """Archive plus the offspring under evaluation.
+    """Archive, the generation's offspring and the consideration in progress.
 
     Attributes:
         store: The cell store (sorted best first in each cell).
-        outside: int32 ``(C, D)`` evaluations of each solution whose descriptor fell outside
-            the solution's cell.
         lookup: Centroids and bucket grid.
-        generation: int32.
+        generation: int32 generations done.
         evaluations: int32 evaluations used so far.
-        phase: int32, ``NEW`` (0), ``CHALLENGE`` (1) or ``RESAMPLE`` (2).
-        offspring: float32 ``(G,)`` the offspring under evaluation.
-        offspring_fitness_sum: float32 sum of its fitness samples.
-        offspring_descriptor_sum: float32 ``(d,)`` sum of its descriptor samples.
-        offspring_count: int32 its evaluations.
-        target: int32 the cell it competes for.
+        round: int32 rounds done in the current generation.
+        spent: int32 evaluations spent in the current generation.
+        offspring: float32 ``(S, G)`` the current generation's offspring.
+        next_offspring: int32 index of the next offspring to consider.
+        pending: int32 what the next round evaluates (``NEW``, ``SUBJECT``, ``MEMBER`` or
+            ``IDLE`` once the generation's budget is spent).
+        subjects: The solutions under consideration.
+        member: int32 the slot of the cell member evaluated next (during a cell re-evaluation).
+        member_fitness: float32 ``(D,)`` the cell members' new samples.
+        member_descriptors: float32 ``(D, d)``.
+        before_candidate: The store before the current candidate, for a rollback.
+        rollbacks: int32 candidates rolled back (one per generation at most).
+        dropped: int32 drifted members dropped because the stack was full.
     """
 
     store: CellStore
-    outside: jax.Array
     lookup: CellLookup
     generation: jax.Array
     evaluations: jax.Array
-    phase: jax.Array
+    round: jax.Array
+    spent: jax.Array
     offspring: jax.Array
-    offspring_fitness_sum: jax.Array
-    offspring_descriptor_sum: jax.Array
-    offspring_count: jax.Array
-    target: jax.Array
+    next_offspring: jax.Array
+    pending: jax.Array
+    subjects: Subjects
+    member: jax.Array
+    member_fitness: jax.Array
+    member_descriptors: jax.Array
+    before_candidate: CellStore
+    rollbacks: jax.Array
+    dropped: jax.Array
 
 
 @dataclasses.dataclass(frozen=True)
@@ -87,19 +148,18 @@ class AdaptiveSamplingConfig:
     """Adaptive-sampling.
 
     Attributes:
-        depth: Solutions kept per cell ``D``.
-        max_samples: Optional cap on the evaluations an offspring needs to match an elite.
-        max_outside_fraction: A solution is discarded once more than this fraction of its
-            evaluations fell outside its cell...
-        min_evaluations: ...and it has at least this many evaluations.
+        depth: Solutions kept per cell ``D`` (10, as the authors ran it).
+        max_samples_per_solution: ``E``: a solution holding this many samples is not evaluated
+            again (500, the authors' sample-buffer length).
+        max_drift_depth: The stack of drifted members holds ``depth * max_drift_depth``
+            entries.
         iso_sigma: Iso+LineDD isotropic std.
         line_sigma: Iso+LineDD line std.
     """
 
-    depth: int = 2
-    max_samples: int | None = None
-    max_outside_fraction: float = 0.5
-    min_evaluations: int = 4
+    depth: int = 10
+    max_samples_per_solution: int = 500
+    max_drift_depth: int = 4
     iso_sigma: float = 0.005
     line_sigma: float = 0.05
 
@@ -107,20 +167,11 @@ class AdaptiveSamplingConfig:
 
     def __post_init__(self) -> None:
         check_positive_int("depth", self.depth)
-        check_positive_int("min_evaluations", self.min_evaluations)
-        if self.max_samples is not None and (
-            not isinstance(self.max_samples, int) or self.max_samples < 1
-        ):
-            raise ValueError(
-                f"max_samples must be None or a positive int, got {self.max_samples!r}"
-            )
-        if not 0.0 <= self.max_outside_fraction <= 1.0:
-            raise ValueError(
-                f"max_outside_fraction must be in [0, 1], got {self.max_outside_fraction!r}"
-            )
+        check_positive_int("max_samples_per_solution", self.max_samples_per_solution)
+        check_positive_int("max_drift_depth", self.max_drift_depth)
 
     def budget(self, sampling_size: int, num_cells: int = 1024) -> Budget:
-        """``S`` rounds of one evaluation per generation; up to ``S`` offspring."""
+        """``S`` rounds of at most one evaluation per generation; ``S`` offspring."""
         del num_cells
         check_sampling_size(self.name, sampling_size, 0, 1)
         return Budget(sampling_size, sampling_size, sampling_size, sampling_size, 1, sampling_size)
@@ -128,165 +179,328 @@ class AdaptiveSamplingConfig:
     def build(self, problem: Problem) -> Algorithm:
         """The pure functions for one problem."""
         budget = self.budget(problem.sampling_size, problem.num_cells)
+        size = problem.sampling_size
         depth = self.depth
-        cap = jnp.iinfo(jnp.int32).max if self.max_samples is None else self.max_samples
+        most = self.max_samples_per_solution
+        capacity = 1 + depth * self.max_drift_depth
+        worst = depth - 1
+        no_cell = problem.num_cells  # an out-of-range cell: insertion drops it
 
-        def insert_into_cell(state, cell, genotype, fitness, descriptor, count, outside):
-            """Elitist depth insertion of one solution into one cell, keeping it sorted."""
-            store = state.store
-            row_f = jnp.concatenate([store.fitness[cell], fitness[None]])
-            keep = jnp.argsort(-row_f, stable=True)[:depth]  # ties: incumbents first
+        def emit(key, store):
+            first_key, second_key, variation_key = jax.random.split(key, 3)
+            return operators.isoline_variation(
+                variation_key,
+                containers.select_best(first_key, store, size),
+                containers.select_best(second_key, store, size),
+                iso_sigma=self.iso_sigma,
+                line_sigma=self.line_sigma,
+            )
+
+        def cell_of(descriptor, lookup):
+            return archive.cell_index(descriptor[None], lookup)[0]
+
+        # -- the stack ------------------------------------------------------------------------
+
+        def push(subjects, genotype, fitness, descriptor, count):
+            i = subjects.size
+            return Subjects(
+                genotypes=subjects.genotypes.at[i].set(genotype),
+                fitness=subjects.fitness.at[i].set(fitness),
+                descriptors=subjects.descriptors.at[i].set(descriptor),
+                counts=subjects.counts.at[i].set(count),
+                cells=subjects.cells.at[i].set(no_cell),
+                stages=subjects.stages.at[i].set(CHECK),
+                size=i + 1,
+            )
+
+        def top(state):
+            i = state.subjects.size - 1
+            s = state.subjects
+            return i, s.genotypes[i], s.fitness[i], s.descriptors[i], s.counts[i], s.cells[i]
+
+        def pop(state):
+            return state._replace(subjects=state.subjects._replace(size=state.subjects.size - 1))
+
+        def insert_into_cell(store, cell, genotype, fitness, descriptor, count):
+            """Elitist depth insertion into one cell (ties keep the incumbents), ``O(D G)``."""
+            _, keep = jax.lax.top_k(jnp.append(store.fitness[cell], fitness), depth)
 
             def row(values, new):
-                return jnp.concatenate([values[cell], new[None]])[keep]
+                return values.at[cell].set(jnp.concatenate([values[cell], new[None]])[keep])
 
-            store = CellStore(
-                genotypes=store.genotypes.at[cell].set(row(store.genotypes, genotype)),
-                fitness=store.fitness.at[cell].set(row_f[keep]),
-                descriptors=store.descriptors.at[cell].set(row(store.descriptors, descriptor)),
-                counts=store.counts.at[cell].set(row(store.counts, count)),
+            return CellStore(
+                genotypes=row(store.genotypes, genotype),
+                fitness=row(store.fitness, fitness),
+                descriptors=row(store.descriptors, descriptor),
+                counts=row(store.counts, count),
             )
-            outside_row = row(state.outside, outside)
-            return state._replace(store=store, outside=state.outside.at[cell].set(outside_row))
 
-        def remove_elite(state, cell):
-            """Empties slot 0 of ``cell`` and shifts its depth up."""
-            store = state.store
+        def insert_top(state):
+            """Inserts the top solution into its cell, and pops it."""
+            _, genotype, fitness, descriptor, count, cell = top(state)
+            store = insert_into_cell(state.store, cell, genotype, fitness, descriptor, count)
+            return pop(state._replace(store=store))
 
-            def shift(x, fill):
-                return x.at[cell].set(
-                    jnp.concatenate([x[cell, 1:], jnp.full_like(x[cell, :1], fill)])
-                )
-
-            store = CellStore(
-                genotypes=shift(store.genotypes, 0.0),
-                fitness=shift(store.fitness, -jnp.inf),
-                descriptors=shift(store.descriptors, 0.0),
-                counts=shift(store.counts, 0),
+        def set_stage(state, stage):
+            i = state.subjects.size - 1
+            return state._replace(
+                subjects=state.subjects._replace(stages=state.subjects.stages.at[i].set(stage))
             )
-            return state._replace(store=store, outside=shift(state.outside, 0))
 
-        def offspring_means(state):
-            count = jnp.maximum(state.offspring_count, 1)
-            return state.offspring_fitness_sum / count, state.offspring_descriptor_sum / count
+        def rollback(state):
+            empty = state.subjects._replace(size=jnp.int32(0))
+            return state._replace(
+                store=state.before_candidate,
+                subjects=empty,
+                pending=jnp.int32(IDLE),
+                rollbacks=state.rollbacks + 1,
+            )
 
-        def decide(state):
-            """After an offspring sample: insert it, discard it, or keep resampling it."""
-            fitness, descriptor = offspring_means(state)
-            cell = archive.cell_index(descriptor[None], state.lookup)[0]
-            elite_f = state.store.fitness[cell, 0]
-            elite_n = state.store.counts[cell, 0]
-            failed = ~jnp.isfinite(fitness)
-            empty = elite_f == -jnp.inf
-            done = empty | (state.offspring_count >= jnp.minimum(elite_n, cap))
-            discard = failed | (~empty & (fitness < elite_f))
-            insert = ~discard & done
-            inserted = insert_into_cell(
+        def spend_or_rollback(state, need, pending):
+            """``pending`` if ``need`` more evaluations fit the generation, else a rollback."""
+            fits = state.spent + need <= size
+            return jax.lax.cond(
+                fits, lambda s: s._replace(pending=jnp.int32(pending)), rollback, state
+            )
+
+        # -- one step of the consideration (no evaluation) --------------------------------------
+
+        def next_candidate(state):
+            fits = state.spent + 1 <= size
+            return state._replace(
+                pending=jnp.where(fits, NEW, IDLE).astype(jnp.int32),
+                before_candidate=state.store,
+            )
+
+        def check(state):
+            """Step 1 and 2 for the top solution."""
+            i, _, fitness, descriptor, _, _ = top(state)
+            cell = cell_of(descriptor, state.lookup)
+            state = state._replace(
+                subjects=state.subjects._replace(cells=state.subjects.cells.at[i].set(cell))
+            )
+            worst_fitness = state.store.fitness[cell, worst]
+            worst_count = state.store.counts[cell, worst]
+            failed = ~jnp.isfinite(fitness) | ~jnp.all(jnp.isfinite(descriptor))
+            reevaluate = (fitness <= worst_fitness) & (worst_count < most)
+            members = state.store.counts[cell] < most
+            first_member = jnp.argmax(members).astype(jnp.int32)
+            branch = jnp.select([failed, worst_count == 0, reevaluate], [0, 1, 2], 3)
+            return jax.lax.switch(
+                branch,
+                [
+                    pop,
+                    insert_top,
+                    lambda s: spend_or_rollback(
+                        set_stage(s, RESUME)._replace(member=first_member),
+                        jnp.sum(members, dtype=jnp.int32),
+                        MEMBER,
+                    ),
+                    lambda s: set_stage(s, RESUME),
+                ],
                 state,
-                cell,
-                state.offspring,
-                fitness,
-                descriptor,
-                state.offspring_count,
-                jnp.int32(0),
             )
-            state = jax.tree_util.tree_map(lambda a, b: jnp.where(insert, a, b), inserted, state)
-            phase = jnp.where(discard | insert, NEW, RESAMPLE)
-            return state._replace(phase=phase.astype(jnp.int32), target=cell)
 
-        def start(state, genotype, fitness, descriptor):
+        def resume(state):
+            """Steps 3 and 4 for the top solution."""
+            _, _, fitness, _, count, cell = top(state)
+            worst_fitness = state.store.fitness[cell, worst]
+            worst_count = state.store.counts[cell, worst]
+            branch = jnp.select(
+                [worst_count == 0, fitness <= worst_fitness, count < worst_count], [0, 1, 2], 0
+            )
+            return jax.lax.switch(
+                branch,
+                [insert_top, pop, lambda s: spend_or_rollback(s, 1, SUBJECT)],
+                state,
+            )
+
+        def step(state):
+            stage = state.subjects.stages[jnp.maximum(state.subjects.size - 1, 0)]
+            branch = jnp.where(state.subjects.size == 0, 0, 1 + stage)
+            return jax.lax.switch(branch, [next_candidate, check, resume], state)
+
+        def settle(state):
+            """Steps until the next round has an evaluation to make (or the budget is spent)."""
+            return jax.lax.while_loop(lambda s: s.pending == SETTLE, step, state)
+
+        # -- the outcome of one evaluation ------------------------------------------------------
+
+        def new_offspring(state, fitness, descriptor):
+            genotype = state.offspring[state.next_offspring]
+            subjects = push(state.subjects, genotype, fitness, descriptor, jnp.int32(1))
+            return state._replace(subjects=subjects, next_offspring=state.next_offspring + 1)
+
+        def subject_sample(state, fitness, descriptor):
+            i, _, mean_f, mean_d, count, _ = top(state)
+            total = count + 1
+            s = state.subjects
+            subjects = s._replace(
+                fitness=s.fitness.at[i].set((count * mean_f + fitness) / total),
+                descriptors=s.descriptors.at[i].set((count * mean_d + descriptor) / total),
+                counts=s.counts.at[i].set(total),
+                stages=s.stages.at[i].set(CHECK),
+            )
+            return state._replace(subjects=subjects)
+
+        def member_sample(state, fitness, descriptor):
+            slot = state.member
             state = state._replace(
-                offspring=genotype,
-                offspring_fitness_sum=fitness,
-                offspring_descriptor_sum=descriptor,
-                offspring_count=jnp.int32(1),
+                member_fitness=state.member_fitness.at[slot].set(fitness),
+                member_descriptors=state.member_descriptors.at[slot].set(descriptor),
             )
-            cell = archive.cell_index(descriptor[None], state.lookup)[0]
-            occupied = state.store.fitness[cell, 0] > -jnp.inf
-            challenged = state._replace(phase=jnp.int32(CHALLENGE), target=cell)
-            # an empty cell (or a failed first evaluation) is decided at once
-            decided = decide(state)
-            return jax.tree_util.tree_map(
-                lambda a, b: jnp.where(occupied & jnp.isfinite(fitness), a, b), challenged, decided
+            cell = top(state)[-1]
+            later = (jnp.arange(depth) > slot) & (state.store.counts[cell] < most)
+            more = jnp.any(later)
+            state = state._replace(member=jnp.argmax(later).astype(jnp.int32))
+            return jax.lax.cond(
+                more, lambda s: s._replace(pending=jnp.int32(MEMBER)), reevaluated_cell, state
             )
 
-        def challenge(state, fitness, descriptor):
-            cell = state.target
+        def reevaluated_cell(state):
+            """Step 2's end: the cell's members with their new samples, put back or pushed."""
+            cell = top(state)[-1]
             store = state.store
-            n = store.counts[cell, 0]
-            mean_f = (n * store.fitness[cell, 0] + fitness) / (n + 1)
-            mean_d = (n * store.descriptors[cell, 0] + descriptor) / (n + 1)
-            sample_cell = archive.cell_index(descriptor[None], state.lookup)[0]
-            outside = state.outside[cell, 0] + (sample_cell != cell).astype(jnp.int32)
-            genotype = store.genotypes[cell, 0]
-            state = remove_elite(state, cell)
-            new_cell = archive.cell_index(mean_d[None], state.lookup)[0]
-            drifted_out = (n + 1 >= self.min_evaluations) & (
-                outside > self.max_outside_fraction * (n + 1)
-            )
-            keep = jnp.isfinite(mean_f) & ~drifted_out
-            kept = insert_into_cell(state, new_cell, genotype, mean_f, mean_d, n + 1, outside)
-            state = jax.tree_util.tree_map(lambda a, b: jnp.where(keep, a, b), kept, state)
-            return decide(state)
+            counts = store.counts[cell]
+            sampled = counts < most
+            n = counts.astype(jnp.float32)
+            old_f, old_d = store.fitness[cell], store.descriptors[cell]
+            fitness = jnp.where(sampled, (n * old_f + state.member_fitness) / (n + 1), old_f)
+            new_d = (n[:, None] * old_d + state.member_descriptors) / (n + 1)[:, None]
+            descriptors = jnp.where(sampled[:, None], new_d, old_d)
+            counts = counts + sampled.astype(jnp.int32)
+            cells = archive.cell_index(descriptors, state.lookup)
+            valid = jnp.isfinite(fitness) & jnp.all(jnp.isfinite(descriptors), axis=1)
+            stays = valid & (cells == cell)
+            drifted = valid & (cells != cell)
+            # the cell emptied, and the members still in it put back, sorted best first
+            _, order = jax.lax.top_k(jnp.where(stays, fitness, -jnp.inf), depth)
+            back = stays[order]
 
-        def resample(state, fitness, descriptor):
-            state = state._replace(
-                offspring_fitness_sum=state.offspring_fitness_sum + fitness,
-                offspring_descriptor_sum=state.offspring_descriptor_sum + descriptor,
-                offspring_count=state.offspring_count + 1,
+            def row(values, new, fill):
+                fill = jnp.full_like(new[order], fill)
+                mask = back.reshape((depth,) + (1,) * (new.ndim - 1))
+                return values.at[cell].set(jnp.where(mask, new[order], fill))
+
+            genotypes = store.genotypes[cell]
+            store = CellStore(
+                genotypes=row(store.genotypes, genotypes, 0.0),
+                fitness=row(store.fitness, fitness, -jnp.inf),
+                descriptors=row(store.descriptors, descriptors, 0.0),
+                counts=row(store.counts, counts, 0),
             )
-            return decide(state)
+            # the drifted members go on the stack, the best slot on top (considered first)
+            room = capacity - state.subjects.size
+            rank = jnp.cumsum(drifted) - 1  # among the drifted, by slot
+            pushed = jnp.minimum(jnp.sum(drifted), room)
+            kept = drifted & (rank < pushed)
+            position = jnp.where(kept, state.subjects.size + pushed - 1 - rank, capacity)
+            s = state.subjects
+
+            def put(buffer, values):
+                return buffer.at[position].set(values, mode="drop")
+
+            subjects = Subjects(
+                genotypes=put(s.genotypes, genotypes),
+                fitness=put(s.fitness, fitness),
+                descriptors=put(s.descriptors, descriptors),
+                counts=put(s.counts, counts),
+                cells=put(s.cells, jnp.full(depth, no_cell, jnp.int32)),
+                stages=put(s.stages, jnp.full(depth, CHECK, jnp.int32)),
+                size=s.size + pushed,
+            )
+            return state._replace(
+                store=store,
+                subjects=subjects,
+                pending=jnp.int32(SETTLE),
+                dropped=state.dropped + jnp.sum(drifted) - pushed,
+            )
+
+        # -- the protocol -----------------------------------------------------------------------
 
         def initial_request(genotypes):
             return Request(genotypes, jnp.ones(genotypes.shape[0], bool), None)
 
         def init(key, lookup, request, fitness, descriptors):
-            del key
             store, used = insert_initial_population(
                 problem, depth, lookup, request, fitness, descriptors
             )
-            return AdaptiveState(
+            g, d = problem.genotype_size, problem.descriptor_size
+            state = AdaptiveState(
                 store=store,
-                outside=jnp.zeros(store.counts.shape, jnp.int32),
                 lookup=lookup,
                 generation=jnp.int32(0),
                 evaluations=used,
-                phase=jnp.int32(NEW),
-                offspring=jnp.zeros(problem.genotype_size, jnp.float32),
-                offspring_fitness_sum=jnp.float32(0.0),
-                offspring_descriptor_sum=jnp.zeros(problem.descriptor_size, jnp.float32),
-                offspring_count=jnp.int32(0),
-                target=jnp.int32(0),
+                round=jnp.int32(0),
+                spent=jnp.int32(0),
+                offspring=emit(key, store),
+                next_offspring=jnp.int32(0),
+                pending=jnp.int32(SETTLE),
+                subjects=Subjects(
+                    genotypes=jnp.zeros((capacity, g), jnp.float32),
+                    fitness=jnp.zeros(capacity, jnp.float32),
+                    descriptors=jnp.zeros((capacity, d), jnp.float32),
+                    counts=jnp.zeros(capacity, jnp.int32),
+                    cells=jnp.full(capacity, no_cell, jnp.int32),
+                    stages=jnp.zeros(capacity, jnp.int32),
+                    size=jnp.int32(0),
+                ),
+                member=jnp.int32(0),
+                member_fitness=jnp.zeros(depth, jnp.float32),
+                member_descriptors=jnp.zeros((depth, d), jnp.float32),
+                before_candidate=store,
+                rollbacks=jnp.int32(0),
+                dropped=jnp.int32(0),
             )
+            return settle(state)
 
         def ask(key, state):
-            first_key, second_key, variation_key = jax.random.split(key, 3)
-            new = operators.isoline_variation(
-                variation_key,
-                containers.select_best(first_key, state.store, 1),
-                containers.select_best(second_key, state.store, 1),
-                iso_sigma=self.iso_sigma,
-                line_sigma=self.line_sigma,
-            )[0]
+            del key
+            i = jnp.maximum(state.subjects.size - 1, 0)
+            cell = jnp.minimum(state.subjects.cells[i], problem.num_cells - 1)
             genotype = jnp.select(
-                [state.phase == NEW, state.phase == CHALLENGE],
-                [new, state.store.genotypes[state.target, 0]],
-                state.offspring,
+                [state.pending == NEW, state.pending == SUBJECT, state.pending == MEMBER],
+                [
+                    state.offspring[jnp.minimum(state.next_offspring, size - 1)],
+                    state.subjects.genotypes[i],
+                    state.store.genotypes[cell, state.member],
+                ],
+                jnp.zeros(problem.genotype_size, jnp.float32),
             )
-            return Request(genotype[None], jnp.ones(1, bool), new)
+            mask = state.pending != IDLE
+            return Request(genotype[None], mask[None], None)
 
         def tell(key, state, request, fitness, descriptors):
-            del key
             fitness, descriptor = fitness[0], descriptors[0]
+            used = jnp.sum(request.mask, dtype=jnp.int32)
+            pending = state.pending
+            state = state._replace(pending=jnp.int32(SETTLE), spent=state.spent + used)
             state = jax.lax.switch(
-                state.phase,
+                jnp.clip(pending - NEW, 0, 3),
                 [
-                    lambda s: start(s, request.info, fitness, descriptor),
-                    lambda s: challenge(s, fitness, descriptor),
-                    lambda s: resample(s, fitness, descriptor),
+                    lambda s: new_offspring(s, fitness, descriptor),
+                    lambda s: subject_sample(s, fitness, descriptor),
+                    lambda s: member_sample(s, fitness, descriptor),
+                    lambda s: s._replace(pending=jnp.int32(IDLE)),
                 ],
                 state,
             )
-            return state._replace(evaluations=state.evaluations + 1)
+            state = settle(state)
+            state = state._replace(evaluations=state.evaluations + used, round=state.round + 1)
+
+            def next_generation(s):
+                # every round before the budget is spent spends one evaluation, so after ``S``
+                # rounds the generation is over (IDLE): nothing is left half considered
+                s = s._replace(
+                    generation=s.generation + 1,
+                    round=jnp.int32(0),
+                    spent=jnp.int32(0),
+                    offspring=emit(key, s.store),
+                    next_offspring=jnp.int32(0),
+                    pending=jnp.int32(SETTLE),
+                )
+                return settle(s)
+
+            return jax.lax.cond(state.round == size, next_generation, lambda s: s, state)
 
         return Algorithm(self.name, self, problem, budget, initial_request, init, ask, tell)
