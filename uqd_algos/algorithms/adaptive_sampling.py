@@ -43,6 +43,10 @@ Where we differ from the authors' code, and why:
 * **Drifted members wait on a stack** of ``D * max_drift_depth`` entries (their code recurses
   without bound). A member that drifts when the stack is full is dropped and counted in
   ``AdaptiveState.dropped``.
+* **Rollbacks use an undo log** of the rows a candidate changed, ``2 (1 + D max_drift_depth)``
+  cells (their code keeps the whole archive). A candidate that would change more cells is rolled
+  back as if its budget had run out. Both limits are far above what a candidate does on the
+  paper's tasks; ``dropped`` and ``rollbacks`` count what happened.
 * A failed sample (non-finite fitness or descriptor) ends the solution: it is discarded (their
   code turns a NaN fitness into ``-inf`` and lets the insertion drop it).
 
@@ -102,6 +106,20 @@ class Subjects(NamedTuple):
     size: jax.Array
 
 
+class Undo(NamedTuple):
+    """What a rollback needs: the original rows of the cells the current candidate changed.
+
+    Attributes:
+        cells: int32 ``(U,)`` the logged cells (out of range where unused).
+        rows: The logged rows, a store of ``U`` cells.
+        size: int32 logged rows.
+    """
+
+    cells: jax.Array
+    rows: CellStore
+    size: jax.Array
+
+
 class AdaptiveState(NamedTuple):
     """Archive, the generation's offspring and the consideration in progress.
 
@@ -120,7 +138,7 @@ class AdaptiveState(NamedTuple):
         member: int32 the slot of the cell member evaluated next (during a cell re-evaluation).
         member_fitness: float32 ``(D,)`` the cell members' new samples.
         member_descriptors: float32 ``(D, d)``.
-        before_candidate: The store before the current candidate, for a rollback.
+        undo: The rows the current candidate changed, as they were before it (for a rollback).
         rollbacks: int32 candidates rolled back (one per generation at most).
         dropped: int32 drifted members dropped because the stack was full.
     """
@@ -138,7 +156,7 @@ class AdaptiveState(NamedTuple):
     member: jax.Array
     member_fitness: jax.Array
     member_descriptors: jax.Array
-    before_candidate: CellStore
+    undo: Undo
     rollbacks: jax.Array
     dropped: jax.Array
 
@@ -183,6 +201,7 @@ class AdaptiveSamplingConfig:
         depth = self.depth
         most = self.max_samples_per_solution
         capacity = 1 + depth * self.max_drift_depth
+        logged = 2 * capacity  # cells a candidate can change before the store is copied
         worst = depth - 1
         no_cell = problem.num_cells  # an out-of-range cell: insertion drops it
 
@@ -235,11 +254,43 @@ class AdaptiveSamplingConfig:
                 counts=row(store.counts, count),
             )
 
+        # -- the undo log -----------------------------------------------------------------------
+
+        def log(state, cell):
+            """Records ``cell``'s row before the candidate changes it (once per cell)."""
+            undo = state.undo
+            i = jnp.minimum(undo.size, logged - 1)
+            new = ~jnp.any(undo.cells == cell)
+            rows = jax.tree_util.tree_map(
+                lambda r, x: r.at[i].set(jnp.where(new, x[cell], r[i])), undo.rows, state.store
+            )
+            return state._replace(
+                undo=Undo(
+                    cells=undo.cells.at[i].set(jnp.where(new, cell, undo.cells[i])),
+                    rows=rows,
+                    size=undo.size + new.astype(jnp.int32),
+                )
+            )
+
+        def change(state, cell, modify):
+            """``modify(state)`` after logging ``cell``.
+
+            A candidate that would change more cells than the log holds is rolled back instead
+            (and the generation ends).
+            """
+            undo = state.undo
+            fits = jnp.any(undo.cells == cell) | (undo.size < logged)
+            return jax.lax.cond(fits, lambda s: modify(log(s, cell)), rollback, state)
+
         def insert_top(state):
             """Inserts the top solution into its cell, and pops it."""
             _, genotype, fitness, descriptor, count, cell = top(state)
-            store = insert_into_cell(state.store, cell, genotype, fitness, descriptor, count)
-            return pop(state._replace(store=store))
+
+            def modify(state):
+                store = insert_into_cell(state.store, cell, genotype, fitness, descriptor, count)
+                return pop(state._replace(store=store))
+
+            return change(state, cell, modify)
 
         def set_stage(state, stage):
             i = state.subjects.size - 1
@@ -248,9 +299,14 @@ class AdaptiveSamplingConfig:
             )
 
         def rollback(state):
+            undo = state.undo
+            # unused log entries have an out-of-range cell: the scatter drops them
+            store = jax.tree_util.tree_map(
+                lambda x, rows: x.at[undo.cells].set(rows, mode="drop"), state.store, undo.rows
+            )
             empty = state.subjects._replace(size=jnp.int32(0))
             return state._replace(
-                store=state.before_candidate,
+                store=store,
                 subjects=empty,
                 pending=jnp.int32(IDLE),
                 rollbacks=state.rollbacks + 1,
@@ -267,10 +323,10 @@ class AdaptiveSamplingConfig:
 
         def next_candidate(state):
             fits = state.spent + 1 <= size
-            return state._replace(
-                pending=jnp.where(fits, NEW, IDLE).astype(jnp.int32),
-                before_candidate=state.store,
+            undo = state.undo._replace(
+                cells=jnp.full(logged, no_cell, jnp.int32), size=jnp.int32(0)
             )
+            return state._replace(pending=jnp.where(fits, NEW, IDLE).astype(jnp.int32), undo=undo)
 
         def check(state):
             """Step 1 and 2 for the top solution."""
@@ -359,6 +415,9 @@ class AdaptiveSamplingConfig:
 
         def reevaluated_cell(state):
             """Step 2's end: the cell's members with their new samples, put back or pushed."""
+            return change(state, top(state)[-1], put_back_and_push)
+
+        def put_back_and_push(state):
             cell = top(state)[-1]
             store = state.store
             counts = store.counts[cell]
@@ -448,7 +507,11 @@ class AdaptiveSamplingConfig:
                 member=jnp.int32(0),
                 member_fitness=jnp.zeros(depth, jnp.float32),
                 member_descriptors=jnp.zeros((depth, d), jnp.float32),
-                before_candidate=store,
+                undo=Undo(
+                    cells=jnp.full(logged, no_cell, jnp.int32),
+                    rows=containers.empty_store(logged, depth, g, d),
+                    size=jnp.int32(0),
+                ),
                 rollbacks=jnp.int32(0),
                 dropped=jnp.int32(0),
             )
