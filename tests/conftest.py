@@ -1,4 +1,15 @@
-"""Test configuration: key-reuse checking on, quick hypothesis profile."""
+"""Test configuration: key-reuse checking on, quick hypothesis profile, fast compilation."""
+
+import os
+
+# The suite is compile-bound: most tests compile a physics or algorithm program and run it
+# briefly. XLA's backend optimisation level 0 compiles a Brax episode in half the time (a
+# third less wall time for the physics tests), at the price of slower programs, which these
+# short runs do not feel. Set before JAX starts its backend, and inherited by the processes
+# the tests start. Tests compare results with stated tolerances or with another computation of
+# the same optimisation level, never with figures from another one. A developer's own
+# XLA_FLAGS (for example the device count of tests/envs/test_sharding.py's child) win.
+os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0")
 
 import jax
 import pytest
