@@ -11,6 +11,7 @@ import pytest
 
 import uqd_algos
 import uqd_envs
+from tests.algos.recording import recording_evaluator
 from uqd_algos.core import Problem
 from uqd_envs import archive
 
@@ -159,15 +160,7 @@ def _run_by_hand(generations, sampling_size, seed):
     keys = iter(jax.random.split(jax.random.key(seed), 3 * generations * sampling_size + 8))
     samples: dict[bytes, list] = {}
 
-    def evaluate(request):
-        fitness, descriptors = task.evaluate(
-            request.genotypes, jax.random.split(next(keys), request.genotypes.shape[0])
-        )
-        for row in np.flatnonzero(np.asarray(request.mask)):
-            record = samples.setdefault(np.asarray(request.genotypes[row]).tobytes(), [])
-            record.append((float(fitness[row]), np.asarray(descriptors[row])))
-        return jnp.where(request.mask, fitness, -jnp.inf), descriptors
-
+    evaluate = recording_evaluator(task, keys, samples)
     request = algorithm.init_request(task.init_params(next(keys), sampling_size))
     state = jax.jit(algorithm.init)(next(keys), lookup, request, *evaluate(request))
     ask, tell = jax.jit(algorithm.ask), jax.jit(algorithm.tell)
@@ -182,7 +175,8 @@ def _run_by_hand(generations, sampling_size, seed):
             rollbacks = int(state.rollbacks)
             state = tell(next(keys), state, request, *evaluate(request))
             if int(state.rollbacks) > rollbacks:
-                samples = saved
+                samples.clear()  # the archive forgot them: so does the record
+                samples.update(saved)
         used.append(spent)
     return state, samples, lookup, used
 

@@ -9,6 +9,7 @@ import pytest
 
 import uqd_algos
 import uqd_envs
+from tests.algos.recording import recording_evaluator
 from uqd_algos.core import Problem
 from uqd_envs import archive
 
@@ -107,15 +108,7 @@ def _drive(name, generations, *, num_cells=16, sampling_size=96, seed=0):
     keys = iter(jax.random.split(jax.random.key(seed), 4 * generations + 4))
     samples: dict[bytes, list] = {}
 
-    def evaluate(request):
-        fitness, descriptors = task.evaluate(
-            request.genotypes, jax.random.split(next(keys), request.genotypes.shape[0])
-        )
-        for row in np.flatnonzero(np.asarray(request.mask)):
-            record = samples.setdefault(np.asarray(request.genotypes[row]).tobytes(), [])
-            record.append((float(fitness[row]), np.asarray(descriptors[row])))
-        return jnp.where(request.mask, fitness, -jnp.inf), descriptors
-
+    evaluate = recording_evaluator(task, keys, samples)
     request = algorithm.init_request(task.init_params(next(keys), algorithm.budget.init_batch_size))
     state = algorithm.init(next(keys), lookup, request, *evaluate(request))
     infos, traces = [], []
