@@ -1,5 +1,6 @@
 """Run specs, sweep configs, the result store, checkpoints and resuming a killed sweep."""
 
+import contextlib
 import dataclasses
 import os
 import pickle
@@ -542,6 +543,71 @@ def test_a_killed_driver_takes_its_pool_workers_with_it(tmp_path):
             driver.kill()
 
 
+@pytest.mark.xdist_group("ray")
+def test_a_killed_driver_ends_its_local_ray_instance(tmp_path):
+    pytest.importorskip("ray", reason="Ray is the optional 'ray' extra")
+    config = tmp_path / "kill.yaml"
+    config.write_text(KILL_CONFIG.replace("generations: 40", "generations: 400"))
+    root = tmp_path / "store"
+    command = [sys.executable, "-m", "uqd_algos.cli", "sweep", str(config), "--out", str(root)]
+    environment = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
+    driver = subprocess.Popen(
+        [*command, "--executor", "ray"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env=environment,
+    )
+    ray_processes: list[int] = []
+    try:
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline and "partial" not in (
+            _statuses(root) if (root / "runs").exists() else []
+        ):
+            time.sleep(0.05)
+        # the instance the driver started: its GCS, raylet and their workers, all below it
+        ray_processes = _descendants(driver.pid)
+        assert len(ray_processes) >= 3, "the sweep started no local Ray instance"
+        driver.kill()  # SIGKILL: the driver cannot clean up
+        driver.wait(timeout=30)
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and any(_alive(pid) for pid in ray_processes):
+            time.sleep(0.2)
+        alive = [pid for pid in ray_processes if _alive(pid)]
+        assert not alive, f"Ray processes outlived their driver: {_commands(alive)}"
+    finally:
+        if driver.poll() is None:
+            driver.kill()
+        for pid in ray_processes:  # whatever the outcome, leave no Ray behind
+            if _alive(pid):
+                os.kill(pid, signal.SIGKILL)
+
+
+def _descendants(pid):
+    """Every process below ``pid`` (from each process's parent in ``/proc``, all threads')."""
+    parents = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except (FileNotFoundError, ProcessLookupError, IndexError):
+            continue
+        parents[int(stat.parent.name)] = int(fields[1])
+    found, queue = [], [pid]
+    while queue:
+        parent = queue.pop()
+        children = [child for child, of in parents.items() if of == parent]
+        found += children
+        queue += children
+    return found
+
+
+def _commands(pids):
+    names = []
+    for pid in pids:
+        with contextlib.suppress(FileNotFoundError):  # it exited meanwhile
+            names.append(Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")[0].decode())
+    return names
+
+
 def _children(pid):
     children = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
     return [int(child) for child in children]
@@ -602,3 +668,35 @@ def test_malformed_or_unsafe_yaml_is_a_one_line_error_with_exit_status_2(
     (tmp_path / "bad.toml").write_text("replications = [1,\n")
     with pytest.raises(ValueError, match="is not valid TOML"):
         experiments.load_config(tmp_path / "bad.toml")
+
+
+def test_the_ray_watchdog_kills_what_it_watched_once_its_pipe_closes():
+    import threading
+
+    from uqd_algos.experiments import watchdog
+
+    # a process tree: a shell and its child
+    tree = subprocess.Popen(["sh", "-c", "sleep 60 & wait"], start_new_session=True)
+    try:
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and not watchdog.children(tree.pid):
+            time.sleep(0.02)
+        (child,) = watchdog.children(tree.pid)
+        read_end, write_end = os.pipe()
+        threading.Timer(0.5, os.close, (write_end,)).start()  # the "driver" exits
+        killed = watchdog.watch({tree.pid}, stdin_fd=read_end, period_s=0.05)
+        os.close(read_end)
+        assert sorted(killed) == sorted([tree.pid, child])
+        assert tree.wait(timeout=10) == -signal.SIGKILL
+    finally:
+        if tree.poll() is None:
+            tree.kill()
+    # an instance that ended by itself (ray.shutdown) leaves the watchdog nothing to do
+    done = subprocess.Popen(["sleep", "0.2"])
+    read_end, write_end = os.pipe()
+    try:
+        assert watchdog.watch({done.pid}, stdin_fd=read_end, period_s=0.05) == []
+    finally:
+        os.close(read_end)
+        os.close(write_end)
+        done.wait()

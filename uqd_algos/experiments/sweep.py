@@ -56,6 +56,11 @@ still listen on every interface and the runtime-env agent on the machine's own a
 with the listening sockets of the Ray processes in ``/proc``): firewall the machine's ephemeral
 ports, or run sweeps with the local process pool. A cluster is started, and secured, by its
 owner (see ``docs/ray.md``).
+
+A killed driver ends its local instance: Ray's fate sharing stops the GCS, the raylet and the
+workers, and :mod:`uqd_algos.experiments.watchdog` kills the agents Ray leaves behind. On a
+cluster (``RAY_ADDRESS``), the driver's death ends its job and Ray stops its tasks; the cluster
+stays up.
 """
 
 
@@ -299,6 +304,9 @@ def _run_locked(sweep, runs, store, root, cache, executor, workers, on_done) -> 
     return SweepOutcome(outcomes, errors)
 
 
+_WATCHDOGS: list = []  # the watchdogs of the local Ray instances (their pipes stay open)
+
+
 def _run_on_ray(pending: Sequence[RunSpec], root: str, cache: str | None, record) -> None:
     try:
         import ray
@@ -309,7 +317,12 @@ def _run_on_ray(pending: Sequence[RunSpec], root: str, cache: str | None, record
         if address:  # a cluster the user started and secured (see docs/ray.md)
             ray.init(address=address, log_to_driver=False)
         else:  # a local instance, reachable from this machine only
+            from uqd_algos.experiments import watchdog
+
+            before = watchdog.children()
             ray.init(**LOCAL_RAY, log_to_driver=False)
+            # what Ray's fate sharing leaves behind when this driver is killed (see watchdog)
+            _WATCHDOGS.append(watchdog.start(watchdog.children() - before))
     attempt = ray.remote(num_cpus=1)(_attempt)
     waiting = {attempt.remote(spec, root, cache): spec for spec in pending}
     while waiting:
