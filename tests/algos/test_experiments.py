@@ -546,6 +546,8 @@ def test_a_killed_driver_takes_its_pool_workers_with_it(tmp_path):
 @pytest.mark.xdist_group("ray")
 def test_a_killed_driver_ends_its_local_ray_instance(tmp_path):
     pytest.importorskip("ray", reason="Ray is the optional 'ray' extra")
+    from uqd_algos.experiments import watchdog
+
     config = tmp_path / "kill.yaml"
     config.write_text(KILL_CONFIG.replace("generations: 40", "generations: 400"))
     root = tmp_path / "store"
@@ -565,7 +567,7 @@ def test_a_killed_driver_ends_its_local_ray_instance(tmp_path):
         ):
             time.sleep(0.05)
         # the instance the driver started: its GCS, raylet and their workers, all below it
-        ray_processes = _descendants(driver.pid)
+        ray_processes = sorted(watchdog.descendants(driver.pid))
         assert len(ray_processes) >= 3, "the sweep started no local Ray instance"
         driver.kill()  # SIGKILL: the driver cannot clean up
         driver.wait(timeout=30)
@@ -580,24 +582,6 @@ def test_a_killed_driver_ends_its_local_ray_instance(tmp_path):
         for pid in ray_processes:  # whatever the outcome, leave no Ray behind
             if _alive(pid):
                 os.kill(pid, signal.SIGKILL)
-
-
-def _descendants(pid):
-    """Every process below ``pid`` (from each process's parent in ``/proc``, all threads')."""
-    parents = {}
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except (FileNotFoundError, ProcessLookupError, IndexError):
-            continue
-        parents[int(stat.parent.name)] = int(fields[1])
-    found, queue = [], [pid]
-    while queue:
-        parent = queue.pop()
-        children = [child for child, of in parents.items() if of == parent]
-        found += children
-        queue += children
-    return found
 
 
 def _commands(pids):

@@ -201,7 +201,7 @@ class AdaptiveSamplingConfig:
         depth = self.depth
         most = self.max_samples_per_solution
         capacity = 1 + depth * self.max_drift_depth
-        logged = 2 * capacity  # cells a candidate can change before the store is copied
+        logged = 2 * capacity  # cells a candidate can change (undo log rows) before a rollback
         worst = depth - 1
         no_cell = problem.num_cells  # an out-of-range cell: insertion drops it
 

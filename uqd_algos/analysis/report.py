@@ -287,8 +287,8 @@ def write_report(root: str | os.PathLike, out: str | os.PathLike) -> list[Path]:
         raise FileNotFoundError(f"no finished run in {os.fspath(root)!r}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    records = summarise(runs)
     pools = pool_archives(runs)
+    records = summarise(runs, pools=pools)
     tests = _wilcoxon(records)
     general = _general(tests)
     written = [

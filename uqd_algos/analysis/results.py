@@ -187,12 +187,12 @@ def pool_archives(runs: Sequence[RunRecord]) -> list[PoolArchives]:
     return archives
 
 
-def _pooled_scores(runs: Sequence[RunRecord]) -> dict[str, tuple[float, float]]:
+def _pooled_scores(pools: Sequence[PoolArchives]) -> dict[str, tuple[float, float]]:
     """``run_id -> (RS, FRS)`` with ``V_max`` pooled within each geometry pool."""
     from uqd_envs import metrics
 
     scores = {}
-    for pool in pool_archives(runs):
+    for pool in pools:
         rs = np.asarray(metrics.reproducibility_score(pool.descriptor_std))
         frs = np.asarray(metrics.fitness_reproducibility_score(pool.fitness_std))
         for run_id, r, f in zip(pool.run_ids, rs, frs, strict=True):
@@ -200,16 +200,23 @@ def _pooled_scores(runs: Sequence[RunRecord]) -> dict[str, tuple[float, float]]:
     return scores
 
 
-def summarise(runs: Sequence[RunRecord], *, fraction: float = 0.95) -> list[dict[str, Any]]:
+def summarise(
+    runs: Sequence[RunRecord],
+    *,
+    fraction: float = 0.95,
+    pools: Sequence[PoolArchives] | None = None,
+) -> list[dict[str, Any]]:
     """One record per run with the fields of :data:`SUMMARY_FIELDS` (see the module docstring).
 
     Args:
         runs: Finished runs (see :func:`load_runs`).
         fraction: The time-to-convergence threshold, a fraction of the final corrected QD-Score.
+        pools: :func:`pool_archives` of ``runs``, if the caller has them already (each run's
+            archives are then not read again).
     """
     from uqd_envs import metrics
 
-    scores = _pooled_scores(runs)
+    scores = _pooled_scores(pool_archives(runs) if pools is None else pools)
     records = []
     for run in runs:
         rows, spec = run.rows, run.spec

@@ -26,7 +26,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-__all__ = ["start", "watch"]
+__all__ = ["children", "descendants", "start", "watch"]
 
 PERIOD_S = 1.0
 
@@ -77,6 +77,11 @@ def watch(roots: set[int], stdin_fd: int = 0, period_s: float = PERIOD_S) -> lis
             except ProcessLookupError:
                 pass
     return killed
+
+
+def descendants(pid: int) -> set[int]:
+    """Every running process below ``pid`` (all threads' children); empty without ``/proc``."""
+    return _below({pid}, _processes()) - {pid}
 
 
 def children(pid: int | None = None) -> set[int]:

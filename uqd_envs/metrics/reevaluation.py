@@ -60,7 +60,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from uqd_envs import _validation, compiled, sharding
-from uqd_envs.archive import Archive, fill_archive
+from uqd_envs.archive import Archive, cell_index, fill_archive
 from uqd_envs.task import OUTCOME_STREAM, Task, subkeys
 
 __all__ = [
@@ -525,8 +525,6 @@ def _add_all_cap(fitness: np.ndarray, descriptors: np.ndarray, centroids, depth:
     Into an empty archive, Deep-Grid's add-all rule keeps the first ``depth`` newcomers of a
     cell; the cell's best is then the best of those, which an elitist fill of the kept rows gives.
     """
-    from uqd_envs.archive import cell_index
-
     filled = np.flatnonzero(fitness > -np.inf)
     cells = np.asarray(cell_index(jnp.asarray(descriptors[filled]), centroids))
     order = np.argsort(cells, kind="stable")
