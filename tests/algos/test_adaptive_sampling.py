@@ -201,3 +201,9 @@ def test_a_real_run_keeps_exact_means_sorted_cells_and_its_budget():
     fitness = np.where(occupied, np.asarray(store.fitness), -np.inf)
     assert np.all(fitness[:, :-1] >= fitness[:, 1:])  # sorted best first
     assert np.all(occupied[:, :-1] >= occupied[:, 1:])  # empty slots last
+
+
+def test_bad_adaptive_sampling_settings_are_refused():
+    for field in ("depth", "max_samples_per_solution", "max_drift_depth"):
+        with pytest.raises(ValueError, match=f"{field} must be a positive int, got 0"):
+            uqd_algos.make_config("adaptive-sampling", **{field: 0})

@@ -657,6 +657,22 @@ def test_reevaluating_an_archive_with_no_filled_row_gives_an_empty_corrected_arc
 
 
 def test_reproducibility_scores_refuse_an_empty_pool():
-    for score in (metrics.reproducibility_score, metrics.fitness_reproducibility_score):
+    for score in (
+        metrics.reproducibility_score,
+        metrics.fitness_reproducibility_score,
+        metrics.reproducibility_per_cell,
+    ):
         with pytest.raises(ValueError, match=r"at least one run.*got shape \(0, 4\)"):
             score(np.zeros((0, 4), np.float32))
+
+
+def test_per_cell_reproducibility_terms_closed_form_and_bad_input():
+    # V_max = (0.5, 0.2, 0); run 0 leaves cell 1 empty
+    stds = np.asarray([[0.25, np.nan, 0.0], [0.5, 0.2, 0.0]], np.float32)
+    terms = np.asarray(metrics.reproducibility_per_cell(stds))
+    np.testing.assert_allclose(terms, [[0.5, np.nan, 1.0], [0.0, 0.0, 1.0]])
+    np.testing.assert_allclose(np.nansum(terms, axis=1), metrics.reproducibility_score(stds))
+    with pytest.raises(ValueError, match="finite and >= 0"):
+        metrics.reproducibility_per_cell(np.asarray([[-0.1, 0.2]], np.float32))
+    with pytest.raises(ValueError, match="dispersions"):
+        metrics.reproducibility_per_cell(np.zeros(3, np.float32))
