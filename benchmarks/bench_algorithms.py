@@ -1,10 +1,13 @@
-"""Time per generation of every algorithm on the Arm, and MAP-Elites beside QDax's.
+"""Time per generation of every algorithm on the Arm, and MAP-Elites and ME-LS beside QDax's.
 
 For each algorithm and sampling size (S = 1024 and 16384; Archive-sampling and PAS only where
 defined, S > 2048), the generations of one log segment are timed as the runner runs them: one
 compiled ``lax.scan`` of ``ask -> evaluate -> tell``, warm (compilation reported separately).
-Where QDax is installed, its ``MAPElites`` runs at the same batch, on the same centroids, with
-the same Iso+LineDD variation and the noisy Arm scoring, under the same kind of ``lax.scan``.
+Where QDax is installed, its ``MAPElites`` and ``MELS`` (``N = 32``) run at the same batch, on
+the same centroids, with the same Iso+LineDD variation and the noisy Arm scoring, under the same
+kind of ``lax.scan``. Targets: MAP-Elites at least 1.5x (S = 1024) and 3x (S = 16384) QDax's,
+ME-LS at least 3x QDax's MELS, Extract-MAP-Elites within 1.5x of Archive-sampling's time per
+generation at the same S.
 
 Usage::
 
@@ -37,6 +40,7 @@ try:
     from qdax.core.emitters.mutation_operators import isoline_variation
     from qdax.core.emitters.standard_emitters import MixingEmitter
     from qdax.core.map_elites import MAPElites
+    from qdax.core.mels import MELS
     from qdax.tasks.arm import noisy_arm_scoring_function
     from qdax.utils.metrics import default_qd_metrics
 
@@ -45,6 +49,8 @@ except ImportError:  # pragma: no cover - depends on the environment
     HAVE_QDAX = False
 
 NUM_CELLS = 1024
+EXTRACT_VS_ARCHIVE = ("extract-map-elites", "archive-sampling")
+MELS_SAMPLES = 32  # ME-LS's N, as registered
 
 
 def _centroids():
@@ -92,32 +98,38 @@ def bench_ours(name: str, sampling_size: int, generations: int, repeats: int) ->
     }
 
 
-def bench_qdax(sampling_size: int, generations: int, repeats: int) -> dict:
+def bench_qdax(sampling_size: int, generations: int, repeats: int, *, mels: bool = False) -> dict:
+    """QDax's ``MAPElites`` (batch ``S``) or ``MELS`` (``N = 32``, batch ``S // 32``)."""
     centroids = _centroids()
     scoring = functools.partial(
         noisy_arm_scoring_function, fit_variance=0.01, desc_variance=0.01, params_variance=0.0
     )
+    batch = sampling_size // MELS_SAMPLES if mels else sampling_size
     emitter = MixingEmitter(
         mutation_fn=None,
         variation_fn=functools.partial(isoline_variation, iso_sigma=0.005, line_sigma=0.05),
         variation_percentage=1.0,
-        batch_size=sampling_size,
+        batch_size=batch,
     )
-    map_elites = MAPElites(
-        scoring_function=scoring,
-        emitter=emitter,
-        metrics_function=functools.partial(default_qd_metrics, qd_offset=1.0),
-        repertoire_init=MapElitesRepertoire.init,
-    )
+    metrics = functools.partial(default_qd_metrics, qd_offset=1.0)
+    if mels:
+        algorithm = MELS(scoring, emitter, metrics, num_samples=MELS_SAMPLES)
+    else:
+        algorithm = MAPElites(
+            scoring_function=scoring,
+            emitter=emitter,
+            metrics_function=metrics,
+            repertoire_init=MapElitesRepertoire.init,
+        )
     init_key, loop_key = jax.random.split(jax.random.key(2))
-    genotypes = jax.random.uniform(jax.random.key(3), (sampling_size, 8))
-    repertoire, emitter_state, _ = map_elites.init(genotypes, centroids, init_key)
+    genotypes = jax.random.uniform(jax.random.key(3), (batch, 8))
+    repertoire, emitter_state, _ = algorithm.init(genotypes, centroids, init_key)
 
     @jax.jit
     def segment(carry, key):
         repertoire, emitter_state = carry
         (repertoire, emitter_state, _), _ = jax.lax.scan(
-            map_elites.scan_update, (repertoire, emitter_state, key), None, length=generations
+            algorithm.scan_update, (repertoire, emitter_state, key), None, length=generations
         )
         return (repertoire, emitter_state), None
 
@@ -125,6 +137,10 @@ def bench_qdax(sampling_size: int, generations: int, repeats: int) -> dict:
         segment, (repertoire, emitter_state), loop_key, generations, repeats
     )
     return {"ms_per_generation": 1e3 * per_generation, "compile_s": compile_s}
+
+
+def _ours(results, size, name):
+    return next((r for r in results if r["sampling_size"] == size and r["algorithm"] == name), None)
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -136,7 +152,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--algorithms", nargs="+", default=list(uqd_algos.list_algorithms()))
     args = parser.parse_args(argv)
 
-    results, comparisons = [], []
+    results, comparisons, ratios = [], [], []
     for size in args.sizes:
         for name in args.algorithms:
             try:
@@ -145,13 +161,15 @@ def main(argv: list[str] | None = None) -> dict:
                 continue  # undefined at this sampling size (AS, PAS for S <= 2048)
             results.append(bench_ours(name, size, args.generations, args.repeats))
             print(f"S={size} {name}: {results[-1]['ms_per_generation']:.2f} ms/generation")
-        if HAVE_QDAX:
-            theirs = bench_qdax(size, args.generations, args.repeats)
-            ours = next(
-                r for r in results if r["sampling_size"] == size and r["algorithm"] == "map-elites"
-            )
+        for name, mels in (("map-elites", False), ("map-elites-low-spread", True)):
+            ours = _ours(results, size, name)
+            if not HAVE_QDAX or ours is None:
+                continue
+            theirs = bench_qdax(size, args.generations, args.repeats, mels=mels)
             comparisons.append(
                 {
+                    "algorithm": name,
+                    "qdax": "MELS" if mels else "MAPElites",
                     "sampling_size": size,
                     "uqd_ms_per_generation": ours["ms_per_generation"],
                     "qdax_ms_per_generation": theirs["ms_per_generation"],
@@ -159,13 +177,28 @@ def main(argv: list[str] | None = None) -> dict:
                     "qdax_compile_s": theirs["compile_s"],
                 }
             )
-            print(f"S={size} QDax MAPElites: {theirs['ms_per_generation']:.2f} ms/generation")
+            print(f"S={size} QDax {comparisons[-1]['qdax']}: {theirs['ms_per_generation']:.2f} ms")
+        extract, sampling = (_ours(results, size, n) for n in EXTRACT_VS_ARCHIVE)
+        if extract and sampling:
+            ratios.append(
+                {
+                    "sampling_size": size,
+                    "extract_ms_per_generation": extract["ms_per_generation"],
+                    "archive_sampling_ms_per_generation": sampling["ms_per_generation"],
+                    "ratio": extract["ms_per_generation"] / sampling["ms_per_generation"],
+                }
+            )
     payload = {
         "machine": machine(),
         "num_cells": NUM_CELLS,
         "algorithms": results,
-        "map_elites_vs_qdax": comparisons,
-        "targets": {"S=1024": ">= 1.5x QDax", "S=16384": ">= 3x QDax"},
+        "vs_qdax": comparisons,
+        "extract_vs_archive_sampling": ratios,
+        "targets": {
+            "map-elites": {"S=1024": ">= 1.5x QDax", "S=16384": ">= 3x QDax"},
+            "map-elites-low-spread": ">= 3x QDax MELS",
+            "extract-map-elites": "<= 1.5x archive-sampling's time per generation",
+        },
     }
     rows = [
         [
@@ -181,12 +214,23 @@ def main(argv: list[str] | None = None) -> dict:
     for c in comparisons:
         rows.append(
             [
-                "QDax MAPElites",
+                f"QDax {c['qdax']}",
                 c["sampling_size"],
-                c["sampling_size"],
+                c["sampling_size"] // (MELS_SAMPLES if c["qdax"] == "MELS" else 1),
                 f"{c['qdax_ms_per_generation']:.2f}",
                 f"{c['qdax_compile_s']:.1f}",
-                f"map-elites is {c['speedup']:.1f}x faster",
+                f"{c['algorithm']} is {c['speedup']:.1f}x faster",
+            ]
+        )
+    for r in ratios:
+        rows.append(
+            [
+                "extract-map-elites / archive-sampling",
+                r["sampling_size"],
+                "",
+                f"{r['ratio']:.2f}x",
+                "",
+                "time per generation ratio (target <= 1.5)",
             ]
         )
     json_path, md_path = write_results(

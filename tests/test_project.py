@@ -7,6 +7,8 @@ import sys
 import tomllib
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -84,15 +86,20 @@ def test_public_surface_is_declared():
                 assert member.__doc__, f"{module.__name__}.{name} has no docstring"
 
 
-def test_benchmark_script_runs_at_smoke_scale(tmp_path):
-    spec = importlib.util.spec_from_file_location("bench_arm", ROOT / "benchmarks" / "bench_arm.py")
+def _benchmark(name: str):
+    """The module of ``benchmarks/<name>.py`` (its folder on ``sys.path`` while it imports)."""
+    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
     sys.path.insert(0, str(ROOT / "benchmarks"))
     try:
         spec.loader.exec_module(module)
-        payload = module.main(["--smoke", "--out", str(tmp_path)])
     finally:
         sys.path.remove(str(ROOT / "benchmarks"))
+    return module
+
+
+def test_benchmark_script_runs_at_smoke_scale(tmp_path):
+    payload = _benchmark("bench_arm").main(["--smoke", "--out", str(tmp_path)])
     assert (tmp_path / "bench_arm.json").exists() and (tmp_path / "bench_arm.md").exists()
     assert payload["throughput"][0]["uqd_jit_evals_per_s"] > 0
     assert payload["corrected_archive"]["uqd_s"] > 0
@@ -106,48 +113,44 @@ def test_uqd_algos_is_installed_alongside():
 
 
 def test_algorithm_benchmark_runs_at_smoke_scale(tmp_path):
-    spec = importlib.util.spec_from_file_location(
-        "bench_algorithms", ROOT / "benchmarks" / "bench_algorithms.py"
+    payload = _benchmark("bench_algorithms").main(
+        [
+            "--out",
+            str(tmp_path),
+            "--sizes",
+            "64",
+            "--generations",
+            "2",
+            "--repeats",
+            "1",
+            "--algorithms",
+            "map-elites",
+            "deep-grid",
+        ]
     )
-    module = importlib.util.module_from_spec(spec)
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    try:
-        spec.loader.exec_module(module)
-        payload = module.main(
-            [
-                "--out",
-                str(tmp_path),
-                "--sizes",
-                "64",
-                "--generations",
-                "2",
-                "--repeats",
-                "1",
-                "--algorithms",
-                "map-elites",
-                "deep-grid",
-            ]
-        )
-    finally:
-        sys.path.remove(str(ROOT / "benchmarks"))
     assert [r["algorithm"] for r in payload["algorithms"]] == ["map-elites", "deep-grid"]
     assert all(r["ms_per_generation"] > 0 for r in payload["algorithms"])
     assert (tmp_path / "bench_algorithms.md").exists()
 
 
-def test_physics_benchmark_runs_at_smoke_scale(tmp_path):
-    spec = importlib.util.spec_from_file_location(
-        "bench_physics", ROOT / "benchmarks" / "bench_physics.py"
+def test_mels_comparison_runs_at_smoke_scale(tmp_path):
+    pytest.importorskip("qdax", reason="QDax is the 'adapters' extra")
+    smoke = {"--seeds": 2, "--generations": 2, "--sampling-size": 128, "--num-samples": 4}
+    smoke |= {"--num-cells": 32, "--num-reevals": 4, "--out": tmp_path}
+    payload = _benchmark("compare_mels").main(
+        [str(part) for item in smoke.items() for part in item]
     )
-    module = importlib.util.module_from_spec(spec)
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    try:
-        spec.loader.exec_module(module)
-        payload = module.main(
-            ["--quick", "--no-qdax", "--tasks", "hexapod-v0", "--out", str(tmp_path)]
-        )
-    finally:
-        sys.path.remove(str(ROOT / "benchmarks"))
+    for code in ("uqd_algos", "qdax"):
+        assert len(payload["runs"][code]) == 2
+        assert all(run["coverage"] > 0 and run["mean_spread"] > 0 for run in payload["runs"][code])
+    assert 0 <= payload["comparison"]["corrected_qd_score"]["p_value"] <= 1
+    assert (tmp_path / "compare_mels.md").exists()
+
+
+def test_physics_benchmark_runs_at_smoke_scale(tmp_path):
+    payload = _benchmark("bench_physics").main(
+        ["--quick", "--no-qdax", "--tasks", "hexapod-v0", "--out", str(tmp_path)]
+    )
     (record,) = payload["results"]
     assert (record["task"], record["pipeline"], record["batch"]) == ("hexapod-v0", "spring", 4)
     assert record["uqd_episodes_per_s"] > 0 and record["qdax"] is None
@@ -155,16 +158,9 @@ def test_physics_benchmark_runs_at_smoke_scale(tmp_path):
 
 
 def test_mujoco_benchmark_runs_at_smoke_scale(tmp_path):
-    spec = importlib.util.spec_from_file_location(
-        "bench_mujoco", ROOT / "benchmarks" / "bench_mujoco.py"
+    payload = _benchmark("bench_mujoco").main(
+        ["--quick", "--tasks", "ant-v0", "--out", str(tmp_path)]
     )
-    module = importlib.util.module_from_spec(spec)
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    try:
-        spec.loader.exec_module(module)
-        payload = module.main(["--quick", "--tasks", "ant-v0", "--out", str(tmp_path)])
-    finally:
-        sys.path.remove(str(ROOT / "benchmarks"))
     (record,) = payload["results"]
     assert (record["task"], record["batch"], record["threads"]) == ("ant-v0", 4, 1)
     assert record["backend_episodes_per_s"] > 0 and record["raw_episodes_per_s"] > 0

@@ -10,10 +10,11 @@ Quick use::
 
 Public surface: :func:`run`, :class:`RunResult`, :class:`LogRow`, :func:`make_config`,
 :func:`list_algorithms`, the protocol types :class:`Algorithm`, :class:`Budget`,
-:class:`Problem`, :class:`Request`, and the modules :mod:`containers` and :mod:`operators`.
+:class:`Problem`, :class:`Request`, the container :mod:`containers`, the algorithm modules
+:mod:`modules` and their composition :mod:`compose`.
 """
 
-from uqd_algos import containers, operators
+from uqd_algos import compose, containers, modules
 from uqd_algos.algorithms import ALGORITHMS, list_algorithms, make_config
 from uqd_algos.core import Algorithm, Budget, Problem, Request
 from uqd_algos.runner import BudgetExceededError, LogRow, RunResult, run
@@ -27,9 +28,10 @@ __all__ = [
     "Problem",
     "Request",
     "RunResult",
+    "compose",
     "containers",
     "list_algorithms",
     "make_config",
-    "operators",
+    "modules",
     "run",
 ]

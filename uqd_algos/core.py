@@ -23,7 +23,6 @@ from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
-import jax.numpy as jnp
 
 from uqd_algos.containers import CellStore
 from uqd_envs.archive import CellLookup
@@ -35,13 +34,8 @@ __all__ = [
     "Request",
     "ArchiveState",
     "Problem",
-    "repeat_rows",
-    "mean_over_samples",
     "check_positive_int",
     "check_sampling_size",
-    "sampled_budget",
-    "sampled_candidates",
-    "sampled_request",
 ]
 
 
@@ -171,52 +165,3 @@ def check_positive_int(name: str, value: Any) -> None:
     """Raises ``ValueError`` unless ``value`` is a positive int (a config field check)."""
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
         raise ValueError(f"{name} must be a positive int, got {value!r}")
-
-
-def sampled_budget(name: str, sampling_size: int, num_samples: int) -> Budget:
-    """The budget of an algorithm evaluating each offspring ``N`` times: ``B = S // N``."""
-    batch = check_sampling_size(name, sampling_size, 0, num_samples)
-    rows = batch * num_samples
-    return Budget(sampling_size, batch, batch, rows, rows)
-
-
-def sampled_request(genotypes: jax.Array, num_samples: int) -> Request:
-    """A request evaluating each of ``genotypes (B, G)`` ``N`` times in a row."""
-    rows = repeat_rows(genotypes, num_samples)
-    return Request(rows, jnp.ones(rows.shape[0], bool))
-
-
-def sampled_candidates(state: ArchiveState, request: Request, fitness, descriptors, num_samples):
-    """The offspring of a :func:`sampled_request`, with their ``N``-sample means and cells.
-
-    Returns:
-        ``(genotypes (B, G), cells (B,), fitness (B,), descriptors (B, d), counts (B,),
-        evaluations used)``.
-    """
-    from uqd_envs.archive import cell_index
-
-    offspring = request.genotypes[::num_samples]
-    fitness, descriptors = mean_over_samples(fitness, descriptors, num_samples)
-    cells = cell_index(descriptors, state.lookup)
-    counts = jnp.full(fitness.shape, num_samples, jnp.int32)
-    used = jnp.sum(request.mask, dtype=jnp.int32)
-    return offspring, cells, fitness, descriptors, counts, used
-
-
-def repeat_rows(genotypes: jax.Array, num_samples: int) -> jax.Array:
-    """``(B, G) -> (B * N, G)``: each genotype ``N`` times in a row."""
-    return jnp.repeat(genotypes, num_samples, axis=0)
-
-
-def mean_over_samples(
-    fitness: jax.Array, descriptors: jax.Array, num_samples: int
-) -> tuple[jax.Array, jax.Array]:
-    """Means over consecutive groups of ``N`` samples (the sampling wrapper).
-
-    See docs/methodology.md: Sampling wrapper.
-
-    A failed sample (fitness ``-inf``) makes the mean fitness ``-inf``: the offspring is dropped.
-    """
-    fitness = fitness.reshape(-1, num_samples).mean(axis=1)
-    descriptors = descriptors.reshape(-1, num_samples, descriptors.shape[-1]).mean(axis=1)
-    return fitness, descriptors

@@ -1,4 +1,4 @@
-"""A test helper: evaluate requests while recording every sample each genotype received."""
+"""Test helpers: evaluate requests while recording every sample each genotype received."""
 
 import jax
 import jax.numpy as jnp
@@ -22,3 +22,32 @@ def recording_evaluator(task, keys, samples: dict[bytes, list]):
         return jnp.where(request.mask, fitness, -jnp.inf), descriptors
 
     return evaluate
+
+
+def check_sample_means(store, samples: dict[bytes, list], window: int | None = None) -> int:
+    """Asserts every filled slot's estimates are the means of its recorded samples.
+
+    Args:
+        store: A :class:`~uqd_algos.containers.CellStore`.
+        samples: What :func:`recording_evaluator` recorded.
+        window: ``E`` for sample-buffer estimates (the last ``E`` samples); ``None`` for the
+            cumulative mean of all of them.
+
+    Returns:
+        The number of slots checked.
+    """
+    checked = 0
+    for cell, slot in zip(*np.nonzero(np.asarray(store.occupancy)), strict=True):
+        history = samples[np.asarray(store.genotypes[cell, slot]).tobytes()]
+        history = history[-window:] if window else history
+        assert int(store.counts[cell, slot]) == len(history)
+        np.testing.assert_allclose(
+            float(store.fitness[cell, slot]), np.mean([f for f, _ in history]), atol=1e-5
+        )
+        np.testing.assert_allclose(
+            np.asarray(store.descriptors[cell, slot]),
+            np.mean([d for _, d in history], axis=0),
+            atol=1e-5,
+        )
+        checked += 1
+    return checked

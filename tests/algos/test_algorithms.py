@@ -1,6 +1,7 @@
 """The algorithms: budgets, the registry, exact running means, determinism, a small replication."""
 
 import dataclasses
+import pathlib
 
 import jax
 import jax.numpy as jnp
@@ -9,7 +10,7 @@ import pytest
 
 import uqd_algos
 import uqd_envs
-from tests.algos.recording import recording_evaluator
+from tests.algos.recording import check_sample_means, recording_evaluator
 from uqd_algos.core import Problem
 from uqd_envs import archive
 
@@ -76,6 +77,8 @@ def test_registry_names_and_errors():
         "archive-sampling",
         "parallel-adaptive-sampling",
         "adaptive-sampling",
+        "extract-map-elites",
+        "map-elites-low-spread",
     )
     assert uqd_algos.make_config("deep-grid", depth=8).depth == 8
     with pytest.raises(ValueError, match=r"unknown algorithm 'map-elite'.*'map-elites'"):
@@ -131,21 +134,7 @@ def _drive(name, generations, *, num_cells=16, sampling_size=96, seed=0):
 
 
 def _check_running_means(state, samples):
-    store = state.store
-    checked = 0
-    for cell, slot in zip(*np.nonzero(np.asarray(store.occupancy)), strict=True):
-        history = samples[np.asarray(store.genotypes[cell, slot]).tobytes()]
-        assert int(store.counts[cell, slot]) == len(history)
-        np.testing.assert_allclose(
-            float(store.fitness[cell, slot]), np.mean([f for f, _ in history]), atol=1e-5
-        )
-        np.testing.assert_allclose(
-            np.asarray(store.descriptors[cell, slot]),
-            np.mean([d for _, d in history], axis=0),
-            atol=1e-5,
-        )
-        checked += 1
-    return checked
+    return check_sample_means(state.store, samples)
 
 
 def test_archive_sampling_keeps_exact_running_means():
@@ -162,7 +151,7 @@ def test_parallel_adaptive_sampling_counts_are_aligned():
 
 
 def test_samples_per_offspring_is_the_floored_median():
-    from uqd_algos.algorithms.archive_sampling import samples_per_offspring
+    from uqd_algos.modules.samples import median_samples as samples_per_offspring
 
     counts = jnp.asarray([[3, 4], [6, 0], [0, 0]])
     occupied = counts > 0
@@ -185,10 +174,26 @@ def test_sampling_variants_store_the_mean_of_n_samples():
 # -- every registered algorithm through the runner ----------------------------------------------
 
 
+# the runs of the eight algorithms written one module each, before their re-expression as
+# compositions of modules (tests/algos/data/record_pre_composition_runs.py, commit 987c685)
+PRE_COMPOSITION = np.load(pathlib.Path(__file__).parent / "data" / "pre_composition_runs.npz")
+
+
 @pytest.mark.parametrize("name", uqd_algos.list_algorithms())
 def test_every_algorithm_runs_within_budget_and_is_deterministic(name):
     kwargs = dict(log_every=2, num_reevals=8, num_cells=64, progress=False)
     first = uqd_algos.run(name, "arm-v0", 256, 3, jax.random.key(0), **kwargs)
+    if f"{name}/fitness" in PRE_COMPOSITION:
+        # the same run as before: bit-equal on the machine that recorded it (the arithmetic is
+        # unchanged); 1e-6 relative leaves room for another CPU's instruction set
+        np.testing.assert_array_equal(
+            first.columns()["evaluations"], PRE_COMPOSITION[f"{name}/evaluations"]
+        )
+        np.testing.assert_array_equal(first.store.counts, PRE_COMPOSITION[f"{name}/counts"])
+        for field in ("genotypes", "fitness", "descriptors"):
+            np.testing.assert_allclose(
+                getattr(first.store, field), PRE_COMPOSITION[f"{name}/{field}"], rtol=1e-6
+            )
     again = uqd_algos.run(name, "arm-v0", 256, 3, jax.random.key(0), **kwargs)
     other = uqd_algos.run(name, "arm-v0", 256, 3, jax.random.key(1), **kwargs)
     assert [row.generation for row in first.rows] == [0, 2, 3]

@@ -1,4 +1,4 @@
-"""The cell store's insertion rules and selectors, on hand-built cases and as properties."""
+"""The insertion rules and the parent selections, on hand-built cases and as properties."""
 
 import jax
 import jax.numpy as jnp
@@ -7,6 +7,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from uqd_algos import containers
+from uqd_algos.containers import Candidates
+from uqd_algos.modules import insertion, selection
 from uqd_envs import archive
 
 
@@ -26,9 +28,9 @@ def _store(fitness, genes=1):
 
 
 def _batch(cells, fitness, first_id=100):
+    """``(cells, candidates)``: candidate ``i`` has genotype ``first_id + i`` and count 7."""
     n = len(fitness)
-    return (
-        jnp.asarray(cells, jnp.int32),
+    return jnp.asarray(cells, jnp.int32), Candidates(
         (first_id + jnp.arange(n, dtype=jnp.float32))[:, None],
         jnp.asarray(fitness, jnp.float32),
         jnp.zeros((n, 2)),
@@ -38,10 +40,9 @@ def _batch(cells, fitness, first_id=100):
 
 def test_top_depth_keeps_the_best_d_sorted_with_counts():
     store = _store([[0.5, 0.1], [-jnp.inf, -jnp.inf], [0.9, -jnp.inf]])
-    cells, genotypes, fitness, descriptors, counts = _batch(
-        [0, 0, 1, 2, 2, 2], [0.3, 0.05, 0.2, 0.9, 0.95, -1.0]
+    new = insertion.insert_top_depth(
+        store, *_batch([0, 0, 1, 2, 2, 2], [0.3, 0.05, 0.2, 0.9, 0.95, -1.0])
     )
-    new = containers.insert_top_depth(store, cells, genotypes, fitness, descriptors, counts)
     # cell 0: {0.5, 0.1} + {0.3, 0.05} -> 0.5 (old slot 0), 0.3 (candidate 100)
     np.testing.assert_array_equal(new.fitness[0], np.float32([0.5, 0.3]))
     np.testing.assert_array_equal(new.genotypes[0, :, 0], [0, 100])
@@ -55,31 +56,29 @@ def test_top_depth_keeps_the_best_d_sorted_with_counts():
 
 def test_top_depth_drops_invalid_candidates():
     store = _store([[-jnp.inf, -jnp.inf]])
-    cells, genotypes, _, descriptors, counts = _batch([0, 0, 3], [0, 0, 0])
+    cells, candidates = _batch([0, 0, 3], [0, 0, 0])
     fitness = jnp.asarray([jnp.nan, jnp.inf, 1.0])
-    new = containers.insert_top_depth(store, cells, genotypes, fitness, descriptors, counts)
+    new = insertion.insert_top_depth(store, cells, candidates._replace(fitness=fitness))
     assert not bool(jnp.any(new.occupancy))
 
 
 def test_elitist_single_depth_with_counts():
     store = _store([[0.5], [-jnp.inf]])
-    cells, genotypes, fitness, descriptors, counts = _batch([0, 0, 1], [0.4, 0.6, 0.1])
-    new = containers.insert_elitist(store, cells, genotypes, fitness, descriptors, counts)
+    new = insertion.insert_elitist(store, *_batch([0, 0, 1], [0.4, 0.6, 0.1]))
     np.testing.assert_array_equal(new.fitness[:, 0], np.float32([0.6, 0.1]))
     np.testing.assert_array_equal(new.genotypes[:, 0, 0], [101, 102])
     np.testing.assert_array_equal(new.counts[:, 0], [7, 7])
-    kept = containers.insert_elitist(store, *_batch([0], [0.5]))  # a tie keeps the elite
+    kept = insertion.insert_elitist(store, *_batch([0], [0.5]))  # a tie keeps the elite
     np.testing.assert_array_equal(kept.genotypes[0, 0, 0], 0)
     np.testing.assert_array_equal(kept.counts[0, 0], 1)
 
 
 def test_add_all_fills_empty_slots_first_then_overwrites_at_most_d():
     store = _store([[0.5, -jnp.inf, -jnp.inf], [0.1, 0.2, 0.3]])
-    cells, genotypes, fitness, descriptors, counts = _batch(
-        [0, 0, 0, 1, 1, 1, 1], [-5.0, -6.0, -7.0, -1.0, -2.0, -3.0, -4.0]
-    )
-    new = containers.insert_add_all(
-        store, jax.random.key(0), cells, genotypes, fitness, descriptors, counts
+    new = insertion.insert_add_all(
+        store,
+        jax.random.key(0),
+        *_batch([0, 0, 0, 1, 1, 1, 1], [-5.0, -6.0, -7.0, -1.0, -2.0, -3.0, -4.0]),
     )
     # cell 0: the first two newcomers take the two empty slots (no fitness comparison), the
     # third overwrites the old occupant
@@ -94,7 +93,7 @@ def test_add_all_overwrites_random_occupants():
     store = _store([[0.1, 0.2, 0.3, 0.4]])
     overwritten = []
     for seed in range(40):
-        new = containers.insert_add_all(store, jax.random.key(seed), *_batch([0], [-1.0]))
+        new = insertion.insert_add_all(store, jax.random.key(seed), *_batch([0], [-1.0]))
         overwritten.append(int(np.flatnonzero(np.asarray(new.genotypes[0, :, 0]) == 100)[0]))
     # each of the 4 slots is hit (40 draws: P(a slot is never hit) = 0.75^40 ~ 1e-5)
     assert set(overwritten) == {0, 1, 2, 3}
@@ -109,7 +108,7 @@ def test_top_layer_is_the_best_slot():
 
 def test_roulette_never_selects_the_worst_of_distinct_fitnesses():
     store = _store([[0.1, 0.5, 0.3, -jnp.inf], [0.2, 0.2, 0.2, 0.2], [0.7, -jnp.inf, 0.1, 0.4]])
-    parents = np.asarray(containers.select_roulette(jax.random.key(0), store, 30_000))[:, 0]
+    parents = np.asarray(selection.select_roulette(jax.random.key(0), store, 30_000))[:, 0]
     assert 0 not in parents and 3 not in parents  # worst of cell 0, empty slot of cell 0
     assert 22 not in parents and 21 not in parents  # worst and empty slot of cell 2
     # cell 1: all equal, the uniform fallback draws all four
@@ -121,18 +120,19 @@ def test_roulette_never_selects_the_worst_of_distinct_fitnesses():
 
 def test_cell_selection_is_uniform_over_filled_cells():
     store = _store([[0.1], [-jnp.inf], [0.5], [0.2]])
-    cells = np.asarray(containers.select_cells(jax.random.key(1), store, 30_000))
+    cells = np.asarray(selection.select_cells(jax.random.key(1), store, 30_000))
     counts = np.bincount(cells, minlength=4)
     assert counts[1] == 0
     np.testing.assert_allclose(counts[[0, 2, 3]] / 30_000, [1 / 3] * 3, atol=0.015)
-    best = containers.select_best(jax.random.key(2), _store([[0.1, 0.9]]), 10)
+    best = selection.select_best(jax.random.key(2), _store([[0.1, 0.9]]), 10)
     np.testing.assert_array_equal(np.asarray(best)[:, 0], 1)
 
 
 # -- properties ---------------------------------------------------------------------------------
 
 CELLS, DEPTH = 4, 3
-finite = st.floats(-10, 10, allow_nan=False, width=32)
+# no subnormals: XLA's CPU kernels flush some of them to zero, others not
+finite = st.floats(-10, 10, allow_nan=False, allow_subnormal=False, width=32)
 batches = st.lists(st.tuples(st.integers(0, CELLS - 1), finite), min_size=1, max_size=24)
 
 
@@ -143,7 +143,9 @@ def _apply(rule, store, batch, padded=24):
     fitness = jnp.asarray([f for _, f in batch] + [-np.inf] * pad, jnp.float32)
     genotypes = (100 + jnp.arange(padded, dtype=jnp.float32))[:, None]
     return rule(
-        store, cells, genotypes, fitness, jnp.zeros((padded, 2)), jnp.ones(padded, jnp.int32)
+        store,
+        cells,
+        Candidates(genotypes, fitness, jnp.zeros((padded, 2)), jnp.ones(padded, jnp.int32)),
     )
 
 
@@ -151,7 +153,7 @@ def _apply(rule, store, batch, padded=24):
 def test_property_top_depth_keeps_the_d_best_ever_seen(first, second):
     empty = containers.empty_store(CELLS, DEPTH, 1, 2)
     store = _apply(
-        containers.insert_top_depth, _apply(containers.insert_top_depth, empty, first), second
+        insertion.insert_top_depth, _apply(insertion.insert_top_depth, empty, first), second
     )
     for cell in range(CELLS):
         seen = sorted((np.float32(f) for c, f in first + second if c == cell), reverse=True)
@@ -162,8 +164,8 @@ def test_property_top_depth_keeps_the_d_best_ever_seen(first, second):
 @given(batch=batches)
 def test_property_top_depth_with_depth_one_is_map_elites_insertion(batch):
     empty = containers.empty_store(CELLS, 1, 1, 2)
-    top = _apply(containers.insert_top_depth, empty, batch)
-    elitist = _apply(containers.insert_elitist, empty, batch)
+    top = _apply(insertion.insert_top_depth, empty, batch)
+    elitist = _apply(insertion.insert_elitist, empty, batch)
     np.testing.assert_array_equal(top.fitness, elitist.fitness)
     np.testing.assert_array_equal(top.genotypes, elitist.genotypes)
     # and both agree with uqd_envs' archive insertion
@@ -181,7 +183,7 @@ def test_property_top_depth_with_depth_one_is_map_elites_insertion(batch):
 def test_property_add_all_writes_min_of_newcomers_and_depth(batch, seed):
     empty = containers.empty_store(CELLS, DEPTH, 1, 2)
     store = _apply(
-        lambda *a: containers.insert_add_all(a[0], jax.random.key(seed), *a[1:]), empty, batch
+        lambda *a: insertion.insert_add_all(a[0], jax.random.key(seed), *a[1:]), empty, batch
     )
     for cell in range(CELLS):
         newcomers = [i for i, (c, _) in enumerate(batch) if c == cell][:DEPTH]

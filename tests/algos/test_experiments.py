@@ -114,6 +114,9 @@ def test_shipped_configs_expand_to_the_paper_grids():
     labels = {r.label for r in study.runs}
     assert "deep-grid-sampling[depth=32,num_samples=64]" in labels
     assert "archive-sampling[depth=4]" in labels
+    extract = experiments.expand(experiments.load_config(REPO / "configs" / "extract-qd.yaml"))
+    assert len(extract.runs) == 6 * 3 and not extract.skipped  # S = 4096 > C D for AS and PAS
+    assert {r.algorithm for r in extract.runs} >= {"extract-map-elites", "map-elites-low-spread"}
 
 
 def test_toml_and_yaml_configs_expand_alike(tmp_path):

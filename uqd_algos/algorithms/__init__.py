@@ -10,6 +10,11 @@
 | ``archive-sampling`` | :class:`ArchiveSamplingConfig` | ``depth=2`` |
 | ``parallel-adaptive-sampling`` | :class:`ParallelAdaptiveSamplingConfig` | ``depth=2`` |
 | ``adaptive-sampling`` | :class:`AdaptiveSamplingConfig` | ``depth=10`` (Justesen et al. 2019) |
+| ``extract-map-elites`` | :class:`ExtractMapElitesConfig` | ``depth=8, num_samples=2`` |
+| ``map-elites-low-spread`` | :class:`MapElitesLowSpreadConfig` | ``num_samples=32`` |
+
+Every algorithm but Adaptive-sampling (sequential) is a :class:`~uqd_algos.compose.Composition`
+of modules; its config's ``composition`` property declares it.
 """
 
 from __future__ import annotations
@@ -21,7 +26,9 @@ from typing import Any
 from uqd_algos.algorithms.adaptive_sampling import AdaptiveSamplingConfig
 from uqd_algos.algorithms.archive_sampling import ArchiveSamplingConfig
 from uqd_algos.algorithms.deep_grid import DeepGridConfig
+from uqd_algos.algorithms.extract_map_elites import ExtractMapElitesConfig
 from uqd_algos.algorithms.map_elites import MapElitesConfig
+from uqd_algos.algorithms.map_elites_low_spread import MapElitesLowSpreadConfig
 from uqd_algos.algorithms.parallel_adaptive_sampling import ParallelAdaptiveSamplingConfig
 
 __all__ = [
@@ -29,7 +36,9 @@ __all__ = [
     "AdaptiveSamplingConfig",
     "ArchiveSamplingConfig",
     "DeepGridConfig",
+    "ExtractMapElitesConfig",
     "MapElitesConfig",
+    "MapElitesLowSpreadConfig",
     "ParallelAdaptiveSamplingConfig",
     "list_algorithms",
     "make_config",
@@ -44,12 +53,14 @@ ALGORITHMS: dict[str, Any] = {
     "archive-sampling": ArchiveSamplingConfig(depth=2),
     "parallel-adaptive-sampling": ParallelAdaptiveSamplingConfig(depth=2),
     "adaptive-sampling": AdaptiveSamplingConfig(depth=10),
+    "extract-map-elites": ExtractMapElitesConfig(),
+    "map-elites-low-spread": MapElitesLowSpreadConfig(),
 }
-"""The registered algorithms with the paper's defaults (docs/methodology.md: Algorithms)."""
+"""The registered algorithms with their published defaults (docs/methodology.md: Algorithms)."""
 
 
 def list_algorithms() -> tuple[str, ...]:
-    """The registered algorithm names, in the paper's order."""
+    """The registered algorithm names: the paper's seven and Adaptive-sampling, then the newer."""
     return tuple(ALGORITHMS)
 
 

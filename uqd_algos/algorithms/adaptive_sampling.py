@@ -62,9 +62,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from uqd_algos import containers, operators
-from uqd_algos.algorithms.archive_sampling import insert_initial_population
-from uqd_algos.containers import CellStore
+from uqd_algos import containers
+from uqd_algos.containers import Candidates, CellStore
 from uqd_algos.core import (
     Algorithm,
     Budget,
@@ -73,6 +72,7 @@ from uqd_algos.core import (
     check_positive_int,
     check_sampling_size,
 )
+from uqd_algos.modules import insertion, selection, variation
 from uqd_envs import archive
 from uqd_envs.archive import CellLookup
 
@@ -207,10 +207,10 @@ class AdaptiveSamplingConfig:
 
         def emit(key, store):
             first_key, second_key, variation_key = jax.random.split(key, 3)
-            return operators.isoline_variation(
+            return variation.isoline_variation(
                 variation_key,
-                containers.select_best(first_key, store, size),
-                containers.select_best(second_key, store, size),
+                selection.select_best(first_key, store, size),
+                selection.select_best(second_key, store, size),
                 iso_sigma=self.iso_sigma,
                 line_sigma=self.line_sigma,
             )
@@ -481,9 +481,16 @@ class AdaptiveSamplingConfig:
             return Request(genotypes, jnp.ones(genotypes.shape[0], bool), None)
 
         def init(key, lookup, request, fitness, descriptors):
-            store, used = insert_initial_population(
-                problem, depth, lookup, request, fitness, descriptors
+            store = insertion.insert_top_depth(
+                containers.empty_store(
+                    problem.num_cells, depth, problem.genotype_size, problem.descriptor_size
+                ),
+                archive.cell_index(descriptors, lookup),
+                Candidates(
+                    request.genotypes, fitness, descriptors, jnp.ones(fitness.shape, jnp.int32)
+                ),
             )
+            used = jnp.sum(request.mask, dtype=jnp.int32)
             g, d = problem.genotype_size, problem.descriptor_size
             state = AdaptiveState(
                 store=store,

@@ -2,10 +2,10 @@
 
 See docs/methodology.md: MAP-Elites; MAP-Elites-Random; MAP-Elites-sampling.
 
-One elite per cell, elitist insertion. ``num_samples = N > 1`` evaluates every offspring (and
-the initial population) ``N`` times and keeps the means (MAP-Elites-sampling, ``B = S / N``);
-``emitter = "random"`` replaces the Iso+LineDD offspring by uniform random genotypes
-(MAP-Elites-Random).
+One elite per cell, elitist insertion, no re-evaluation. ``num_samples = N > 1`` evaluates every
+offspring (and the initial population) ``N`` times and keeps the means (MAP-Elites-sampling,
+``B = S / N``); ``emitter = "random"`` replaces the Iso+LineDD offspring by uniform random
+genotypes (MAP-Elites-Random).
 """
 
 from __future__ import annotations
@@ -13,25 +13,13 @@ from __future__ import annotations
 import dataclasses
 from typing import Literal
 
-import jax
-import jax.numpy as jnp
-
-from uqd_algos import containers, operators
-from uqd_algos.core import (
-    Algorithm,
-    ArchiveState,
-    Budget,
-    Problem,
-    sampled_budget,
-    sampled_candidates,
-    sampled_request,
-)
+from uqd_algos.compose import Composed, Composition
 
 __all__ = ["MapElitesConfig"]
 
 
 @dataclasses.dataclass(frozen=True)
-class MapElitesConfig:
+class MapElitesConfig(Composed):
     """MAP-Elites and its single-depth variants.
 
     Attributes:
@@ -54,9 +42,7 @@ class MapElitesConfig:
             raise ValueError(f"num_samples must be >= 1, got {self.num_samples}")
         if self.emitter not in ("isoline", "random"):
             raise ValueError(f"emitter must be 'isoline' or 'random', got {self.emitter!r}")
-        for name in ("iso_sigma", "line_sigma"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        self.composition  # noqa: B018 (validates the sigmas)
 
     @property
     def name(self) -> str:
@@ -65,54 +51,12 @@ class MapElitesConfig:
             return "map-elites-random"
         return "map-elites-sampling" if self.num_samples > 1 else "map-elites"
 
-    def budget(self, sampling_size: int, num_cells: int = 1024) -> Budget:
-        """``B = S // N``, ``N * B`` evaluations per generation."""
-        del num_cells
-        return sampled_budget(self.name, sampling_size, self.num_samples)
-
-    def build(self, problem: Problem) -> Algorithm:
-        """The pure functions for one problem."""
-        budget = self.budget(problem.sampling_size, problem.num_cells)
-        n = self.num_samples
-
-        def request(genotypes):
-            return sampled_request(genotypes, n)
-
-        def insert(state, request, fitness, descriptors):
-            *candidates, used = sampled_candidates(state, request, fitness, descriptors, n)
-            offspring, cells, fitness, descriptors, counts = candidates
-            store = containers.insert_elitist(
-                state.store, cells, offspring, fitness, descriptors, counts
-            )
-            return ArchiveState(store, state.lookup, state.generation, state.evaluations + used)
-
-        def init(key, lookup, request_, fitness, descriptors):
-            del key
-            store = containers.empty_store(
-                problem.num_cells, 1, problem.genotype_size, problem.descriptor_size
-            )
-            state = ArchiveState(store, lookup, jnp.int32(0), jnp.int32(0))
-            return insert(state, request_, fitness, descriptors)
-
-        def ask(key, state):
-            if self.emitter == "random":
-                offspring = operators.uniform_genotypes(
-                    key, budget.batch_size, problem.genotype_size, problem.genotype_bounds
-                )
-            else:
-                first_key, second_key, variation_key = jax.random.split(key, 3)
-                offspring = operators.isoline_variation(
-                    variation_key,
-                    containers.select_best(first_key, state.store, budget.batch_size),
-                    containers.select_best(second_key, state.store, budget.batch_size),
-                    iso_sigma=self.iso_sigma,
-                    line_sigma=self.line_sigma,
-                )
-            return request(offspring)
-
-        def tell(key, state, request_, fitness, descriptors):
-            del key
-            state = insert(state, request_, fitness, descriptors)
-            return state._replace(generation=state.generation + 1)
-
-        return Algorithm(self.name, self, problem, budget, request, init, ask, tell)
+    @property
+    def composition(self) -> Composition:
+        """Uniform-top selection, ``N`` samples, no extraction, ``D = 1``, elitist insertion."""
+        return Composition(
+            variation=self.emitter,
+            iso_sigma=self.iso_sigma,
+            line_sigma=self.line_sigma,
+            samples=self.num_samples,
+        )

@@ -6,20 +6,22 @@ the median evaluation count of the filled archive slots, recomputed every genera
 ``[b N_t, (b + 1) N_t)`` of the offspring part and the remaining rows are masked padding, so a
 new ``N_t`` never recompiles anything. Counts are aligned with their solutions (the authors'
 code misaligns them when ``N_t > 1``, docs/methodology.md: Parallel-Adaptive-Sampling).
+``max_samples`` caps ``N_t`` (the authors' newer code uses 8).
 """
 
 from __future__ import annotations
 
 import dataclasses
 
-from uqd_algos.algorithms.archive_sampling import build_resampling
-from uqd_algos.core import Algorithm, Budget, Problem, check_positive_int, check_sampling_size
+from uqd_algos.compose import Composed, Composition
+from uqd_algos.core import check_positive_int
+from uqd_algos.modules.extraction import Extraction
 
 __all__ = ["ParallelAdaptiveSamplingConfig"]
 
 
 @dataclasses.dataclass(frozen=True)
-class ParallelAdaptiveSamplingConfig:
+class ParallelAdaptiveSamplingConfig(Composed):
     """Parallel-Adaptive-Sampling.
 
     Attributes:
@@ -39,18 +41,24 @@ class ParallelAdaptiveSamplingConfig:
     def __post_init__(self) -> None:
         check_positive_int("depth", self.depth)
         if self.max_samples is not None and (
-            not isinstance(self.max_samples, int) or self.max_samples < 1
+            isinstance(self.max_samples, bool)
+            or not isinstance(self.max_samples, int)
+            or self.max_samples < 1
         ):
             raise ValueError(
                 f"max_samples must be None or a positive int, got {self.max_samples!r}"
             )
+        self.composition  # noqa: B018 (validates the sigmas)
 
-    def budget(self, sampling_size: int, num_cells: int = 1024) -> Budget:
-        """At most ``S``: ``C * D`` re-evaluations plus ``B_t * N_t <= S - C * D``."""
-        reserved = num_cells * self.depth
-        batch = check_sampling_size(self.name, sampling_size, reserved, 1)
-        return Budget(sampling_size, batch, batch, sampling_size, sampling_size)
-
-    def build(self, problem: Problem) -> Algorithm:
-        """The pure functions for one problem."""
-        return build_resampling(self, problem, adaptive=True)
+    @property
+    def composition(self) -> Composition:
+        """Archive-sampling's modules with the median-count samples per offspring."""
+        return Composition(
+            iso_sigma=self.iso_sigma,
+            line_sigma=self.line_sigma,
+            adaptive_samples=True,
+            max_samples=self.max_samples,
+            extraction=Extraction("all"),
+            depth=self.depth,
+            insertion="top-k",
+        )

@@ -1,4 +1,4 @@
-"""Variation operators: Iso+LineDD and uniform random genotypes.
+"""Variation: Iso+LineDD offspring of selected parents, or uniform random genotypes.
 
 See docs/methodology.md: Iso+LineDD variation.
 """

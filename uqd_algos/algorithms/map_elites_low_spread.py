@@ -1,0 +1,49 @@
+"""MAP-Elites-Low-Spread, ME-LS (Mace et al. 2023; docs/methodology.md: MAP-Elites-Low-Spread).
+
+Each offspring is evaluated ``N = 32`` times. It belongs to the modal cell of its ``N`` samples
+(ties: the smallest cell index), with that cell's centroid as its descriptor, its mean fitness,
+and its spread, the mean Euclidean distance over the ``N (N - 1) / 2`` pairs of its descriptor
+samples. It replaces the elite of its cell iff its mean fitness is strictly higher and its
+spread is not larger; among the candidates of one cell that may, the largest mean fitness wins
+(the intra-batch resolution QDax leaves to the scatter). ``B = S / N``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from uqd_algos.compose import Composed, Composition
+from uqd_algos.core import check_positive_int
+
+__all__ = ["MapElitesLowSpreadConfig"]
+
+
+@dataclasses.dataclass(frozen=True)
+class MapElitesLowSpreadConfig(Composed):
+    """MAP-Elites-Low-Spread.
+
+    Attributes:
+        num_samples: Evaluations per offspring ``N``.
+        iso_sigma: Iso+LineDD isotropic std.
+        line_sigma: Iso+LineDD line std.
+    """
+
+    num_samples: int = 32
+    iso_sigma: float = 0.005
+    line_sigma: float = 0.05
+
+    name = "map-elites-low-spread"
+
+    def __post_init__(self) -> None:
+        check_positive_int("num_samples", self.num_samples)
+        self.composition  # noqa: B018 (validates the sigmas)
+
+    @property
+    def composition(self) -> Composition:
+        """Uniform-top selection, ``N`` samples, ``D = 1``, the low-spread insertion."""
+        return Composition(
+            iso_sigma=self.iso_sigma,
+            line_sigma=self.line_sigma,
+            samples=self.num_samples,
+            insertion="low-spread",
+        )

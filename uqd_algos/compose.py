@@ -1,0 +1,486 @@
+"""Every generational UQD algorithm as one composition of modules (the Extract-QD view).
+
+See docs/methodology.md: Composing an algorithm.
+
+A :class:`Composition` declares an algorithm's modules: parent selection and variation
+(:mod:`~uqd_algos.modules.selection`, :mod:`~uqd_algos.modules.variation`), the samples per new
+solution (a fixed ``N`` or PAS's median count, :mod:`~uqd_algos.modules.samples`), the extraction
+of stored solutions for re-evaluation (:mod:`~uqd_algos.modules.extraction`), the container
+(``C`` cells of ``D`` slots with cumulative-mean or sample-buffer estimates,
+:mod:`uqd_algos.containers`, :mod:`~uqd_algos.modules.estimates`), the insertion rule that orders
+the depth (:mod:`~uqd_algos.modules.insertion`) and the final archive. :func:`build` turns it
+into the pure ``init``/``ask``/``tell`` functions of :class:`~uqd_algos.core.Algorithm`, and
+:meth:`Composition.budget` declares what a generation costs.
+
+One generation:
+
+1. ``ask``: extract the re-evaluated slots; select parents from the container as it stands and
+   vary them into offspring; lay out one request: each extracted solution ``r`` times, then each
+   offspring ``N`` (or ``N_t``) times, then masked padding.
+2. ``tell``: update the extracted solutions' estimates with their new samples, estimate the
+   offspring from theirs, take the extracted solutions out of the container and insert them
+   back with the offspring by the insertion rule.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Literal, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from uqd_algos.containers import Candidates, CellStore, empty_like, empty_store
+from uqd_algos.core import Algorithm, ArchiveState, Budget, Problem, Request, check_sampling_size
+from uqd_algos.modules import estimates, insertion, samples, selection, variation
+from uqd_algos.modules.extraction import Extraction, extract
+from uqd_envs.archive import cell_index
+from uqd_envs.metrics import roulette_selector
+
+__all__ = ["Composed", "Composition", "Layout", "build"]
+
+INSERTIONS = ("elitist", "top-k", "add-all", "low-spread")
+
+
+@dataclasses.dataclass(frozen=True)
+class Composition:
+    """The modules of one algorithm (static configuration).
+
+    Attributes:
+        selection: Parent selection, ``"uniform-top"`` (uniform filled cell, its top slot) or
+            ``"roulette"`` (Deep-Grid's in-cell roulette).
+        variation: ``"isoline"`` (Iso+LineDD of two selected parents) or ``"random"`` (uniform
+            genotypes in the task's bounds; no selection).
+        iso_sigma: Iso+LineDD isotropic std.
+        line_sigma: Iso+LineDD line std.
+        samples: ``N``, evaluations of each new solution.
+        adaptive_samples: PAS's rule instead of a fixed ``N``: ``N_t`` = the floored median
+            count of the filled slots, recomputed every generation.
+        max_samples: Optional cap on ``N_t``.
+        extraction: Which stored solutions are re-evaluated each generation.
+        depth: ``D``, slots per cell.
+        estimates: ``"mean"`` (cumulative mean over every sample) or ``"buffer"`` (the mean of
+            the last ``buffer_size`` samples).
+        buffer_size: ``E``, samples a buffer holds.
+        insertion: ``"elitist"`` (``D = 1``), ``"top-k"`` (elitist depth ``D`` by fitness),
+            ``"add-all"`` (Deep-Grid) or ``"low-spread"`` (ME-LS, ``D = 1``).
+        final: The final archive: ``"top-layer"`` (each cell's best slot) or ``"roulette"``
+            (Deep-Grid's in-cell draw for the corrected metrics).
+        initial_population: ``"batch"`` (``B`` individuals, the 2023 paper) or
+            ``"sampling-size"`` (``floor(S / N)`` individuals, the Extract-QD code).
+    """
+
+    selection: Literal["uniform-top", "roulette"] = "uniform-top"
+    variation: Literal["isoline", "random"] = "isoline"
+    iso_sigma: float = 0.005
+    line_sigma: float = 0.05
+    samples: int = 1
+    adaptive_samples: bool = False
+    max_samples: int | None = None
+    extraction: Extraction = dataclasses.field(default_factory=Extraction)
+    depth: int = 1
+    estimates: Literal["mean", "buffer"] = "mean"
+    buffer_size: int = 500
+    insertion: Literal["elitist", "top-k", "add-all", "low-spread"] = "elitist"
+    final: Literal["top-layer", "roulette"] = "top-layer"
+    initial_population: Literal["batch", "sampling-size"] = "batch"
+
+    def __post_init__(self) -> None:
+        choices = {
+            "selection": tuple(selection.SELECTIONS),
+            "variation": ("isoline", "random"),
+            "estimates": estimates.ESTIMATES,
+            "insertion": INSERTIONS,
+            "final": ("top-layer", "roulette"),
+            "initial_population": ("batch", "sampling-size"),
+        }
+        for name, allowed in choices.items():
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
+        for name in ("samples", "depth", "buffer_size"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be a positive int, got {value!r}")
+        if self.max_samples is not None and (
+            isinstance(self.max_samples, bool)
+            or not isinstance(self.max_samples, int)
+            or self.max_samples < 1
+        ):
+            raise ValueError(
+                f"max_samples must be None or a positive int, got {self.max_samples!r}"
+            )
+        for name in ("iso_sigma", "line_sigma"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        if self.insertion in ("elitist", "low-spread") and self.depth != 1:
+            raise ValueError(f"insertion {self.insertion!r} needs depth 1, got {self.depth}")
+        if self.adaptive_samples and (
+            self.estimates == "buffer" or self.extraction.kind == "rank-weighted"
+        ):
+            raise ValueError(
+                "adaptive_samples needs cumulative-mean estimates and no or full extraction"
+            )
+        if self.insertion == "low-spread" and self.extraction.kind != "none":
+            raise ValueError(
+                "insertion 'low-spread' keeps no samples to re-evaluate: extraction "
+                f"must be 'none', got {self.extraction.kind!r}"
+            )
+
+    def budget(self, name: str, sampling_size: int, num_cells: int) -> Budget:
+        """What one generation costs.
+
+        * no extraction: ``B = S // N``, ``N B`` evaluations;
+        * full extraction: ``B = (S - C D r) // N``, ``C D r + N B`` evaluations (PAS: at most
+          ``S``, ``N_t B_t <= S - C D r``);
+        * rank-weighted extraction: ``S_x = min(floor(p S), cap)``, ``B_x = S_x // r`` and
+          ``B = (S - S_x) // N``, at most ``S`` evaluations (the surplus of a sparse container
+          goes to offspring).
+
+        Raises:
+            TypeError: If ``sampling_size`` is not an int.
+            ValueError: If the algorithm is undefined for ``sampling_size``.
+        """
+        extraction = self.extraction
+        per_offspring = 1 if self.adaptive_samples else self.samples
+        if isinstance(sampling_size, bool) or not isinstance(sampling_size, int):
+            raise TypeError(f"sampling_size must be an int, got {type(sampling_size).__name__}")
+        if extraction.kind == "rank-weighted":
+            reserved = min(int(extraction.share * sampling_size), extraction.cap)
+            if reserved // extraction.samples < 1:
+                raise ValueError(
+                    f"{name} is undefined for sampling_size={sampling_size}: the extraction "
+                    f"share {extraction.share} of it is below the {extraction.samples} "
+                    "evaluation(s) of one extracted solution"
+                )
+        else:
+            reserved = extraction.size(sampling_size, num_cells * self.depth) * extraction.samples
+        batch = check_sampling_size(name, sampling_size, reserved, per_offspring)
+        initial = batch if self.initial_population == "batch" else sampling_size // self.samples
+        if extraction.kind == "rank-weighted" or self.adaptive_samples:
+            rows = sampling_size
+        else:
+            rows = reserved + batch * self.samples
+        return Budget(sampling_size, batch, initial, rows, rows)
+
+
+class Layout(NamedTuple):
+    """Where each solution's rows are in a request (its ``info``).
+
+    Attributes:
+        samples: int32, ``N`` (``N_t`` for PAS) rows per offspring.
+        offspring: int32, offspring evaluated this generation (``B``, ``B_t``).
+        offset: int32, the first offspring row (the extraction block's rows before it).
+        slots: int ``(X,)`` flat indices ``cell * D + k`` of the extracted slots.
+        extracted: bool ``(X,)``, which of them are real extractions.
+    """
+
+    samples: jax.Array
+    offspring: jax.Array
+    offset: jax.Array
+    slots: jax.Array
+    extracted: jax.Array
+
+
+def _modal_cells(cells: jax.Array) -> jax.Array:
+    """``(B, N) -> (B,)``: the most frequent cell of each row (ties: the smallest index)."""
+    frequency = jnp.sum(cells[:, :, None] == cells[:, None, :], axis=2)
+    best = jnp.max(frequency, axis=1, keepdims=True)
+    return jnp.min(jnp.where(frequency == best, cells, jnp.iinfo(jnp.int32).max), axis=1)
+
+
+def _mean_pairwise_distance(descriptors: jax.Array) -> jax.Array:
+    """``(B, N, d) -> (B,)``: the mean Euclidean distance over the ``N (N - 1) / 2`` pairs."""
+    n = descriptors.shape[1]
+    if n < 2:
+        return jnp.zeros(descriptors.shape[0], jnp.float32)
+    difference = descriptors[:, :, None, :] - descriptors[:, None, :, :]
+    distance = jnp.sqrt(jnp.sum(difference**2, axis=-1) + 0.0)
+    upper = jnp.triu(jnp.ones((n, n), bool), k=1)
+    return jnp.sum(jnp.where(upper, distance, 0.0), axis=(1, 2)) / (n * (n - 1) / 2)
+
+
+def build(config: Any, problem: Problem) -> Algorithm:
+    """The pure functions of ``config.composition`` for one problem.
+
+    Args:
+        config: An algorithm config with ``name``, ``composition`` and ``budget``.
+        problem: The static problem facts.
+    """
+    composition: Composition = config.composition
+    budget = config.budget(problem.sampling_size, problem.num_cells)
+    extraction = composition.extraction
+    depth = composition.depth
+    num_slots = problem.num_cells * depth
+    size = extraction.size(problem.sampling_size, num_slots)  # X extraction entries
+    repeats = extraction.samples  # r
+    n = composition.samples
+    rows = budget.request_size
+    full = extraction.kind == "all"
+    compact = extraction.kind == "rank-weighted"  # the offspring start after the real entries
+    # offspring drawn each generation: the most a request can hold
+    most_offspring = problem.sampling_size // n if compact else budget.batch_size
+    offspring_rows = rows - size * repeats  # rows after the extraction block (static layouts)
+
+    def extra_template():
+        if composition.estimates == "buffer":
+            shape = (problem.num_cells, depth, composition.buffer_size)
+            return {
+                "samples": estimates.SampleBuffer(
+                    jnp.zeros(shape, jnp.float32),
+                    jnp.zeros((*shape, problem.descriptor_size), jnp.float32),
+                )
+            }
+        if composition.insertion == "low-spread":
+            return {"spread": jnp.zeros((problem.num_cells, depth), jnp.float32)}
+        return None
+
+    def insert(key, store, cells, candidates):
+        if composition.insertion == "elitist":
+            return insertion.insert_elitist(store, cells, candidates)
+        if composition.insertion == "top-k":
+            return insertion.insert_top_depth(store, cells, candidates)
+        if composition.insertion == "add-all":
+            return insertion.insert_add_all(store, key, cells, candidates)
+        return insertion.insert_low_spread(store, cells, candidates)
+
+    def estimate(state, genotypes, sample_f, sample_d):
+        """Candidates from ``k`` samples each: ``(B, k)`` and ``(B, k, d)``; their cells or None."""
+        count, k = sample_f.shape
+        counts = jnp.full(count, k, jnp.int32)
+        extra = cells = None
+        if composition.estimates == "buffer":
+            pad = composition.buffer_size - k
+            buffer = estimates.SampleBuffer(  # newest first: the last row's sample leads
+                jnp.pad(sample_f[:, ::-1], ((0, 0), (0, pad)), constant_values=jnp.nan),
+                jnp.pad(sample_d[:, ::-1], ((0, 0), (0, pad), (0, 0)), constant_values=jnp.nan),
+            )
+            mean_f, mean_d, counts = estimates.buffer_estimates(buffer)
+            extra = {"samples": buffer}
+        else:
+            mean_f, mean_d = sample_f.mean(axis=1), sample_d.mean(axis=1)
+        if composition.insertion == "low-spread":
+            sample_cells = cell_index(sample_d.reshape(-1, sample_d.shape[-1]), state.lookup)
+            cells = _modal_cells(sample_cells.reshape(count, k))
+            mean_d = state.lookup.centroids[cells]
+            extra = {"spread": _mean_pairwise_distance(sample_d)}
+        return Candidates(genotypes, mean_f, mean_d, counts, extra), cells
+
+    def new_solutions(state, request, fitness, descriptors, layout, count):
+        """The offspring's candidates: their genotypes and the estimates of their samples."""
+        if composition.adaptive_samples:
+            return _median_sampled(request, fitness, descriptors, layout, count)
+        if compact:
+            first = layout.offset + jnp.arange(count) * n
+            picks = jnp.minimum(first[:, None] + jnp.arange(n), rows - 1)
+            real = jnp.arange(count) < layout.offspring
+            genotypes = request.genotypes[jnp.minimum(first, rows - 1)]
+            sample_f = jnp.where(real[:, None], fitness[picks], -jnp.inf)
+            sample_d = descriptors[picks]
+        else:
+            start = rows - offspring_rows
+            genotypes = request.genotypes[start::n][:count]
+            sample_f = fitness[start : start + count * n].reshape(count, n)
+            sample_d = descriptors[start : start + count * n].reshape(count, n, -1)
+        return estimate(state, genotypes, sample_f, sample_d)
+
+    def _median_sampled(request, fitness, descriptors, layout, count):
+        """PAS's offspring: the means of their ``N_t`` samples (masked rows left out)."""
+        start = int(rows - offspring_rows)
+        row = jnp.arange(offspring_rows)
+        owner = jnp.minimum(row // layout.samples, count - 1)
+        real = request.mask[start:]
+        sums_f = jax.ops.segment_sum(
+            jnp.where(real, fitness[start:], 0.0), owner, num_segments=count
+        )
+        sums_d = jax.ops.segment_sum(
+            jnp.where(real[:, None], descriptors[start:], 0.0), owner, num_segments=count
+        )
+        taken = jax.ops.segment_sum(real.astype(jnp.int32), owner, num_segments=count)
+        mean_f = jnp.where(taken > 0, sums_f / jnp.maximum(taken, 1), -jnp.inf)
+        mean_d = sums_d / jnp.maximum(taken, 1)[:, None]
+        first_rows = jnp.minimum(row * layout.samples, offspring_rows - 1)
+        genotypes = request.genotypes[start:][first_rows]
+        return Candidates(genotypes, mean_f, mean_d, taken), None
+
+    def re_evaluated(store: CellStore, fitness, descriptors, layout):
+        """The extracted solutions with their estimates updated by their ``r`` new samples."""
+        flat = jax.tree_util.tree_map(lambda x: x.reshape((num_slots, *x.shape[2:])), store)
+        # every slot in order, or the drawn ones
+        picked = flat if full else jax.tree_util.tree_map(lambda x: x[layout.slots], flat)
+        valid = layout.extracted
+        sample_f = fitness[: size * repeats].reshape(size, repeats)
+        sample_d = descriptors[: size * repeats].reshape(size, repeats, -1)
+        if composition.estimates == "mean":
+            mean_f, mean_d, counts = estimates.running_mean(
+                picked.fitness, picked.descriptors, picked.counts, valid, sample_f, sample_d
+            )
+            extra = picked.extra
+        else:
+            buffer = estimates.prepend(picked.extra["samples"], sample_f, sample_d)
+            mean_f, mean_d, counts = estimates.buffer_estimates(buffer)
+            mean_f = jnp.where(valid, mean_f, -jnp.inf)
+            counts = jnp.where(valid, counts, 0)
+            extra = {"samples": buffer}
+        return Candidates(picked.genotypes, mean_f, mean_d, counts, extra)
+
+    def remainder(store: CellStore, layout) -> CellStore:
+        """The container once the extracted solutions have left it."""
+        if full:
+            return empty_like(store)
+        gone = jnp.where(layout.extracted, layout.slots, num_slots)  # not extracted: dropped
+        hole = empty_like(store)
+
+        def clear(x, empty):
+            flat = x.reshape((num_slots, *x.shape[2:]))
+            return flat.at[gone].set(empty.reshape(flat.shape)[0], mode="drop").reshape(x.shape)
+
+        return jax.tree_util.tree_map(clear, store, hole)
+
+    def settle(key, state, request, fitness, descriptors, layout, count):
+        """Insert the extracted solutions (first) and the offspring into the remainder."""
+        offspring, cells = new_solutions(state, request, fitness, descriptors, layout, count)
+        store = state.store
+        if size:
+            back = re_evaluated(store, fitness, descriptors, layout)
+            candidates = jax.tree_util.tree_map(
+                lambda a, b: jnp.concatenate([a, b]), back, offspring
+            )
+            store = remainder(store, layout)
+        else:
+            candidates = offspring
+        if cells is None:
+            cells = cell_index(candidates.descriptors, state.lookup)
+        store = insert(key, store, cells, candidates)
+        used = jnp.sum(request.mask, dtype=jnp.int32)
+        return ArchiveState(store, state.lookup, state.generation, state.evaluations + used)
+
+    def no_extraction():
+        return jnp.zeros((size,), jnp.int32), jnp.zeros((size,), bool)
+
+    init_samples = 1 if composition.adaptive_samples else n
+
+    def init_request(genotypes):
+        layout = Layout(
+            jnp.int32(init_samples), jnp.int32(genotypes.shape[0]), jnp.int32(0), *no_extraction()
+        )
+        repeated = jnp.repeat(genotypes, init_samples, axis=0)
+        return Request(repeated, jnp.ones(repeated.shape[0], bool), layout)
+
+    def init(key, lookup, request, fitness, descriptors):
+        store = empty_store(
+            problem.num_cells,
+            depth,
+            problem.genotype_size,
+            problem.descriptor_size,
+            extra_template(),
+        )
+        state = ArchiveState(store, lookup, jnp.int32(0), jnp.int32(0))
+        count = request.genotypes.shape[0] // init_samples
+        offspring, cells = estimate(
+            state,
+            request.genotypes[::init_samples],
+            fitness.reshape(count, init_samples),
+            descriptors.reshape(count, init_samples, -1),
+        )
+        if cells is None:
+            cells = cell_index(offspring.descriptors, lookup)
+        store = insert(key, store, cells, offspring)
+        return state._replace(store=store, evaluations=jnp.sum(request.mask, dtype=jnp.int32))
+
+    def offspring(key, store, count):
+        if composition.variation == "random":
+            return variation.uniform_genotypes(
+                key, count, problem.genotype_size, problem.genotype_bounds
+            )
+        select = selection.SELECTIONS[composition.selection]
+        first_key, second_key, variation_key = jax.random.split(key, 3)
+        return variation.isoline_variation(
+            variation_key,
+            select(first_key, store, count),
+            select(second_key, store, count),
+            iso_sigma=composition.iso_sigma,
+            line_sigma=composition.line_sigma,
+        )
+
+    def ask(key, state):
+        store = state.store
+        if compact:
+            extract_key, key = jax.random.split(key)
+            slots, extracted = extract(extract_key, extraction, store, size)
+            offset = jnp.sum(extracted, dtype=jnp.int32) * repeats
+        elif full:
+            slots, extracted = extract(key, extraction, store, size)
+            offset = jnp.int32(size * repeats)
+        else:
+            slots, extracted = no_extraction()
+            offset = jnp.int32(0)
+        children = offspring(key, store, most_offspring)
+        if composition.adaptive_samples:
+            n_t, b_t = samples.median_samples(
+                store.counts, store.occupancy, offspring_rows, composition.max_samples
+            )
+        else:
+            n_t = jnp.int32(n)
+            b_t = jnp.minimum((rows - offset) // n, most_offspring).astype(jnp.int32)
+        row = jnp.arange(rows)
+        owner = (row - offset) // n_t
+        if full:  # every slot r times, in order, then the offspring rows
+            every = store.genotypes.reshape(num_slots, -1)
+            later = owner[size * repeats :]
+            genotypes = jnp.concatenate(
+                [
+                    jnp.repeat(every, repeats, axis=0),
+                    children[jnp.clip(later, 0, most_offspring - 1)],
+                ]
+            )
+            mask = jnp.concatenate([jnp.repeat(extracted, repeats), later < b_t])
+        elif compact:  # the real extractions r times each, then the offspring rows
+            entry = jnp.minimum(row // repeats, size - 1)
+            genotypes = jnp.where(
+                (row < offset)[:, None],
+                store.genotypes.reshape(num_slots, -1)[slots[entry]],
+                children[jnp.clip(owner, 0, most_offspring - 1)],
+            )
+            mask = jnp.where(row < offset, extracted[entry], owner < b_t)
+        elif composition.adaptive_samples:  # N_t rows per offspring, then padding
+            genotypes = children[jnp.clip(owner, 0, most_offspring - 1)]
+            mask = owner < b_t
+        else:  # every row is an offspring's: N in a row
+            genotypes = jnp.repeat(children, n, axis=0)
+            mask = jnp.ones(rows, bool)
+        return Request(genotypes, mask, Layout(n_t, b_t, offset, slots, extracted))
+
+    def tell(key, state, request, fitness, descriptors):
+        state = settle(key, state, request, fitness, descriptors, request.info, most_offspring)
+        return state._replace(generation=state.generation + 1)
+
+    return Algorithm(
+        config.name,
+        config,
+        problem,
+        budget,
+        init_request,
+        init,
+        ask,
+        tell,
+        metric_selector=roulette_selector if composition.final == "roulette" else None,
+    )
+
+
+class Composed:
+    """Mixin of the algorithm configs declared by a :class:`Composition`.
+
+    A subclass is a frozen dataclass with a ``name`` and a ``composition`` property; this gives
+    it the ``budget`` and ``build`` of the algorithm protocol (:class:`~uqd_algos.core.Algorithm`).
+    """
+
+    name: str
+    composition: Composition
+
+    def budget(self, sampling_size: int, num_cells: int = 1024) -> Budget:
+        """What one generation costs (see :meth:`Composition.budget`)."""
+        return self.composition.budget(self.name, sampling_size, num_cells)
+
+    def build(self, problem: Problem) -> Algorithm:
+        """The pure functions for one problem."""
+        return build(self, problem)

@@ -1,0 +1,191 @@
+"""Insertion rules: how a batch of candidates enters the container (the depth ordering).
+
+See docs/methodology.md: MAP-Elites; Deep-Grid; Elitist depth container; MAP-Elites-Low-Spread.
+
+Each rule is a pure function ``(store, cells, candidates) -> store`` (Deep-Grid's also takes a
+key); everything a slot holds, its :attr:`~uqd_algos.containers.CellStore.extra` fields
+included, moves with it:
+
+* :func:`insert_elitist`: MAP-Elites, single depth (the best candidate replaces the elite if it is
+  strictly better);
+* :func:`insert_top_depth`: the elitist depth-``D`` rule: each cell keeps its ``D`` best solutions
+  among old and new by an ordering score (fitness unless told otherwise), sorted best first, so
+  slot 0 is the top layer (Archive-sampling, Parallel-Adaptive-Sampling, Extract-ME; with
+  ``D = 1`` it is :func:`insert_elitist`);
+* :func:`insert_add_all`: Deep-Grid's rule: every valid newcomer is written, at most ``D`` per
+  cell per batch, into the cell's empty slots first and then over randomly chosen occupants;
+* :func:`insert_low_spread`: MAP-Elites-Low-Spread's rule: the elitist rule among the
+  candidates whose descriptor spread is not larger than the elite's.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+
+from uqd_algos.containers import Candidates, CellStore, empty_like
+from uqd_envs import archive
+
+__all__ = ["insert_elitist", "insert_top_depth", "insert_add_all", "insert_low_spread"]
+
+
+def _valid(store: CellStore, cells, candidates: Candidates) -> jax.Array:
+    return (
+        jnp.isfinite(candidates.fitness)
+        & jnp.all(jnp.isfinite(candidates.descriptors), axis=-1)
+        & (cells >= 0)
+        & (cells < store.num_cells)
+    )
+
+
+def _rank_in_cell(cells: jax.Array, order: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """For candidates sorted by ``order`` (cells grouped), each one's rank inside its cell."""
+    sorted_cells = cells[order]
+    first = jnp.searchsorted(sorted_cells, sorted_cells, side="left")
+    return sorted_cells, jnp.arange(cells.shape[0]) - first
+
+
+def insert_elitist(store: CellStore, cells: jax.Array, candidates: Candidates) -> CellStore:
+    """MAP-Elites insertion into a single-depth store (see :func:`uqd_envs.archive.insert_elitist`).
+
+    Args:
+        store: A store with ``D = 1``.
+        cells: int32 ``(B,)`` cell of each candidate.
+        candidates: The batch, with the evaluation count (and any extra field) of each.
+    """
+    # the counts and the extra fields ride along as extra genes so that they follow the winner
+    riders = [store.counts[:, :1]] + [
+        leaf.reshape(leaf.shape[0], -1) for leaf in jax.tree_util.tree_leaves(store.extra)
+    ]
+    incoming = [candidates.counts[:, None]] + [
+        leaf.reshape(leaf.shape[0], -1) for leaf in jax.tree_util.tree_leaves(candidates.extra)
+    ]
+    genes = store.genotypes.shape[-1]
+    extended = archive.Archive(
+        jnp.concatenate([store.genotypes[:, 0]] + [r.astype(jnp.float32) for r in riders], 1),
+        store.fitness[:, 0],
+        store.descriptors[:, 0],
+    )
+    batch = jnp.concatenate([candidates.genotypes] + [r.astype(jnp.float32) for r in incoming], 1)
+    updated = archive.insert_elitist(
+        extended, cells, batch, candidates.fitness, candidates.descriptors
+    )
+    columns = updated.genotypes[:, genes:]
+    pieces = jnp.split(columns, list(itertools.accumulate(r.shape[1] for r in riders))[:-1], 1)
+    leaves, treedef = jax.tree_util.tree_flatten(store.extra)
+    extra = jax.tree_util.tree_unflatten(
+        treedef,
+        [
+            p.reshape(leaf.shape).astype(leaf.dtype)
+            for p, leaf in zip(pieces[1:], leaves, strict=True)
+        ],
+    )
+    return CellStore(
+        genotypes=updated.genotypes[:, None, :genes],
+        fitness=updated.fitness[:, None],
+        descriptors=updated.descriptors[:, None],
+        counts=pieces[0].astype(jnp.int32),
+        extra=extra,
+    )
+
+
+def insert_top_depth(
+    store: CellStore,
+    cells: jax.Array,
+    candidates: Candidates,
+    score: Callable[[CellStore | Candidates], jax.Array] | None = None,
+) -> CellStore:
+    """Elitist depth-``D`` insertion: every cell keeps its ``D`` best among old and new.
+
+    The result is sorted best first inside each cell (slot 0 is the top layer). Ties keep the
+    incumbents, then the lowest batch index, so the rule is deterministic. Invalid candidates
+    (non-finite fitness or descriptor) are dropped.
+
+    Args:
+        store: The store.
+        cells: int32 ``(B,)``.
+        candidates: The batch and its estimates.
+        score: The ordering score of a store's slots ``(C, D)`` or of candidates ``(B,)``;
+            ``None`` orders by fitness. An empty slot must score ``-inf``.
+    """
+    score = score or (lambda slots: slots.fitness)
+    num_cells, depth = store.fitness.shape
+    batch = candidates.fitness.shape[0]
+    valid = _valid(store, cells, candidates)
+    ranking = jnp.where(valid, score(candidates), -jnp.inf)
+    cells = jnp.where(valid, cells, num_cells)  # invalid candidates sort last, then drop
+    index = jnp.arange(batch)
+    order = jnp.lexsort((index, -ranking, cells))  # by cell, best first, then batch order
+    sorted_cells, rank = _rank_in_cell(cells, order)
+    keep = (sorted_cells < num_cells) & (rank < depth)
+    row = jnp.where(keep, sorted_cells, num_cells)  # out of range: dropped by the scatter
+    slot = jnp.where(keep, rank, 0)
+    new = jax.tree_util.tree_map(
+        lambda buffer, values: buffer.at[row, slot].set(values[order], mode="drop"),
+        empty_like(store),
+        CellStore(*candidates),
+    )
+    both = jax.tree_util.tree_map(lambda old, fresh: jnp.concatenate([old, fresh], 1), store, new)
+    _, best = jax.lax.top_k(score(both), depth)  # ties: lower index, so incumbents first
+    return jax.tree_util.tree_map(
+        lambda x: jnp.take_along_axis(x, best.reshape(best.shape + (1,) * (x.ndim - 2)), 1),
+        both,
+    )
+
+
+def insert_add_all(
+    store: CellStore, key: jax.Array, cells: jax.Array, candidates: Candidates
+) -> CellStore:
+    """Deep-Grid's add-all insertion, without any fitness comparison.
+
+    See docs/methodology.md: Deep-Grid.
+
+    The ``k``-th valid newcomer of a cell in batch order (``k < D``; later ones are dropped) is
+    written into the ``k``-th slot of the cell's slot order: its empty slots first, then its
+    filled slots in a uniformly random order (drawn per cell from ``key``).
+
+    Args:
+        store: The store.
+        key: PRNG key for the slot orders.
+        cells: int32 ``(B,)``.
+        candidates: The batch and its estimates.
+    """
+    num_cells, depth = store.fitness.shape
+    valid = _valid(store, cells, candidates)
+    cells = jnp.where(valid, cells, num_cells)
+    order = jnp.argsort(cells, stable=True)  # cells grouped, batch order inside a cell
+    sorted_cells, occurrence = _rank_in_cell(cells, order)
+    keep = (sorted_cells < num_cells) & (occurrence < depth)
+    priority = jnp.where(store.occupancy, jax.random.uniform(key, store.fitness.shape), -1.0)
+    slot_order = jnp.argsort(priority, axis=1)  # empty (-1) first, then a random permutation
+    row = jnp.where(keep, sorted_cells, num_cells)
+    slot = slot_order[jnp.minimum(row, num_cells - 1), jnp.where(keep, occurrence, 0)]
+    return jax.tree_util.tree_map(
+        lambda buffer, values: buffer.at[row, slot].set(values[order], mode="drop"),
+        store,
+        CellStore(*candidates),
+    )
+
+
+def insert_low_spread(store: CellStore, cells: jax.Array, candidates: Candidates) -> CellStore:
+    """MAP-Elites-Low-Spread insertion (Mace et al. 2023) into a single-depth store.
+
+    See docs/methodology.md: MAP-Elites-Low-Spread.
+
+    A candidate may replace the elite of its cell iff its mean fitness is strictly higher and
+    its spread is not larger (an empty cell has spread ``+inf``); among the candidates of one
+    cell that may, the one with the largest mean fitness wins (ties: the lowest batch index).
+
+    Args:
+        store: A store with ``D = 1`` whose ``extra`` is ``{"spread": (C, 1)}``.
+        cells: int32 ``(B,)`` the modal cell of each candidate.
+        candidates: The batch; ``extra`` is ``{"spread": (B,)}``.
+    """
+    stored = store.extra["spread"][jnp.clip(cells, 0, store.num_cells - 1), 0]
+    stored = jnp.where(store.occupancy[jnp.clip(cells, 0, store.num_cells - 1), 0], stored, jnp.inf)
+    eligible = candidates.extra["spread"] <= stored
+    fitness = jnp.where(eligible, candidates.fitness, -jnp.inf)
+    return insert_elitist(store, cells, candidates._replace(fitness=fitness))
