@@ -6,7 +6,9 @@ initial genotypes, for the same generations, over several seeds each. Both final
 scored by the same function (:func:`uqd_envs.adapters.score_archive`, the median of ``M``
 re-evaluations), and their mean spread (the stored spread averaged over filled cells) is
 compared too. A two-sided Mann-Whitney rank-sum test per quantity says whether the two codes'
-distributions differ; ``p > 0.05`` on both is the agreement the reference needs.
+distributions differ; ``p > 0.05`` on both is the agreement the reference needs. Ours runs
+twice: with its registered rule for several passing candidates of one cell in a batch (the
+fittest wins) and with QDax's (the last wins, ``batch_ties="last"``), the like-for-like check.
 
 Usage::
 
@@ -35,6 +37,7 @@ import uqd_envs
 from uqd_envs import adapters
 
 TASK = "arm-v0"
+TIES = ("fittest", "last")  # ours: the registered rule, and QDax's
 
 
 def _scores(task, arrays: adapters.ArchiveArrays, spreads, seed: int, num_reevals: int) -> dict:
@@ -50,11 +53,14 @@ def _scores(task, arrays: adapters.ArchiveArrays, spreads, seed: int, num_reeval
     }
 
 
-def run_ours(args, seed: int) -> tuple[dict, np.ndarray]:
+def run_ours(args, seed: int, ties: str) -> tuple[dict, np.ndarray]:
     """Our run and its scores, with the CVT centroids (a sweep's: ``centroid_seed=0``)."""
     task = uqd_envs.make(TASK)
+    config = uqd_algos.make_config(
+        "map-elites-low-spread", num_samples=args.num_samples, batch_ties=ties
+    )
     result = uqd_algos.run(
-        uqd_algos.make_config("map-elites-low-spread", num_samples=args.num_samples),
+        config,
         task,
         args.sampling_size,
         args.generations,
@@ -137,23 +143,25 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--num-reevals", type=int, default=512)
     args = parser.parse_args(argv)
 
-    runs = {"uqd_algos": [], "qdax": []}
+    runs = {f"uqd_algos[{ties}]": [] for ties in TIES} | {"qdax": []}
     for seed in range(args.seeds):
-        ours, centroids = run_ours(args, seed)
-        runs["uqd_algos"].append(ours)
+        for ties in TIES:
+            ours, centroids = run_ours(args, seed, ties)
+            runs[f"uqd_algos[{ties}]"].append(ours)
         runs["qdax"].append(run_qdax(args, seed, centroids))
-        print(f"seed {seed}: ours {runs['uqd_algos'][-1]}, QDax {runs['qdax'][-1]}")
+        print(f"seed {seed}: " + ", ".join(f"{code} {r[-1]}" for code, r in runs.items()))
     comparison = {}
-    for quantity in ("corrected_qd_score", "mean_spread", "coverage"):
-        ours = [r[quantity] for r in runs["uqd_algos"]]
-        theirs = [r[quantity] for r in runs["qdax"]]
-        test = stats.mannwhitneyu(ours, theirs, alternative="two-sided")
-        comparison[quantity] = {
-            "uqd_algos_median": float(np.median(ours)),
-            "qdax_median": float(np.median(theirs)),
-            "p_value": float(test.pvalue),
-            "agree": bool(test.pvalue > 0.05),
-        }
+    for ties in TIES:
+        for quantity in ("corrected_qd_score", "mean_spread", "coverage"):
+            ours = [r[quantity] for r in runs[f"uqd_algos[{ties}]"]]
+            theirs = [r[quantity] for r in runs["qdax"]]
+            test = stats.mannwhitneyu(ours, theirs, alternative="two-sided")
+            comparison[f"{quantity} [{ties}]"] = {
+                "uqd_algos_median": float(np.median(ours)),
+                "qdax_median": float(np.median(theirs)),
+                "p_value": float(test.pvalue),
+                "agree": bool(test.pvalue > 0.05),
+            }
     payload = {
         "machine": machine(),
         "task": TASK,
@@ -175,7 +183,13 @@ def main(argv: list[str] | None = None) -> dict:
         args.out,
         "compare_mels",
         payload,
-        ["quantity", "uqd_algos median", "QDax MELS median", "rank-sum p", "agree (p > 0.05)"],
+        [
+            "quantity [our batch ties]",
+            "uqd_algos median",
+            "QDax MELS median",
+            "rank-sum p",
+            "agree",
+        ],
         rows,
     )
     print(md_path.read_text())

@@ -140,10 +140,11 @@ def test_mels_comparison_runs_at_smoke_scale(tmp_path):
     payload = _benchmark("compare_mels").main(
         [str(part) for item in smoke.items() for part in item]
     )
-    for code in ("uqd_algos", "qdax"):
-        assert len(payload["runs"][code]) == 2
-        assert all(run["coverage"] > 0 and run["mean_spread"] > 0 for run in payload["runs"][code])
-    assert 0 <= payload["comparison"]["corrected_qd_score"]["p_value"] <= 1
+    assert set(payload["runs"]) == {"uqd_algos[fittest]", "uqd_algos[last]", "qdax"}
+    for runs in payload["runs"].values():
+        assert len(runs) == 2
+        assert all(run["coverage"] > 0 and run["mean_spread"] > 0 for run in runs)
+    assert 0 <= payload["comparison"]["corrected_qd_score [last]"]["p_value"] <= 1
     assert (tmp_path / "compare_mels.md").exists()
 
 

@@ -31,7 +31,15 @@ import jax
 import jax.numpy as jnp
 
 from uqd_algos.containers import Candidates, CellStore, empty_like, empty_store
-from uqd_algos.core import Algorithm, ArchiveState, Budget, Problem, Request, check_sampling_size
+from uqd_algos.core import (
+    Algorithm,
+    ArchiveState,
+    Budget,
+    Problem,
+    Request,
+    check_int,
+    check_sampling_size,
+)
 from uqd_algos.modules import estimates, insertion, samples, selection, variation
 from uqd_algos.modules.extraction import Extraction, extract
 from uqd_envs.archive import cell_index
@@ -64,6 +72,8 @@ class Composition:
         buffer_size: ``E``, samples a buffer holds.
         insertion: ``"elitist"`` (``D = 1``), ``"top-k"`` (elitist depth ``D`` by fitness),
             ``"add-all"`` (Deep-Grid) or ``"low-spread"`` (ME-LS, ``D = 1``).
+        batch_ties: Which of several candidates of one cell in a batch the low-spread rule
+            keeps: ``"fittest"`` or ``"last"`` (QDax's scatter on a CPU).
         final: The final archive: ``"top-layer"`` (each cell's best slot) or ``"roulette"``
             (Deep-Grid's in-cell draw for the corrected metrics).
         initial_population: ``"batch"`` (``B`` individuals, the 2023 paper) or
@@ -82,6 +92,7 @@ class Composition:
     estimates: Literal["mean", "buffer"] = "mean"
     buffer_size: int = 500
     insertion: Literal["elitist", "top-k", "add-all", "low-spread"] = "elitist"
+    batch_ties: Literal["fittest", "last"] = "fittest"
     final: Literal["top-layer", "roulette"] = "top-layer"
     initial_population: Literal["batch", "sampling-size"] = "batch"
 
@@ -93,22 +104,14 @@ class Composition:
             "insertion": INSERTIONS,
             "final": ("top-layer", "roulette"),
             "initial_population": ("batch", "sampling-size"),
+            "batch_ties": ("fittest", "last"),
         }
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
         for name in ("samples", "depth", "buffer_size"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be a positive int, got {value!r}")
-        if self.max_samples is not None and (
-            isinstance(self.max_samples, bool)
-            or not isinstance(self.max_samples, int)
-            or self.max_samples < 1
-        ):
-            raise ValueError(
-                f"max_samples must be None or a positive int, got {self.max_samples!r}"
-            )
+            check_int(name, getattr(self, name))
+        check_int("max_samples", self.max_samples, optional=True)
         for name in ("iso_sigma", "line_sigma"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
@@ -120,6 +123,8 @@ class Composition:
             raise ValueError(
                 "adaptive_samples needs cumulative-mean estimates and no or full extraction"
             )
+        if self.batch_ties != "fittest" and self.insertion != "low-spread":
+            raise ValueError(f"batch_ties {self.batch_ties!r} needs the low-spread insertion")
         if self.insertion == "low-spread" and self.extraction.kind != "none":
             raise ValueError(
                 "insertion 'low-spread' keeps no samples to re-evaluate: extraction "
@@ -142,8 +147,7 @@ class Composition:
         """
         extraction = self.extraction
         per_offspring = 1 if self.adaptive_samples else self.samples
-        if isinstance(sampling_size, bool) or not isinstance(sampling_size, int):
-            raise TypeError(f"sampling_size must be an int, got {type(sampling_size).__name__}")
+        sampling_size = check_int("sampling_size", sampling_size, minimum=0)
         if extraction.kind == "rank-weighted":
             reserved = min(int(extraction.share * sampling_size), extraction.cap)
             if reserved // extraction.samples < 1:
@@ -219,17 +223,16 @@ def build(config: Any, problem: Problem) -> Algorithm:
     compact = extraction.kind == "rank-weighted"  # the offspring start after the real entries
     # offspring drawn each generation: the most a request can hold
     most_offspring = problem.sampling_size // n if compact else budget.batch_size
-    offspring_rows = rows - size * repeats  # rows after the extraction block (static layouts)
+    block = size * repeats  # rows of the extraction block; the offspring's follow (static layouts)
+    offspring_rows = rows - block
+    windowed = composition.estimates == "buffer"
+    # a sample row per stored slot and per new solution of a generation (or of the initial
+    # population), so that the new ones always find free rows
+    pool_rows = num_slots + max(most_offspring, budget.init_batch_size)
 
     def extra_template():
-        if composition.estimates == "buffer":
-            shape = (problem.num_cells, depth, composition.buffer_size)
-            return {
-                "samples": estimates.SampleBuffer(
-                    jnp.zeros(shape, jnp.float32),
-                    jnp.zeros((*shape, problem.descriptor_size), jnp.float32),
-                )
-            }
+        if windowed:
+            return {"sample_row": jnp.zeros((problem.num_cells, depth), jnp.int32)}
         if composition.insertion == "low-spread":
             return {"spread": jnp.zeros((problem.num_cells, depth), jnp.float32)}
         return None
@@ -241,34 +244,37 @@ def build(config: Any, problem: Problem) -> Algorithm:
             return insertion.insert_top_depth(store, cells, candidates)
         if composition.insertion == "add-all":
             return insertion.insert_add_all(store, key, cells, candidates)
-        return insertion.insert_low_spread(store, cells, candidates)
+        return insertion.insert_low_spread(store, cells, candidates, composition.batch_ties)
 
-    def estimate(state, genotypes, sample_f, sample_d):
-        """Candidates from ``k`` samples each: ``(B, k)`` and ``(B, k, d)``; their cells or None."""
+    def estimate(state, pool, genotypes, sample_f, sample_d):
+        """New solutions' candidates from ``k`` samples each, ``(B, k)`` and ``(B, k, d)``.
+
+        Returns:
+            ``(candidates, their cells or None, pool)``: with sample windows, each new
+            solution takes a free row of the pool (one no stored slot refers to).
+        """
         count, k = sample_f.shape
         counts = jnp.full(count, k, jnp.int32)
         extra = cells = None
-        if composition.estimates == "buffer":
-            pad = composition.buffer_size - k
-            buffer = estimates.SampleBuffer(  # newest first: the last row's sample leads
-                jnp.pad(sample_f[:, ::-1], ((0, 0), (0, pad)), constant_values=jnp.nan),
-                jnp.pad(sample_d[:, ::-1], ((0, 0), (0, pad), (0, 0)), constant_values=jnp.nan),
-            )
-            mean_f, mean_d, counts = estimates.buffer_estimates(buffer)
-            extra = {"samples": buffer}
-        else:
-            mean_f, mean_d = sample_f.mean(axis=1), sample_d.mean(axis=1)
+        mean_f, mean_d = sample_f.mean(axis=1), sample_d.mean(axis=1)
+        if windowed:
+            store = state.store
+            referring = jnp.where(store.occupancy, store.extra["sample_row"], pool_rows)
+            taken = jnp.zeros(pool_rows, bool).at[referring].set(True, mode="drop")
+            (free,) = jnp.nonzero(~taken, size=count, fill_value=pool_rows)
+            pool = estimates.fill(pool, free, sample_f, sample_d)
+            extra = {"sample_row": free}
         if composition.insertion == "low-spread":
             sample_cells = cell_index(sample_d.reshape(-1, sample_d.shape[-1]), state.lookup)
             cells = _modal_cells(sample_cells.reshape(count, k))
             mean_d = state.lookup.centroids[cells]
             extra = {"spread": _mean_pairwise_distance(sample_d)}
-        return Candidates(genotypes, mean_f, mean_d, counts, extra), cells
+        return Candidates(genotypes, mean_f, mean_d, counts, extra), cells, pool
 
-    def new_solutions(state, request, fitness, descriptors, layout, count):
-        """The offspring's candidates: their genotypes and the estimates of their samples."""
+    def new_solutions(state, pool, request, fitness, descriptors, layout, count):
+        """The offspring's candidates, their cells (or None) and the pool (see ``estimate``)."""
         if composition.adaptive_samples:
-            return _median_sampled(request, fitness, descriptors, layout, count)
+            return (*median_sampled(request, fitness, descriptors, layout, count), pool)
         if compact:
             first = layout.offset + jnp.arange(count) * n
             picks = jnp.minimum(first[:, None] + jnp.arange(n), rows - 1)
@@ -277,51 +283,52 @@ def build(config: Any, problem: Problem) -> Algorithm:
             sample_f = jnp.where(real[:, None], fitness[picks], -jnp.inf)
             sample_d = descriptors[picks]
         else:
-            start = rows - offspring_rows
-            genotypes = request.genotypes[start::n][:count]
-            sample_f = fitness[start : start + count * n].reshape(count, n)
-            sample_d = descriptors[start : start + count * n].reshape(count, n, -1)
-        return estimate(state, genotypes, sample_f, sample_d)
+            genotypes = request.genotypes[block::n][:count]
+            sample_f = fitness[block : block + count * n].reshape(count, n)
+            sample_d = descriptors[block : block + count * n].reshape(count, n, -1)
+        return estimate(state, pool, genotypes, sample_f, sample_d)
 
-    def _median_sampled(request, fitness, descriptors, layout, count):
+    def median_sampled(request, fitness, descriptors, layout, count):
         """PAS's offspring: the means of their ``N_t`` samples (masked rows left out)."""
-        start = int(rows - offspring_rows)
         row = jnp.arange(offspring_rows)
         owner = jnp.minimum(row // layout.samples, count - 1)
-        real = request.mask[start:]
+        real = request.mask[block:]
         sums_f = jax.ops.segment_sum(
-            jnp.where(real, fitness[start:], 0.0), owner, num_segments=count
+            jnp.where(real, fitness[block:], 0.0), owner, num_segments=count
         )
         sums_d = jax.ops.segment_sum(
-            jnp.where(real[:, None], descriptors[start:], 0.0), owner, num_segments=count
+            jnp.where(real[:, None], descriptors[block:], 0.0), owner, num_segments=count
         )
         taken = jax.ops.segment_sum(real.astype(jnp.int32), owner, num_segments=count)
         mean_f = jnp.where(taken > 0, sums_f / jnp.maximum(taken, 1), -jnp.inf)
         mean_d = sums_d / jnp.maximum(taken, 1)[:, None]
         first_rows = jnp.minimum(row * layout.samples, offspring_rows - 1)
-        genotypes = request.genotypes[start:][first_rows]
+        genotypes = request.genotypes[block:][first_rows]
         return Candidates(genotypes, mean_f, mean_d, taken), None
 
-    def re_evaluated(store: CellStore, fitness, descriptors, layout):
-        """The extracted solutions with their estimates updated by their ``r`` new samples."""
+    def re_evaluated(store: CellStore, pool, fitness, descriptors, layout):
+        """The extracted solutions with their estimates updated by their ``r`` new samples.
+
+        Returns:
+            ``(candidates, pool)``.
+        """
         flat = jax.tree_util.tree_map(lambda x: x.reshape((num_slots, *x.shape[2:])), store)
         # every slot in order, or the drawn ones
         picked = flat if full else jax.tree_util.tree_map(lambda x: x[layout.slots], flat)
         valid = layout.extracted
-        sample_f = fitness[: size * repeats].reshape(size, repeats)
-        sample_d = descriptors[: size * repeats].reshape(size, repeats, -1)
-        if composition.estimates == "mean":
+        sample_f = fitness[:block].reshape(size, repeats)
+        sample_d = descriptors[:block].reshape(size, repeats, -1)
+        if windowed:
+            own = picked.extra["sample_row"]
+            pool = estimates.append(pool, jnp.where(valid, own, pool_rows), sample_f, sample_d)
+            mean_f, mean_d, counts = estimates.means(pool, own)
+            mean_f = jnp.where(valid, mean_f, -jnp.inf)
+            counts = jnp.where(valid, counts, 0)
+        else:
             mean_f, mean_d, counts = estimates.running_mean(
                 picked.fitness, picked.descriptors, picked.counts, valid, sample_f, sample_d
             )
-            extra = picked.extra
-        else:
-            buffer = estimates.prepend(picked.extra["samples"], sample_f, sample_d)
-            mean_f, mean_d, counts = estimates.buffer_estimates(buffer)
-            mean_f = jnp.where(valid, mean_f, -jnp.inf)
-            counts = jnp.where(valid, counts, 0)
-            extra = {"samples": buffer}
-        return Candidates(picked.genotypes, mean_f, mean_d, counts, extra)
+        return Candidates(picked.genotypes, mean_f, mean_d, counts, picked.extra), pool
 
     def remainder(store: CellStore, layout) -> CellStore:
         """The container once the extracted solutions have left it."""
@@ -338,10 +345,13 @@ def build(config: Any, problem: Problem) -> Algorithm:
 
     def settle(key, state, request, fitness, descriptors, layout, count):
         """Insert the extracted solutions (first) and the offspring into the remainder."""
-        offspring, cells = new_solutions(state, request, fitness, descriptors, layout, count)
+        pool = state.samples
+        offspring, cells, pool = new_solutions(
+            state, pool, request, fitness, descriptors, layout, count
+        )
         store = state.store
         if size:
-            back = re_evaluated(store, fitness, descriptors, layout)
+            back, pool = re_evaluated(store, pool, fitness, descriptors, layout)
             candidates = jax.tree_util.tree_map(
                 lambda a, b: jnp.concatenate([a, b]), back, offspring
             )
@@ -352,7 +362,9 @@ def build(config: Any, problem: Problem) -> Algorithm:
             cells = cell_index(candidates.descriptors, state.lookup)
         store = insert(key, store, cells, candidates)
         used = jnp.sum(request.mask, dtype=jnp.int32)
-        return ArchiveState(store, state.lookup, state.generation, state.evaluations + used)
+        return ArchiveState(
+            store, state.lookup, state.generation, state.evaluations + used, samples=pool
+        )
 
     def no_extraction():
         return jnp.zeros((size,), jnp.int32), jnp.zeros((size,), bool)
@@ -374,10 +386,15 @@ def build(config: Any, problem: Problem) -> Algorithm:
             problem.descriptor_size,
             extra_template(),
         )
+        pool = None
+        if windowed:
+            window = composition.buffer_size
+            pool = estimates.empty_pool(pool_rows, window, problem.descriptor_size)
         state = ArchiveState(store, lookup, jnp.int32(0), jnp.int32(0))
         count = request.genotypes.shape[0] // init_samples
-        offspring, cells = estimate(
+        offspring, cells, pool = estimate(
             state,
+            pool,
             request.genotypes[::init_samples],
             fitness.reshape(count, init_samples),
             descriptors.reshape(count, init_samples, -1),
@@ -385,7 +402,8 @@ def build(config: Any, problem: Problem) -> Algorithm:
         if cells is None:
             cells = cell_index(offspring.descriptors, lookup)
         store = insert(key, store, cells, offspring)
-        return state._replace(store=store, evaluations=jnp.sum(request.mask, dtype=jnp.int32))
+        used = jnp.sum(request.mask, dtype=jnp.int32)
+        return state._replace(store=store, evaluations=used, samples=pool)
 
     def offspring(key, store, count):
         if composition.variation == "random":
@@ -410,7 +428,7 @@ def build(config: Any, problem: Problem) -> Algorithm:
             offset = jnp.sum(extracted, dtype=jnp.int32) * repeats
         elif full:
             slots, extracted = extract(key, extraction, store, size)
-            offset = jnp.int32(size * repeats)
+            offset = jnp.int32(block)
         else:
             slots, extracted = no_extraction()
             offset = jnp.int32(0)
@@ -426,7 +444,7 @@ def build(config: Any, problem: Problem) -> Algorithm:
         owner = (row - offset) // n_t
         if full:  # every slot r times, in order, then the offspring rows
             every = store.genotypes.reshape(num_slots, -1)
-            later = owner[size * repeats :]
+            later = owner[block:]
             genotypes = jnp.concatenate(
                 [
                     jnp.repeat(every, repeats, axis=0),

@@ -20,9 +20,10 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 import jax
+import numpy as np
 
 from uqd_algos.containers import CellStore
 from uqd_envs.archive import CellLookup
@@ -30,11 +31,12 @@ from uqd_envs.metrics import Selector
 
 __all__ = [
     "Algorithm",
+    "AlgorithmConfig",
     "Budget",
     "Request",
     "ArchiveState",
     "Problem",
-    "check_positive_int",
+    "check_int",
     "check_sampling_size",
 ]
 
@@ -103,12 +105,15 @@ class ArchiveState(NamedTuple):
         lookup: Centroids and their bucket grid.
         generation: int32 generations done (0 after ``init``).
         evaluations: int32 evaluations used so far, the initial population included.
+        samples: ``None``, or the sample windows of the slots
+            (:class:`~uqd_algos.modules.estimates.SamplePool`) for window estimates.
     """
 
     store: CellStore
     lookup: CellLookup
     generation: jax.Array
     evaluations: jax.Array
+    samples: Any = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -129,7 +134,7 @@ class Algorithm:
     """
 
     name: str
-    config: Any
+    config: AlgorithmConfig
     problem: Problem
     budget: Budget
     init_request: Callable[[jax.Array], Request]
@@ -137,6 +142,26 @@ class Algorithm:
     ask: Callable[[jax.Array, Any], Request]
     tell: Callable[..., Any]
     metric_selector: Selector | None = None
+
+
+@runtime_checkable
+class AlgorithmConfig(Protocol):
+    """What the runner needs of an algorithm's static configuration.
+
+    A frozen (hashable) dataclass, as every config of :mod:`uqd_algos.algorithms` is, with its
+    registry ``name``, its declared ``budget`` and a ``build`` of its pure functions. A config
+    declared by modules gets both methods from :class:`uqd_algos.compose.Composed`.
+    """
+
+    name: str
+
+    def budget(self, sampling_size: int, num_cells: int = 1024) -> Budget:
+        """What one generation costs at this sampling size and number of cells."""
+        ...
+
+    def build(self, problem: Problem) -> Algorithm:
+        """The pure functions for one problem."""
+        ...
 
 
 def check_sampling_size(name: str, sampling_size: int, reserved: int, per_offspring: int) -> int:
@@ -147,8 +172,7 @@ def check_sampling_size(name: str, sampling_size: int, reserved: int, per_offspr
         ValueError: If the algorithm is undefined for ``sampling_size``; the message gives the
             smallest valid size.
     """
-    if isinstance(sampling_size, bool) or not isinstance(sampling_size, int):
-        raise TypeError(f"sampling_size must be an int, got {type(sampling_size).__name__}")
+    sampling_size = check_int("sampling_size", sampling_size, minimum=0)
     batch = (sampling_size - reserved) // per_offspring
     if batch < 1:
         smallest = reserved + per_offspring
@@ -161,7 +185,40 @@ def check_sampling_size(name: str, sampling_size: int, reserved: int, per_offspr
     return batch
 
 
-def check_positive_int(name: str, value: Any) -> None:
-    """Raises ``ValueError`` unless ``value`` is a positive int (a config field check)."""
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"{name} must be a positive int, got {value!r}")
+def check_int(
+    name: str,
+    value: Any,
+    *,
+    minimum: int = 1,
+    optional: bool = False,
+    type_error: type[Exception] = TypeError,
+) -> int | None:
+    """``value`` as an int ``>= minimum``, or an error naming it: the check of every count.
+
+    Python and NumPy integers are accepted and bools refused. Configs and the runner check
+    their counts with it; a config file's fields pass ``type_error=ValueError``, so that every
+    bad field is one ``ValueError`` there.
+
+    Args:
+        name: The argument's name, for the message.
+        value: The value given.
+        minimum: The smallest valid value.
+        optional: ``None`` is valid (and returned).
+        type_error: What a value that is not an integer raises.
+
+    Returns:
+        ``int(value)``, or ``None``.
+
+    Raises:
+        TypeError: If ``value`` is not an integer (or ``type_error``).
+        ValueError: If it is below ``minimum``.
+    """
+    if optional and value is None:
+        return None
+    need = "a positive int" if minimum == 1 else f"an int >= {minimum}"
+    need += " or None" if optional else ""
+    if isinstance(value, bool | np.bool_) or not isinstance(value, int | np.integer):
+        raise type_error(f"{name} must be {need}, got {type(value).__name__} {value!r}")
+    if value < minimum:
+        raise ValueError(f"{name} must be {need}, got {value!r}")
+    return int(value)

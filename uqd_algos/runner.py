@@ -28,14 +28,15 @@ excluded, and so is XLA compilation (the paper's times include it): every compil
 jittable task is compiled ahead of the clock, so a run's times do not depend on what its process
 compiled before, and runs of one sweep compare fairly. :attr:`RunResult.compile_s` reports the
 compilation time apart.
+
+The run's records (:class:`~uqd_algos.records.LogRow`, :class:`~uqd_algos.records.RunResult`,
+:class:`~uqd_algos.records.Checkpoint`) live in :mod:`uqd_algos.records`, the compile cache in
+:mod:`uqd_algos.executables`; both loops play the same round (:func:`play_round`).
 """
 
 from __future__ import annotations
 
-import collections
-import dataclasses
 import functools
-import math
 import time
 from collections.abc import Callable
 from typing import Any, NamedTuple
@@ -44,139 +45,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from uqd_algos import executables
 from uqd_algos.algorithms import make_config
-from uqd_algos.containers import CellStore, top_layer
-from uqd_algos.core import Algorithm, Problem
+from uqd_algos.containers import top_layer
+from uqd_algos.core import Algorithm, AlgorithmConfig, Problem, check_int
+from uqd_algos.records import BudgetExceededError, Checkpoint, LogRow, RunResult
 from uqd_envs import _validation, archive, metrics, sharding
-from uqd_envs import compiled as uqd_compiled
-from uqd_envs.archive import Archive
 from uqd_envs.task import Task
 
 __all__ = ["BudgetExceededError", "Checkpoint", "LogRow", "RunResult", "run", "state_template"]
-
-
-class BudgetExceededError(RuntimeError):
-    """A generation used more evaluations than the sampling size (an algorithm bug)."""
-
-
-@dataclasses.dataclass(frozen=True)
-class LogRow:
-    """One log point of a run.
-
-    Attributes:
-        generation: Generations done.
-        evaluations: Evaluations used so far, the initial population included.
-        time_s: Algorithm wall-clock seconds so far (metric computation and compilation
-            excluded): the clock that compares algorithms fairly.
-        wall_s: ``time_s`` plus the seconds this run spent compiling its programs: the
-            paper's clock, which counted compilation (metric computation still excluded). A
-            program the process had compiled before adds nothing.
-        qd_score: QD-Score of the archive's best solutions (with the task's offset); in-cell
-            for Deep-Grid (see the module docstring).
-        coverage: Fraction of filled cells.
-        max_fitness: Best stored fitness.
-        corrected_qd_score: QD-Score of the corrected archive.
-        corrected_coverage: Coverage of the corrected archive.
-        corrected_max_fitness: Max fitness of the corrected archive.
-        qd_score_loss: ``(QD - corrected QD) / QD``.
-        best_qd_score: The paper's "best-solution" variant (its appendix "Notes on metric
-            computation"): the QD-Score of each cell's best solution. The same as ``qd_score``
-            except for Deep-Grid, whose main metrics are in-cell. NaN in rows stored before it
-            was logged.
-        best_corrected_qd_score: The corrected QD-Score of each cell's best solution
-            re-evaluated (Deep-Grid: beside its in-cell one).
-        best_qd_score_loss: ``(best QD - best corrected QD) / best QD``.
-    """
-
-    generation: int
-    evaluations: int
-    time_s: float
-    wall_s: float
-    qd_score: float
-    coverage: float
-    max_fitness: float
-    corrected_qd_score: float
-    corrected_coverage: float
-    corrected_max_fitness: float
-    qd_score_loss: float
-    best_qd_score: float = math.nan
-    best_corrected_qd_score: float = math.nan
-    best_qd_score_loss: float = math.nan
-
-
-@dataclasses.dataclass(frozen=True)
-class RunResult:
-    """The outcome of :func:`run`.
-
-    Attributes:
-        algorithm: Registry name of the algorithm.
-        config: Its config.
-        task_id: The task id.
-        backend: The backend the task ran on, the first of its spec's ``backends``
-            (``"jax"``, ``"brax-spring"``, ``"brax-mjx"``, ``"mujoco"``...): runs of one task on
-            two backends follow different dynamics.
-        sampling_size: ``S``.
-        generations: Generations run.
-        rows: One :class:`LogRow` per log point.
-        centroids: float32 ``(C, d)``.
-        store: The final cell store (every slot).
-        archive: The final archive's best solution per cell.
-        corrected: The final corrected archive.
-        dispersion: Per-cell fitness and descriptor standard deviations of the final archive
-            (:func:`uqd_envs.metrics.dispersion_archives`).
-        compile_s: Seconds spent compiling this run's stages outside the clock (0 for a stage
-            this process had compiled already).
-    """
-
-    algorithm: str
-    config: Any
-    task_id: str
-    backend: str
-    sampling_size: int
-    generations: int
-    rows: tuple[LogRow, ...]
-    centroids: np.ndarray
-    store: CellStore
-    archive: Archive
-    corrected: Archive
-    dispersion: metrics.DispersionArchives
-    compile_s: float = 0.0
-
-    @property
-    def final(self) -> LogRow:
-        """The last log point."""
-        return self.rows[-1]
-
-    def columns(self) -> dict[str, np.ndarray]:
-        """The rows as columns, one array per :class:`LogRow` field."""
-        return {
-            field.name: np.asarray([getattr(row, field.name) for row in self.rows])
-            for field in dataclasses.fields(LogRow)
-        }
-
-
-@dataclasses.dataclass(frozen=True)
-class Checkpoint:
-    """A point a run can resume from: its state after ``generation`` generations.
-
-    :func:`run` hands one to ``on_log`` at every log point and resumes from one given as
-    ``resume``; a resumed run gives the same archive and rows as an uninterrupted one (every key
-    is derived from the run's key and the generation count), except for the time column, which
-    carries on from ``time_s``.
-
-    Attributes:
-        generation: Generations done.
-        time_s: Algorithm wall-clock seconds so far.
-        state: The algorithm's state pytree (see :func:`state_template`).
-        rows: The log rows so far, the last one at ``generation``.
-        wall_s: ``time_s`` with the compilation seconds so far (see :class:`LogRow`).
-    """
-
-    generation: int
-    time_s: float
-    state: Any
-    rows: tuple[LogRow, ...]
-    wall_s: float | None = None
 
 
 def _masked_evaluation(task: Task, genotypes, mask, keys):
@@ -196,25 +73,39 @@ def _tell_stage(algorithm: Algorithm, tell_key, state, request, fitness, descrip
     return state, jnp.sum(request.mask, dtype=jnp.int32)
 
 
-def _round(algorithm: Algorithm, task: Task, state, key):
-    request, eval_key, tell_key = _ask_stage(algorithm, key, state)
-    keys = jax.random.split(eval_key, request.genotypes.shape[0])
-    fitness, descriptors = _masked_evaluation(task, request.genotypes, request.mask, keys)
-    return _tell_stage(algorithm, tell_key, state, request, fitness, descriptors)
+def play_round(ask: Callable, evaluate: Callable, tell: Callable, state, round_key):
+    """One ``ask -> evaluate -> tell`` round: ``(state, evaluations used)``.
+
+    Both loops play it: the fused segment with traced stages, the staged loop with compiled
+    ones (:func:`_round_stages`, :func:`_compiled_evaluation`).
+
+    Args:
+        ask: ``(round_key, state) -> (request, eval_key, tell_key)`` (:func:`_ask_stage`).
+        evaluate: ``(genotypes, mask, eval_key) -> (fitness, descriptors)``, padding ``-inf``.
+        tell: ``(tell_key, state, request, fitness, descriptors) -> (state, used)``.
+        state: The algorithm's state.
+        round_key: This round's key.
+    """
+    request, eval_key, tell_key = ask(round_key, state)
+    fitness, descriptors = evaluate(request.genotypes, request.mask, eval_key)
+    return tell(tell_key, state, request, fitness, descriptors)
 
 
-@functools.lru_cache(maxsize=64)
-def _cached_build(config: Any, problem: Problem) -> Algorithm:
-    return config.build(problem)
+def _traced_evaluation(task: Task, genotypes, mask, key):
+    """A request's masked evaluation inside a traced program (one key per row from ``key``)."""
+    return _masked_evaluation(task, genotypes, mask, jax.random.split(key, genotypes.shape[0]))
 
 
 @functools.lru_cache(maxsize=128)
 def _compiled_segment(algorithm: Algorithm, task: Task, length: int):
     rounds = algorithm.budget.requests_per_generation
+    ask = functools.partial(_ask_stage, algorithm)
+    evaluate = functools.partial(_traced_evaluation, task)
+    tell = functools.partial(_tell_stage, algorithm)
 
     def generation(state, key):
         state, used = jax.lax.scan(
-            lambda s, k: _round(algorithm, task, s, k), state, jax.random.split(key, rounds)
+            lambda s, k: play_round(ask, evaluate, tell, s, k), state, jax.random.split(key, rounds)
         )
         return state, jnp.sum(used)
 
@@ -223,36 +114,6 @@ def _compiled_segment(algorithm: Algorithm, task: Task, length: int):
         return jax.lax.scan(generation, state, jax.random.split(key, length))
 
     return segment
-
-
-@functools.lru_cache(maxsize=256)
-def _jitted(fn):
-    return jax.jit(fn)
-
-
-_EXECUTABLES: collections.OrderedDict = collections.OrderedDict()
-uqd_compiled.register_cache(_EXECUTABLES.clear)
-
-
-def _executable(jitted, *args) -> tuple[Callable, float]:
-    """``jitted`` compiled ahead of time for the shapes of ``args``, and the seconds it took.
-
-    Executables are kept per function and input signature (the most recent 256), so the
-    compilation happens once per process and never under a run's clock.
-    """
-    leaves, tree = jax.tree_util.tree_flatten(args)
-    signature = (jitted, tree, tuple((leaf.shape, str(leaf.dtype)) for leaf in leaves))
-    if signature in _EXECUTABLES:
-        _EXECUTABLES.move_to_end(signature)
-        return _EXECUTABLES[signature], 0.0
-    uqd_compiled.release_if_crowded()  # (a process near its memory-mapping limit)
-    start = time.perf_counter()
-    compiled = jitted.lower(*args).compile()
-    seconds = time.perf_counter() - start
-    _EXECUTABLES[signature] = compiled
-    if len(_EXECUTABLES) > 256:
-        _EXECUTABLES.popitem(last=False)
-    return compiled, seconds
 
 
 @functools.lru_cache(maxsize=64)
@@ -335,14 +196,14 @@ def _compiled_evaluation(task: Task, genotypes, mask, key) -> tuple[Callable, fl
     if task.stages_evaluation:
         inputs, outcomes = _staged_halves(task)
         genotype_shape = jax.ShapeDtypeStruct(genotypes.shape, jnp.float32)
-        prepare, prepare_s = _executable(inputs, genotype_shape, key)
+        prepare, prepare_s = executables.compiled(inputs, genotype_shape, key)
         *simulation_inputs, outcome_keys = jax.eval_shape(inputs, genotype_shape, key)
         simulate, simulate_s = task.simulate_stage, 0.0
         if task.spec.jittable:
-            simulate, simulate_s = _executable(
+            simulate, simulate_s = executables.compiled(
                 simulate, *_shaped(*simulation_inputs, sharding=placement)
             )
-        finish, finish_s = _executable(
+        finish, finish_s = executables.compiled(
             outcomes,
             outcome_keys,
             genotype_shape,
@@ -362,9 +223,9 @@ def _compiled_evaluation(task: Task, genotypes, mask, key) -> tuple[Callable, fl
             return finish(outcome_keys, genotypes, mask, fitness, descriptors)
 
         return staged, prepare_s + simulate_s + finish_s
-    split, split_s = _executable(_row_splitter(rows), key)
+    split, split_s = executables.compiled(_row_splitter(rows), key)
     inputs = _shaped(genotypes, mask, jax.ShapeDtypeStruct((rows,), key.dtype), sharding=placement)
-    compiled, seconds = _executable(_request_evaluation(task), *inputs)
+    compiled, seconds = executables.compiled(_request_evaluation(task), *inputs)
 
     def evaluate(genotypes, mask, key):
         inputs = (genotypes, mask, split(key))
@@ -392,7 +253,7 @@ def _round_keys(length: int, rounds: int) -> Callable:
 
 @functools.lru_cache(maxsize=64)
 def _round_stages(algorithm: Algorithm) -> tuple[Callable, Callable]:
-    """The jitted halves of :func:`_round` around the evaluation (see :func:`_ask_stage`)."""
+    """The jitted halves of a round around the evaluation (see :func:`play_round`)."""
     return (
         jax.jit(functools.partial(_ask_stage, algorithm)),
         jax.jit(functools.partial(_tell_stage, algorithm)),
@@ -414,20 +275,20 @@ class _StagedSegment:
     def __init__(self, algorithm: Algorithm, task: Task, state, key) -> None:
         round_key = jax.ShapeDtypeStruct((), key.dtype)  # the shape of every stage's key
         ask, tell = _round_stages(algorithm)
-        self._ask, ask_s = _executable(ask, round_key, state)
+        self._ask, ask_s = executables.compiled(ask, round_key, state)
         request, eval_key, tell_key = jax.eval_shape(ask, round_key, state)
         self._evaluate, evaluate_s = _compiled_evaluation(
             task, request.genotypes, request.mask, eval_key
         )
         outcome = _outcome_shapes(task, request.mask.shape[0])
-        self._tell, tell_s = _executable(tell, tell_key, state, request, *outcome)
+        self._tell, tell_s = executables.compiled(tell, tell_key, state, request, *outcome)
         self._rounds = algorithm.budget.requests_per_generation
         self._key = key
         self.compile_s = ask_s + evaluate_s + tell_s
 
     def keys(self, length: int) -> Callable:
         """``segment_key -> round keys`` for ``length`` generations, compiled now."""
-        keys, seconds = _executable(_round_keys(length, self._rounds), self._key)
+        keys, seconds = executables.compiled(_round_keys(length, self._rounds), self._key)
         self.compile_s += seconds
         return keys
 
@@ -439,9 +300,7 @@ class _StagedSegment:
         """
         counts = []
         for round_key in round_keys:
-            request, eval_key, tell_key = self._ask(round_key, state)
-            fitness, descriptors = self._evaluate(request.genotypes, request.mask, eval_key)
-            state, used = self._tell(tell_key, state, request, fitness, descriptors)
+            state, used = play_round(self._ask, self._evaluate, self._tell, state, round_key)
             counts.append(used)
         used = np.asarray([np.asarray(count) for count in counts], np.int64)
         return state, used.reshape(-1, self._rounds).sum(axis=1)
@@ -504,8 +363,24 @@ def _score(algorithm: Algorithm, task: Task, state, centroids, key, num_reevals)
     return _Scores(elites, result, plain, corrected, loss, plain, corrected, loss)
 
 
-def _setup(algorithm, task, sampling_size, num_cells):
-    """``(task, config, algorithm, sampling_size)``, the size a numpy integer made an int."""
+class _Setup(NamedTuple):
+    """What a run is made of, from :func:`run`'s arguments.
+
+    Attributes:
+        task: The task.
+        config: The algorithm's config.
+        algorithm: The built algorithm.
+        sampling_size: ``S`` as a Python int.
+    """
+
+    task: Task
+    config: AlgorithmConfig
+    algorithm: Algorithm
+    sampling_size: int
+
+
+def _setup(algorithm, task, sampling_size, num_cells) -> _Setup:
+    """The run's task, config and built algorithm (a numpy integer size made an int)."""
     if isinstance(task, str):  # the registry hands out one shared object per jittable task
         import uqd_envs
 
@@ -513,14 +388,11 @@ def _setup(algorithm, task, sampling_size, num_cells):
     if not isinstance(task, Task):
         raise TypeError(f"task must be a task id or a uqd_envs Task, got {type(task).__name__}")
     config = make_config(algorithm) if isinstance(algorithm, str) else algorithm
-    if not hasattr(config, "build") or not hasattr(config, "budget"):
+    if not isinstance(config, AlgorithmConfig):
         raise TypeError(
             f"algorithm must be a registered name or an algorithm config, got {config!r}"
         )
-    if isinstance(sampling_size, bool | np.bool_):  # the budget checks the rest
-        raise TypeError(f"sampling_size must be an int, got bool {sampling_size!r}")
-    if isinstance(sampling_size, np.integer):
-        sampling_size = int(sampling_size)
+    sampling_size = check_int("sampling_size", sampling_size, minimum=0)  # the budget: the rest
     spec = task.spec
     problem = Problem(
         sampling_size=sampling_size,
@@ -530,12 +402,22 @@ def _setup(algorithm, task, sampling_size, num_cells):
         genotype_bounds=spec.genotype_bounds,
     )
     # the build raises for an undefined size
-    return task, config, _cached_build(config, problem), sampling_size
+    return _Setup(task, config, executables.built(config, problem), sampling_size)
 
 
-def _run_keys(key):
-    """``(centroid, population, init, loop, metric)`` keys of a run."""
-    return jax.random.split(key, 5)
+class _RunKeys(NamedTuple):
+    """The keys a run draws from its own: one per use, never reused."""
+
+    centroids: jax.Array
+    population: jax.Array
+    init: jax.Array
+    loop: jax.Array
+    metrics: jax.Array
+
+
+def _run_keys(key) -> _RunKeys:
+    """The run's keys (their order is part of the run's definition: results depend on it)."""
+    return _RunKeys(*jax.random.split(key, 5))
 
 
 def _centroids(run_centroid_key, centroid_seed, num_cells: int, spec):
@@ -543,21 +425,53 @@ def _centroids(run_centroid_key, centroid_seed, num_cells: int, spec):
     if centroid_seed is None:
         centroid_key = run_centroid_key
     else:
-        if isinstance(centroid_seed, bool) or not isinstance(centroid_seed, int | np.integer):
-            raise TypeError(
-                f"centroid_seed must be an int or None, got {type(centroid_seed).__name__}"
-            )
-        if centroid_seed < 0:
-            raise ValueError(f"centroid_seed must be >= 0, got {centroid_seed}")
-        centroid_key = jax.random.key(centroid_seed)
+        centroid_key = jax.random.key(check_int("centroid_seed", centroid_seed, minimum=0))
     centroids = archive.cvt_centroids(
         centroid_key, num_cells, descriptor_bounds=spec.descriptor_bounds
     )
     return centroids, archive.cell_lookup(centroids)
 
 
+class _Start(NamedTuple):
+    """A run after its initial population: the state, the clock and the compile seconds."""
+
+    state: Any
+    time_s: float
+    compile_s: float
+
+
+def _initial_state(built: Algorithm, task: Task, population_key, init_key, lookup) -> _Start:
+    """Evaluates and inserts the initial population, compiled ahead of the clock.
+
+    Raises:
+        BudgetExceededError: If the initial population used more than ``S`` evaluations.
+    """
+    population = task.init_params(population_key, built.budget.init_batch_size)
+    request = built.init_request(population)
+    eval_key, insert_key = jax.random.split(init_key)
+    evaluate, evaluate_s = _compiled_evaluation(task, request.genotypes, request.mask, eval_key)
+    start = time.perf_counter()
+    fitness, descriptors = evaluate(request.genotypes, request.mask, eval_key)
+    jax.block_until_ready(fitness)
+    clock = time.perf_counter() - start
+    init, init_s = executables.compiled(
+        executables.jitted(built.init), insert_key, lookup, request, fitness, descriptors
+    )
+    start = time.perf_counter()
+    state = init(insert_key, lookup, request, fitness, descriptors)
+    jax.block_until_ready(state)
+    clock += time.perf_counter() - start
+    used = int(jnp.sum(request.mask))
+    if used > built.budget.sampling_size:
+        raise BudgetExceededError(
+            f"the initial population used {used} evaluations > sampling_size "
+            f"{built.budget.sampling_size}"
+        )
+    return _Start(state, clock, evaluate_s + init_s)
+
+
 def state_template(
-    algorithm: str | Any,
+    algorithm: str | AlgorithmConfig,
     task: str | Task,
     sampling_size: int,
     key: Any,
@@ -574,9 +488,9 @@ def state_template(
     """
     key = _validation.as_key("key", key)
     num_cells = _validation.as_positive_int("num_cells", num_cells)
-    task, _, built, _ = _setup(algorithm, task, sampling_size, num_cells)
-    spec = task.spec
-    _, lookup = _centroids(_run_keys(key)[0], centroid_seed, num_cells, spec)
+    setup = _setup(algorithm, task, sampling_size, num_cells)
+    task, built, spec = setup.task, setup.algorithm, setup.task.spec
+    _, lookup = _centroids(_run_keys(key).centroids, centroid_seed, num_cells, spec)
 
     def initial(key, population):
         request = built.init_request(population)
@@ -590,7 +504,7 @@ def state_template(
 
 
 def run(
-    algorithm: str | Any,
+    algorithm: str | AlgorithmConfig,
     task: str | Task,
     sampling_size: int,
     generations: int,
@@ -639,17 +553,13 @@ def run(
         ValueError: For an unknown task or algorithm, a non-positive count, or a sampling size
             for which the algorithm is undefined (the message gives the smallest valid one).
     """
-    is_int = isinstance(generations, int | np.integer) and not isinstance(generations, bool)
-    if not is_int or generations < 0:
-        raise ValueError(f"generations must be an int >= 0, got {generations!r}")
-    generations = int(generations)
+    generations = check_int("generations", generations, minimum=0)
     log_every = _validation.as_positive_int("log_every", log_every)
     num_reevals = _validation.as_positive_int("num_reevals", num_reevals)
     num_cells = _validation.as_positive_int("num_cells", num_cells)
     key = _validation.as_key("key", key)
     task, config, built, sampling_size = _setup(algorithm, task, sampling_size, num_cells)
     spec = task.spec
-    budget = built.budget
     if fused is None:
         fused = spec.jittable and spec.episode_length is None
     elif not isinstance(fused, bool):
@@ -664,15 +574,15 @@ def run(
             f"0..{generations}"
         )
 
-    centroid_key, population_key, init_key, loop_key, metric_key = _run_keys(key)
-    centroids, lookup = _centroids(centroid_key, centroid_seed, num_cells, spec)
+    keys = _run_keys(key)
+    centroids, lookup = _centroids(keys.centroids, centroid_seed, num_cells, spec)
 
     rows: list[LogRow] = []
     done = 0
 
     def log(generation: int, state) -> tuple:
         scored = _score(
-            built, task, state, centroids, jax.random.fold_in(metric_key, generation), num_reevals
+            built, task, state, centroids, jax.random.fold_in(keys.metrics, generation), num_reevals
         )
         plain, corrected, loss = scored.plain, scored.corrected, scored.loss
         rows.append(
@@ -706,29 +616,7 @@ def run(
     staged = None
     carried_compile_s = 0.0  # the compilation seconds of the process a resumed run began in
     if resume is None:
-        clock = 0.0
-        population = task.init_params(population_key, budget.init_batch_size)
-        request = built.init_request(population)
-        eval_key, insert_key = jax.random.split(init_key)
-        init = _jitted(built.init)
-        evaluate, seconds = _compiled_evaluation(task, request.genotypes, request.mask, eval_key)
-        compile_s += seconds
-        start = time.perf_counter()
-        fitness, descriptors = evaluate(request.genotypes, request.mask, eval_key)
-        jax.block_until_ready(fitness)
-        clock += time.perf_counter() - start
-        init, seconds = _executable(init, insert_key, lookup, request, fitness, descriptors)
-        compile_s += seconds
-        start = time.perf_counter()
-        state = init(insert_key, lookup, request, fitness, descriptors)
-        jax.block_until_ready(state)
-        clock += time.perf_counter() - start
-        initial_used = int(jnp.sum(request.mask))
-        if initial_used > sampling_size:
-            raise BudgetExceededError(
-                f"the initial population used {initial_used} evaluations > sampling_size "
-                f"{sampling_size}"
-            )
+        state, clock, compile_s = _initial_state(built, task, keys.population, keys.init, lookup)
         scored = log(0, state)
     else:
         state, clock, done = resume.state, float(resume.time_s), resume.generation
@@ -737,18 +625,18 @@ def run(
         rows.extend(resume.rows)
         scored = None
     if not fused and done < generations:
-        staged = _StagedSegment(built, task, state, loop_key)
+        staged = _StagedSegment(built, task, state, keys.loop)
     with _Progress(progress, f"{built.name} on {spec.id}", generations, done) as advance:
         while done < generations:
             length = min(log_every - done % log_every, generations - done)
-            segment_key = jax.random.fold_in(loop_key, done)
+            segment_key = jax.random.fold_in(keys.loop, done)
             if staged is not None:
                 round_keys = staged.keys(length)
                 start = time.perf_counter()
                 state, used = staged(state, round_keys(segment_key))
                 jax.block_until_ready(state)
             else:
-                segment, seconds = _executable(
+                segment, seconds = executables.compiled(
                     _compiled_segment(built, task, length), state, segment_key
                 )
                 compile_s += seconds
@@ -769,7 +657,7 @@ def run(
                 scored = log(done, state)
     if scored is None:  # resumed at the end: the last row exists; score the archive again
         scored = _score(
-            built, task, state, centroids, jax.random.fold_in(metric_key, done), num_reevals
+            built, task, state, centroids, jax.random.fold_in(keys.metrics, done), num_reevals
         )
     elites, result = scored.elites, scored.result
     return RunResult(

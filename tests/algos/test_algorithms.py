@@ -87,7 +87,7 @@ def test_registry_names_and_errors():
         uqd_algos.make_config("deep-grid", dept=8)
     with pytest.raises(ValueError, match="depth must be a positive int"):
         uqd_algos.make_config("archive-sampling", depth=0)
-    with pytest.raises(ValueError, match="num_samples must be >= 1"):
+    with pytest.raises(ValueError, match="num_samples must be a positive int, got 0"):
         uqd_algos.make_config("map-elites", num_samples=0)
     with pytest.raises(TypeError, match="algorithm must be a str"):
         uqd_algos.make_config(None)
@@ -377,9 +377,9 @@ def test_a_resumed_run_carries_its_compilation_seconds_on_the_paper_clock():
 def test_run_refuses_bool_counts_and_takes_numpy_integers():
     key = jax.random.key(0)
     kwargs = dict(num_cells=8, num_reevals=2, progress=False)
-    with pytest.raises(TypeError, match="sampling_size must be an int, got bool True"):
+    with pytest.raises(TypeError, match="sampling_size must be an int >= 0, got bool True"):
         uqd_algos.run("map-elites", "arm-v0", True, 1, key, **kwargs)
-    with pytest.raises(ValueError, match="generations must be an int >= 0, got True"):
+    with pytest.raises(TypeError, match="generations must be an int >= 0, got bool True"):
         uqd_algos.run("map-elites", "arm-v0", 64, True, key, **kwargs)
     result = uqd_algos.run("map-elites", "arm-v0", np.int64(64), np.int32(1), key, **kwargs)
     assert (result.sampling_size, result.generations) == (64, 1)

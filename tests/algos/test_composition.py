@@ -128,16 +128,30 @@ def test_a_sparse_container_gives_the_unused_extraction_budget_to_offspring():
 # -- sample buffers --------------------------------------------------------------------------------
 
 
-def test_prepend_and_buffer_estimates():
-    buffer = estimates.SampleBuffer(jnp.full((1, 3), jnp.nan), jnp.full((1, 3, 2), jnp.nan))
-    fitness, _, counts = estimates.buffer_estimates(buffer)
+def test_sample_windows_keep_the_last_e_samples():
+    pool = estimates.empty_pool(2, 3, 2)
+    rows = jnp.asarray([0])
+    fitness, _, counts = estimates.means(pool, rows)
     assert float(fitness[0]) == -np.inf and int(counts[0]) == 0
-    for value in (1.0, 2.0, 3.0, 4.0):
-        buffer = estimates.prepend(buffer, jnp.asarray([[value]]), jnp.asarray([[[value, -value]]]))
-    np.testing.assert_array_equal(buffer.fitness, [[4.0, 3.0, 2.0]])  # newest first, 1 fell off
-    fitness, descriptors, counts = estimates.buffer_estimates(buffer)
+    pool = estimates.fill(
+        pool, rows, jnp.asarray([[1.0, 2.0]]), jnp.asarray([[[1.0, -1], [2, -2]]])
+    )
+    fitness, descriptors, counts = estimates.means(pool, rows)
+    assert (float(fitness[0]), int(counts[0])) == (1.5, 2)
+    for value in (3.0, 4.0):  # the ring fills, then 1 falls out
+        pool = estimates.append(
+            pool, rows, jnp.asarray([[value]]), jnp.asarray([[[value, -value]]])
+        )
+    fitness, descriptors, counts = estimates.means(pool, rows)
     assert (float(fitness[0]), int(counts[0])) == (3.0, 3)
     np.testing.assert_allclose(descriptors[0], [3.0, -3.0])
+    # several samples at once, in the order they were drawn: 2 and 3 fall out
+    pool = estimates.append(pool, rows, jnp.asarray([[5.0, 6.0]]), jnp.zeros((1, 2, 2)))
+    assert sorted(np.asarray(pool.fitness[0]).tolist()) == [4.0, 5.0, 6.0]
+    # an out-of-range row writes nothing; row 1 was never written
+    untouched = estimates.append(pool, jnp.asarray([2]), jnp.ones((1, 1)), jnp.ones((1, 1, 2)))
+    np.testing.assert_array_equal(untouched.fitness, pool.fitness)
+    assert int(estimates.means(pool, jnp.asarray([1]))[2][0]) == 0
 
 
 def test_extract_map_elites_keeps_the_means_of_the_last_e_samples():
@@ -213,9 +227,19 @@ def test_low_spread_inserts_iff_fitter_and_not_more_spread():
     # not fitter: kept out even with a smaller spread; ties in fitness keep the elite
     kept = insertion.insert_low_spread(store, cells[:2], _candidates([0.5, 1.0], [0.0, 0.0]))
     np.testing.assert_array_equal(kept.genotypes[0, 0, 0], store.genotypes[0, 0, 0])
-    # two candidates that may: the larger mean fitness wins
-    both = insertion.insert_low_spread(store, cells[:2], _candidates([1.2, 1.4], [0.1, 0.4]))
-    np.testing.assert_array_equal(both.genotypes[0, 0, 0], 101)
+    # two candidates that may: the larger mean fitness wins, or the last in batch order
+    both = _candidates([1.4, 1.2], [0.1, 0.4])
+    fittest = insertion.insert_low_spread(store, cells[:2], both)
+    np.testing.assert_array_equal(fittest.genotypes[0, 0, 0], 100)
+    last = insertion.insert_low_spread(store, cells[:2], both, ties="last")
+    np.testing.assert_array_equal(last.genotypes[0, 0, 0], 101)
+    np.testing.assert_array_equal(last.fitness[0, 0], np.float32(1.2))
+    # "last" applies the same two tests: a wider or a less fit last candidate does not win
+    mixed = insertion.insert_low_spread(
+        store, cells, _candidates([2.0, 1.5, 3.0, -5.0], [0.6, 0.5, 0.9, 7.0]), ties="last"
+    )
+    np.testing.assert_array_equal(mixed.genotypes[:, 0, 0], [101, 103])
+    np.testing.assert_array_equal(mixed.counts[:, 0], [32, 32])
 
 
 def test_map_elites_low_spread_stores_centroids_means_and_spreads():
@@ -269,9 +293,3 @@ def test_every_composed_algorithm_declares_its_modules():
         composition = config.composition
         assert isinstance(composition, Composition)
         assert config.budget(4096, 1024) == composition.budget(name, 4096, 1024)
-
-
-def test_several_samples_enter_a_buffer_last_drawn_first():
-    buffer = estimates.SampleBuffer(jnp.asarray([[1.0, jnp.nan, jnp.nan]]), jnp.zeros((1, 3, 1)))
-    buffer = estimates.prepend(buffer, jnp.asarray([[2.0, 3.0]]), jnp.zeros((1, 2, 1)))
-    np.testing.assert_array_equal(buffer.fitness, [[3.0, 2.0, 1.0]])

@@ -73,7 +73,7 @@ def test_run_spec_round_trips_and_names_itself():
 @pytest.mark.parametrize(
     ("changes", "error", "match"),
     [
-        ({"sampling_size": 0}, ValueError, "sampling_size must be an int >= 1"),
+        ({"sampling_size": 0}, ValueError, "sampling_size must be a positive int, got 0"),
         ({"generations": -1}, ValueError, "generations must be an int >= 0"),
         ({"seed": 1.5}, ValueError, "seed must be an int >= 0"),
         ({"task": 3}, TypeError, "task must be a str"),
@@ -616,14 +616,17 @@ _BASE = {"tasks": {"arm-v0": {"generations": 1}}, "algorithms": ["map-elites"]}
     [
         ({"sampling_sizes": []}, r"'sampling_sizes' must be a non-empty list of ints >= 1"),
         ({"sampling_sizes": 256}, r"'sampling_sizes' must be a non-empty list.*got 256"),
-        ({"sampling_sizes": ["256"]}, r"'sampling_sizes' must hold ints >= 1, got '256'"),
-        ({"sampling_sizes": [0]}, r"'sampling_sizes' must hold ints >= 1, got 0"),
+        (
+            {"sampling_sizes": ["256"]},
+            r"'sampling_sizes' items must be a positive int, got str '256'",
+        ),
+        ({"sampling_sizes": [0]}, r"'sampling_sizes' items must be a positive int, got 0"),
         ({"replications": 0}, r"'replications' must be an int >= 1, got 0"),
         ({"replications": -2}, r"'replications' must be an int >= 1, got -2"),
         ({"replications": "3"}, r"'replications' must be an int >= 1, got '3'"),
         ({"seeds": []}, r"'seeds' must be a non-empty list of ints >= 0"),
         ({"seeds": 3}, r"'seeds' must be a non-empty list.*got 3"),
-        ({"seeds": [True]}, r"'seeds' must hold ints >= 0, got True"),
+        ({"seeds": [True]}, r"'seeds' items must be an int >= 0, got bool True"),
         ({"tasks": {"arm-v0": {"generations": "10"}}}, r"task 'arm-v0': 'generations' must be"),
         ({"tasks": {"arm-v0": {"generations": 1, "sampling_sizes": []}}}, r"task 'arm-v0'"),
     ],

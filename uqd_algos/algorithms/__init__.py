@@ -30,6 +30,7 @@ from uqd_algos.algorithms.extract_map_elites import ExtractMapElitesConfig
 from uqd_algos.algorithms.map_elites import MapElitesConfig
 from uqd_algos.algorithms.map_elites_low_spread import MapElitesLowSpreadConfig
 from uqd_algos.algorithms.parallel_adaptive_sampling import ParallelAdaptiveSamplingConfig
+from uqd_algos.core import AlgorithmConfig
 
 __all__ = [
     "ALGORITHMS",
@@ -44,7 +45,7 @@ __all__ = [
     "make_config",
 ]
 
-ALGORITHMS: dict[str, Any] = {
+ALGORITHMS: dict[str, AlgorithmConfig] = {
     "map-elites": MapElitesConfig(),
     "map-elites-random": MapElitesConfig(emitter="random"),
     "map-elites-sampling": MapElitesConfig(num_samples=32),
@@ -64,7 +65,7 @@ def list_algorithms() -> tuple[str, ...]:
     return tuple(ALGORITHMS)
 
 
-def make_config(name: str, **overrides: Any) -> Any:
+def make_config(name: str, **overrides: Any) -> AlgorithmConfig:
     """The config of a registered algorithm, with optional parameter overrides.
 
     Raises:

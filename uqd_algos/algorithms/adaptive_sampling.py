@@ -69,7 +69,7 @@ from uqd_algos.core import (
     Budget,
     Problem,
     Request,
-    check_positive_int,
+    check_int,
     check_sampling_size,
 )
 from uqd_algos.modules import insertion, selection, variation
@@ -184,9 +184,9 @@ class AdaptiveSamplingConfig:
     name = "adaptive-sampling"
 
     def __post_init__(self) -> None:
-        check_positive_int("depth", self.depth)
-        check_positive_int("max_samples_per_solution", self.max_samples_per_solution)
-        check_positive_int("max_drift_depth", self.max_drift_depth)
+        check_int("depth", self.depth)
+        check_int("max_samples_per_solution", self.max_samples_per_solution)
+        check_int("max_drift_depth", self.max_drift_depth)
 
     def budget(self, sampling_size: int, num_cells: int = 1024) -> Budget:
         """``S`` rounds of at most one evaluation per generation; ``S`` offspring."""

@@ -17,7 +17,7 @@ from __future__ import annotations
 import dataclasses
 
 from uqd_algos.compose import Composed, Composition
-from uqd_algos.core import check_positive_int
+from uqd_algos.core import check_int
 from uqd_algos.modules.extraction import Extraction
 
 __all__ = ["ArchiveSamplingConfig"]
@@ -42,8 +42,8 @@ class ArchiveSamplingConfig(Composed):
     name = "archive-sampling"
 
     def __post_init__(self) -> None:
-        check_positive_int("depth", self.depth)
-        check_positive_int("num_samples", self.num_samples)
+        check_int("depth", self.depth)
+        check_int("num_samples", self.num_samples)
         self.composition  # noqa: B018 (validates the sigmas)
 
     @property

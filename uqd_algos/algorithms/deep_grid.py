@@ -14,7 +14,7 @@ from __future__ import annotations
 import dataclasses
 
 from uqd_algos.compose import Composed, Composition
-from uqd_algos.core import check_positive_int
+from uqd_algos.core import check_int
 
 __all__ = ["DeepGridConfig"]
 
@@ -36,8 +36,8 @@ class DeepGridConfig(Composed):
     line_sigma: float = 0.05
 
     def __post_init__(self) -> None:
-        check_positive_int("depth", self.depth)
-        check_positive_int("num_samples", self.num_samples)
+        check_int("depth", self.depth)
+        check_int("num_samples", self.num_samples)
         self.composition  # noqa: B018 (validates the sigmas)
 
     @property

@@ -16,7 +16,7 @@ import dataclasses
 from typing import Literal
 
 from uqd_algos.compose import Composed, Composition
-from uqd_algos.core import check_positive_int
+from uqd_algos.core import check_int
 from uqd_algos.modules.extraction import Extraction
 
 __all__ = ["ExtractMapElitesConfig"]
@@ -52,8 +52,8 @@ class ExtractMapElitesConfig(Composed):
     name = "extract-map-elites"
 
     def __post_init__(self) -> None:
-        check_positive_int("depth", self.depth)
-        check_positive_int("num_samples", self.num_samples)
+        check_int("depth", self.depth)
+        check_int("num_samples", self.num_samples)
         if self.buffer_size < self.num_samples:
             raise ValueError(
                 f"buffer_size must be at least num_samples={self.num_samples}, "

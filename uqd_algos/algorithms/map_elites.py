@@ -14,6 +14,7 @@ import dataclasses
 from typing import Literal
 
 from uqd_algos.compose import Composed, Composition
+from uqd_algos.core import check_int
 
 __all__ = ["MapElitesConfig"]
 
@@ -36,10 +37,7 @@ class MapElitesConfig(Composed):
     line_sigma: float = 0.05
 
     def __post_init__(self) -> None:
-        if isinstance(self.num_samples, bool) or not isinstance(self.num_samples, int):
-            raise TypeError(f"num_samples must be an int, got {self.num_samples!r}")
-        if self.num_samples < 1:
-            raise ValueError(f"num_samples must be >= 1, got {self.num_samples}")
+        check_int("num_samples", self.num_samples)
         if self.emitter not in ("isoline", "random"):
             raise ValueError(f"emitter must be 'isoline' or 'random', got {self.emitter!r}")
         self.composition  # noqa: B018 (validates the sigmas)

@@ -11,9 +11,10 @@ spread is not larger; among the candidates of one cell that may, the largest mea
 from __future__ import annotations
 
 import dataclasses
+from typing import Literal
 
 from uqd_algos.compose import Composed, Composition
-from uqd_algos.core import check_positive_int
+from uqd_algos.core import check_int
 
 __all__ = ["MapElitesLowSpreadConfig"]
 
@@ -24,18 +25,22 @@ class MapElitesLowSpreadConfig(Composed):
 
     Attributes:
         num_samples: Evaluations per offspring ``N``.
+        batch_ties: Which of several passing candidates of one cell wins: ``"fittest"`` (the
+            largest mean fitness) or ``"last"`` (in batch order, what QDax's scatter does on a
+            CPU).
         iso_sigma: Iso+LineDD isotropic std.
         line_sigma: Iso+LineDD line std.
     """
 
     num_samples: int = 32
+    batch_ties: Literal["fittest", "last"] = "fittest"
     iso_sigma: float = 0.005
     line_sigma: float = 0.05
 
     name = "map-elites-low-spread"
 
     def __post_init__(self) -> None:
-        check_positive_int("num_samples", self.num_samples)
+        check_int("num_samples", self.num_samples)
         self.composition  # noqa: B018 (validates the sigmas)
 
     @property
@@ -46,4 +51,5 @@ class MapElitesLowSpreadConfig(Composed):
             line_sigma=self.line_sigma,
             samples=self.num_samples,
             insertion="low-spread",
+            batch_ties=self.batch_ties,
         )

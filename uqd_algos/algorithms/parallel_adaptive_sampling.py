@@ -14,7 +14,7 @@ from __future__ import annotations
 import dataclasses
 
 from uqd_algos.compose import Composed, Composition
-from uqd_algos.core import check_positive_int
+from uqd_algos.core import check_int
 from uqd_algos.modules.extraction import Extraction
 
 __all__ = ["ParallelAdaptiveSamplingConfig"]
@@ -39,15 +39,8 @@ class ParallelAdaptiveSamplingConfig(Composed):
     name = "parallel-adaptive-sampling"
 
     def __post_init__(self) -> None:
-        check_positive_int("depth", self.depth)
-        if self.max_samples is not None and (
-            isinstance(self.max_samples, bool)
-            or not isinstance(self.max_samples, int)
-            or self.max_samples < 1
-        ):
-            raise ValueError(
-                f"max_samples must be None or a positive int, got {self.max_samples!r}"
-            )
+        check_int("depth", self.depth)
+        check_int("max_samples", self.max_samples, optional=True)
         self.composition  # noqa: B018 (validates the sigmas)
 
     @property

@@ -24,6 +24,7 @@ from typing import Any
 import jax
 import numpy as np
 
+from uqd_algos.core import check_int
 from uqd_algos.experiments.store import write_csv, write_text
 
 __all__ = ["PAPER_M_VALUES", "ReevalStudy", "reeval_study", "write_reeval_study"]
@@ -132,8 +133,7 @@ def reeval_study(
     import uqd_envs
 
     for name, value in (("replications", replications), ("m_max", m_max)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-            raise ValueError(f"{name} must be a positive int, got {value!r}")
+        check_int(name, value, type_error=ValueError)
     m_values = tuple(int(m) for m in m_values)
     if not m_values or min(m_values) < 1 or max(m_values) > m_max:
         raise ValueError(f"m_values must be positive and at most m_max={m_max}, got {m_values}")

@@ -35,6 +35,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from uqd_algos.core import check_int
 from uqd_algos.experiments.spec import RunSpec, _positive
 
 __all__ = ["Sweep", "expand", "load_config"]
@@ -123,8 +124,7 @@ def _int_list(where: str, value: Any, minimum: int) -> list[int]:
     if not isinstance(value, list) or not value:
         raise ValueError(f"{where} must be a non-empty list of ints >= {minimum}, got {value!r}")
     for item in value:
-        if isinstance(item, bool) or not isinstance(item, int) or item < minimum:
-            raise ValueError(f"{where} must hold ints >= {minimum}, got {item!r} in {value!r}")
+        check_int(f"{where} items", item, minimum=minimum, type_error=ValueError)
     return value
 
 

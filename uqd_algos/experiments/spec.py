@@ -14,6 +14,8 @@ import json
 from collections.abc import Mapping
 from typing import Any
 
+from uqd_algos.core import check_int
+
 __all__ = ["RunSpec", "run_key"]
 
 _SCALARS = (bool, int, float, str)
@@ -53,8 +55,7 @@ def _path_safe(text: str) -> str:
 
 
 def _positive(name: str, value: Any, minimum: int = 1) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-        raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
+    check_int(name, value, minimum=minimum, type_error=ValueError)
 
 
 @dataclasses.dataclass(frozen=True)

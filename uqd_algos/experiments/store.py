@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 
 from uqd_algos.experiments.spec import RunSpec
+from uqd_algos.records import INTEGER_FIELDS, ROW_FIELDS, Checkpoint, LogRow
 from uqd_envs import sharding
 
 __all__ = [
@@ -56,23 +57,6 @@ __all__ = [
     "write_csv",
     "write_text",
 ]
-
-ROW_FIELDS = (
-    "generation",
-    "evaluations",
-    "time_s",
-    "wall_s",
-    "qd_score",
-    "coverage",
-    "max_fitness",
-    "corrected_qd_score",
-    "corrected_coverage",
-    "corrected_max_fitness",
-    "qd_score_loss",
-    "best_qd_score",
-    "best_corrected_qd_score",
-    "best_qd_score_loss",
-)
 
 
 RESULT_ARRAYS = frozenset({"centroids", "corrected_fitness", "fitness_std", "descriptor_std"})
@@ -183,7 +167,7 @@ def _rows_to_columns(rows) -> dict[str, np.ndarray]:
     return {
         name: np.asarray(
             [getattr(row, name) for row in rows],
-            np.int64 if name in ("generation", "evaluations") else np.float64,
+            np.int64 if name in INTEGER_FIELDS else np.float64,
         )
         for name in ROW_FIELDS
     }
@@ -206,13 +190,11 @@ def _with_later_columns(columns: dict[str, np.ndarray]) -> dict[str, np.ndarray]
 
 
 def _columns_to_rows(columns: Mapping[str, np.ndarray]):
-    from uqd_algos.runner import LogRow
-
     count = len(columns["generation"])
     return tuple(
         LogRow(
             **{
-                name: (int if name in ("generation", "evaluations") else float)(columns[name][i])
+                name: (int if name in INTEGER_FIELDS else float)(columns[name][i])
                 for name in ROW_FIELDS
             }
         )
@@ -384,8 +366,6 @@ class RunStore:
         The rows file is rewritten from the checkpoint's own rows, so rows written after it
         by an interrupted process are dropped.
         """
-        from uqd_algos.runner import Checkpoint
-
         path = self.path / "checkpoint.npz"
         if not path.exists():
             return None

@@ -29,6 +29,7 @@ import traceback
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from uqd_algos.core import check_int
 from uqd_algos.experiments.config import Sweep
 from uqd_algos.experiments.spec import RunSpec
 from uqd_algos.experiments.store import ResultStore, RunStore, remove_temporaries
@@ -242,8 +243,7 @@ def run_sweep(
     """
     if executor not in EXECUTORS:
         raise ValueError(f"executor must be one of {EXECUTORS}, got {executor!r}")
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ValueError(f"workers must be a positive int, got {workers!r}")
+    check_int("workers", workers, type_error=ValueError)
     runs = tuple(sweep.runs) if isinstance(sweep, Sweep) else tuple(sweep)
     root = str(Path(root))
     if cache is True:

@@ -1,12 +1,17 @@
-"""Per-slot estimates: the cumulative mean of the 2023 paper, or a sliding sample buffer.
+"""Per-slot estimates: the cumulative mean of the 2023 paper, or a sliding window of samples.
 
 See docs/methodology.md: Composing an algorithm; Extract-MAP-Elites.
 
 * ``"mean"``: a slot's fitness and descriptor are the exact running means over every evaluation
   it received since it entered the container, with its count (:func:`running_mean`).
-* ``"buffer"``: a slot keeps its last ``E`` raw samples (:class:`SampleBuffer`, NaN-padded, the
-  newest first) and its estimates are their means; the count is the number of samples held, at
-  most ``E`` (the authors' newer code, ``E = 500``).
+* ``"buffer"``: a slot's estimates are the means of its last ``E`` samples (the authors' newer
+  code, ``E = 500``), its count the number of samples held (at most ``E``).
+
+The samples of the windows live in a :class:`SamplePool` beside the container, one row per
+solution, and each slot holds the index of its row (the store's ``extra["sample_row"]``): the
+insertion rules then move one integer per slot, and a generation touches only the rows of the
+solutions it evaluated, not the ``C D E`` samples of the whole container. A row is a ring: a
+new sample overwrites the oldest once ``E`` are held.
 """
 
 from __future__ import annotations
@@ -16,21 +21,41 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-__all__ = ["ESTIMATES", "SampleBuffer", "running_mean", "prepend", "buffer_estimates"]
+__all__ = ["ESTIMATES", "SamplePool", "running_mean", "empty_pool", "append", "fill", "means"]
 
 ESTIMATES = ("mean", "buffer")
 
 
-class SampleBuffer(NamedTuple):
-    """The last ``E`` samples of each slot (or candidate), newest first, NaN-padded.
+class SamplePool(NamedTuple):
+    """Rows of up to ``E`` samples (a pytree), each a ring.
 
     Attributes:
-        fitness: float32 ``(..., E)``.
-        descriptors: float32 ``(..., E, d)``.
+        fitness: float32 ``(P, E)``.
+        descriptors: float32 ``(P, E, d)``.
+        count: int32 ``(P,)`` samples held (at most ``E``); positions ``< count`` are valid
+            until the ring is full, then all are.
+        head: int32 ``(P,)`` the position the next sample is written to.
     """
 
     fitness: jax.Array
     descriptors: jax.Array
+    count: jax.Array
+    head: jax.Array
+
+    @property
+    def window(self) -> int:
+        """``E``, samples a row holds."""
+        return self.fitness.shape[1]
+
+
+def empty_pool(rows: int, window: int, descriptor_size: int) -> SamplePool:
+    """A pool of ``rows`` empty rows of ``window`` samples."""
+    return SamplePool(
+        jnp.zeros((rows, window), jnp.float32),
+        jnp.zeros((rows, window, descriptor_size), jnp.float32),
+        jnp.zeros(rows, jnp.int32),
+        jnp.zeros(rows, jnp.int32),
+    )
 
 
 def running_mean(fitness, descriptors, counts, occupied, new_fitness, new_descriptors):
@@ -62,32 +87,57 @@ def running_mean(fitness, descriptors, counts, occupied, new_fitness, new_descri
     )
 
 
-def prepend(buffer: SampleBuffer, fitness: jax.Array, descriptors: jax.Array) -> SampleBuffer:
-    """``buffer`` with ``r`` new samples in front (the last drawn first); the oldest fall off.
+def append(pool: SamplePool, rows: jax.Array, fitness: jax.Array, descriptors: jax.Array):
+    """``pool`` with ``r`` more samples in each of ``rows``, in the order they were drawn.
 
     Args:
-        buffer: ``(X, E)`` and ``(X, E, d)``.
-        fitness: float32 ``(X, r)``, in the order they were drawn.
+        pool: The pool.
+        rows: int32 ``(X,)`` the rows (out of range: nothing is written).
+        fitness: float32 ``(X, r)``.
         descriptors: float32 ``(X, r, d)``.
     """
-    size = buffer.fitness.shape[-1]
-    return SampleBuffer(
-        jnp.concatenate([fitness[..., ::-1], buffer.fitness], axis=-1)[..., :size],
-        jnp.concatenate([descriptors[..., ::-1, :], buffer.descriptors], axis=-2)[..., :size, :],
+    window = pool.window
+    inside = jnp.clip(rows, 0, pool.count.shape[0] - 1)
+    more = fitness.shape[1]
+    positions = (pool.head[inside][:, None] + jnp.arange(more)) % window  # (X, r)
+    target = jnp.broadcast_to(rows[:, None], positions.shape)
+    return SamplePool(
+        pool.fitness.at[target, positions].set(fitness, mode="drop"),
+        pool.descriptors.at[target, positions].set(descriptors, mode="drop"),
+        pool.count.at[rows].set(jnp.minimum(pool.count[inside] + more, window), mode="drop"),
+        pool.head.at[rows].set((pool.head[inside] + more) % window, mode="drop"),
     )
 
 
-def buffer_estimates(buffer: SampleBuffer) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """The estimates of a buffer: ``(fitness (X,), descriptors (X, d), counts (X,))``.
+def fill(pool: SamplePool, rows: jax.Array, fitness: jax.Array, descriptors: jax.Array):
+    """``pool`` with ``rows`` holding exactly these ``k`` samples each (new solutions).
 
-    The means of the samples held; an empty buffer has fitness ``-inf``, and a failed sample
-    (fitness ``-inf``) makes the fitness ``-inf`` until it falls off.
+    Args:
+        pool: The pool.
+        rows: int32 ``(B,)`` the rows (out of range: nothing is written).
+        fitness: float32 ``(B, k)``, ``k <= E``.
+        descriptors: float32 ``(B, k, d)``.
     """
-    held = ~jnp.isnan(buffer.fitness)
-    counts = jnp.sum(held, axis=-1, dtype=jnp.int32)
+    k = fitness.shape[1]
+    return SamplePool(
+        pool.fitness.at[rows, :k].set(fitness, mode="drop"),
+        pool.descriptors.at[rows, :k].set(descriptors, mode="drop"),
+        pool.count.at[rows].set(k, mode="drop"),
+        pool.head.at[rows].set(k % pool.window, mode="drop"),
+    )
+
+
+def means(pool: SamplePool, rows: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """The window estimates of ``rows``: ``(fitness (X,), descriptors (X, d), counts (X,))``.
+
+    The means of the samples held; an empty row has fitness ``-inf``, and a failed sample
+    (fitness ``-inf``) makes the fitness ``-inf`` until it falls out of the window.
+    """
+    counts = pool.count[rows]
+    held = jnp.arange(pool.window) < counts[:, None]  # (X, E): a full ring holds them all
     divisor = jnp.maximum(counts, 1).astype(jnp.float32)
-    fitness = jnp.sum(jnp.where(held, buffer.fitness, 0.0), axis=-1) / divisor
+    fitness = jnp.sum(jnp.where(held, pool.fitness[rows], 0.0), axis=1) / divisor
     descriptors = (
-        jnp.sum(jnp.where(held[..., None], buffer.descriptors, 0.0), axis=-2) / divisor[..., None]
+        jnp.sum(jnp.where(held[..., None], pool.descriptors[rows], 0.0), axis=1) / divisor[:, None]
     )
     return jnp.where(counts > 0, fitness, -jnp.inf), descriptors, counts

@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 
 from uqd_algos.containers import CellStore
+from uqd_algos.core import check_int
 
 __all__ = ["Extraction", "RANK_WEIGHTS", "extract"]
 
@@ -54,12 +55,10 @@ class Extraction:
             raise ValueError(
                 f"extraction kind must be 'none', 'all' or 'rank-weighted', got {self.kind!r}"
             )
-        if isinstance(self.samples, bool) or not isinstance(self.samples, int) or self.samples < 1:
-            raise ValueError(f"extraction samples must be a positive int, got {self.samples!r}")
+        check_int("extraction samples", self.samples)
         if not (isinstance(self.share, (int, float)) and 0 < self.share < 1):
             raise ValueError(f"extraction share must be in (0, 1), got {self.share!r}")
-        if isinstance(self.cap, bool) or not isinstance(self.cap, int) or self.cap < 1:
-            raise ValueError(f"extraction cap must be a positive int, got {self.cap!r}")
+        check_int("extraction cap", self.cap)
         if self.weights not in RANK_WEIGHTS:
             raise ValueError(
                 f"extraction weights must be one of {list(RANK_WEIGHTS)}, got {self.weights!r}"

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Callable
+from typing import Literal
 
 import jax
 import jax.numpy as jnp
@@ -170,22 +171,43 @@ def insert_add_all(
     )
 
 
-def insert_low_spread(store: CellStore, cells: jax.Array, candidates: Candidates) -> CellStore:
+def insert_low_spread(
+    store: CellStore,
+    cells: jax.Array,
+    candidates: Candidates,
+    ties: Literal["fittest", "last"] = "fittest",
+) -> CellStore:
     """MAP-Elites-Low-Spread insertion (Mace et al. 2023) into a single-depth store.
 
     See docs/methodology.md: MAP-Elites-Low-Spread.
 
     A candidate may replace the elite of its cell iff its mean fitness is strictly higher and
-    its spread is not larger (an empty cell has spread ``+inf``); among the candidates of one
-    cell that may, the one with the largest mean fitness wins (ties: the lowest batch index).
+    its spread is not larger (an empty cell has spread ``+inf``). Among the candidates of one
+    cell that may, ``ties="fittest"`` keeps the one with the largest mean fitness (ties: the
+    lowest batch index); ``ties="last"`` keeps the last in batch order, what QDax's scatter does
+    on a CPU.
 
     Args:
         store: A store with ``D = 1`` whose ``extra`` is ``{"spread": (C, 1)}``.
         cells: int32 ``(B,)`` the modal cell of each candidate.
         candidates: The batch; ``extra`` is ``{"spread": (B,)}``.
+        ties: Which of several candidates of one cell wins.
     """
-    stored = store.extra["spread"][jnp.clip(cells, 0, store.num_cells - 1), 0]
-    stored = jnp.where(store.occupancy[jnp.clip(cells, 0, store.num_cells - 1), 0], stored, jnp.inf)
+    inside = jnp.clip(cells, 0, store.num_cells - 1)
+    occupied = store.occupancy[inside, 0]
+    stored = jnp.where(occupied, store.extra["spread"][inside, 0], jnp.inf)
     eligible = candidates.extra["spread"] <= stored
-    fitness = jnp.where(eligible, candidates.fitness, -jnp.inf)
-    return insert_elitist(store, cells, candidates._replace(fitness=fitness))
+    if ties == "fittest":
+        fitness = jnp.where(eligible, candidates.fitness, -jnp.inf)
+        return insert_elitist(store, cells, candidates._replace(fitness=fitness))
+    elite = jnp.where(occupied, store.fitness[inside, 0], -jnp.inf)
+    passing = eligible & (candidates.fitness > elite) & _valid(store, cells, candidates)
+    order = jnp.where(passing, jnp.arange(cells.shape[0]), -1)
+    last = jax.ops.segment_max(order, inside, num_segments=store.num_cells)
+    winner = jnp.where(last >= 0, jnp.arange(store.num_cells), store.num_cells)
+    source = jnp.maximum(last, 0)
+    return jax.tree_util.tree_map(
+        lambda buffer, values: buffer.at[winner, 0].set(values[source], mode="drop"),
+        store,
+        CellStore(*candidates),
+    )
