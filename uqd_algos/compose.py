@@ -25,7 +25,7 @@ One generation:
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Literal, NamedTuple
+from typing import Any, ClassVar, Literal, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -488,12 +488,27 @@ def build(config: Any, problem: Problem) -> Algorithm:
 class Composed:
     """Mixin of the algorithm configs declared by a :class:`Composition`.
 
-    A subclass is a frozen dataclass with a ``name`` and a ``composition`` property; this gives
-    it the ``budget`` and ``build`` of the algorithm protocol (:class:`~uqd_algos.core.Algorithm`).
+    A subclass is a frozen dataclass with a ``name``, ``iso_sigma`` and ``line_sigma`` fields
+    and a ``composition`` property (built with :meth:`modules`); this gives it the ``budget``
+    and ``build`` of the algorithm protocol (:class:`~uqd_algos.core.AlgorithmConfig`), and
+    checks it when it is made: its ``positive_fields`` are positive ints, and its composition is
+    one that can run.
     """
 
     name: str
     composition: Composition
+    iso_sigma: float
+    line_sigma: float
+    positive_fields: ClassVar[tuple[str, ...]] = ()
+
+    def __post_init__(self) -> None:
+        for name in self.positive_fields:
+            check_int(name, getattr(self, name))
+        self.composition  # noqa: B018 (a Composition checks itself)
+
+    def modules(self, **modules: Any) -> Composition:
+        """The composition of ``modules`` with this config's Iso+LineDD sigmas."""
+        return Composition(iso_sigma=self.iso_sigma, line_sigma=self.line_sigma, **modules)
 
     def budget(self, sampling_size: int, num_cells: int = 1024) -> Budget:
         """What one generation costs (see :meth:`Composition.budget`)."""

@@ -17,7 +17,6 @@ from __future__ import annotations
 import dataclasses
 
 from uqd_algos.compose import Composed, Composition
-from uqd_algos.core import check_int
 from uqd_algos.modules.extraction import Extraction
 
 __all__ = ["ArchiveSamplingConfig"]
@@ -39,19 +38,13 @@ class ArchiveSamplingConfig(Composed):
     iso_sigma: float = 0.005
     line_sigma: float = 0.05
 
+    positive_fields = ("depth", "num_samples")
     name = "archive-sampling"
-
-    def __post_init__(self) -> None:
-        check_int("depth", self.depth)
-        check_int("num_samples", self.num_samples)
-        self.composition  # noqa: B018 (validates the sigmas)
 
     @property
     def composition(self) -> Composition:
         """Extract every slot, ``N`` samples per offspring, cumulative means, top-k depth."""
-        return Composition(
-            iso_sigma=self.iso_sigma,
-            line_sigma=self.line_sigma,
+        return self.modules(
             samples=self.num_samples,
             extraction=Extraction("all"),
             depth=self.depth,

@@ -14,7 +14,6 @@ from __future__ import annotations
 import dataclasses
 
 from uqd_algos.compose import Composed, Composition
-from uqd_algos.core import check_int
 
 __all__ = ["DeepGridConfig"]
 
@@ -35,10 +34,7 @@ class DeepGridConfig(Composed):
     iso_sigma: float = 0.005
     line_sigma: float = 0.05
 
-    def __post_init__(self) -> None:
-        check_int("depth", self.depth)
-        check_int("num_samples", self.num_samples)
-        self.composition  # noqa: B018 (validates the sigmas)
+    positive_fields = ("depth", "num_samples")
 
     @property
     def name(self) -> str:
@@ -48,10 +44,8 @@ class DeepGridConfig(Composed):
     @property
     def composition(self) -> Composition:
         """Roulette selection, ``N`` samples, no extraction, add-all insertion, in-cell final."""
-        return Composition(
+        return self.modules(
             selection="roulette",
-            iso_sigma=self.iso_sigma,
-            line_sigma=self.line_sigma,
             samples=self.num_samples,
             depth=self.depth,
             insertion="add-all",

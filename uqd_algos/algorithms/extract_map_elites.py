@@ -16,7 +16,6 @@ import dataclasses
 from typing import Literal
 
 from uqd_algos.compose import Composed, Composition
-from uqd_algos.core import check_int
 from uqd_algos.modules.extraction import Extraction
 
 __all__ = ["ExtractMapElitesConfig"]
@@ -49,24 +48,21 @@ class ExtractMapElitesConfig(Composed):
     iso_sigma: float = 0.005
     line_sigma: float = 0.05
 
+    positive_fields = ("depth", "num_samples")
     name = "extract-map-elites"
 
     def __post_init__(self) -> None:
-        check_int("depth", self.depth)
-        check_int("num_samples", self.num_samples)
+        super().__post_init__()
         if self.buffer_size < self.num_samples:
             raise ValueError(
                 f"buffer_size must be at least num_samples={self.num_samples}, "
                 f"got {self.buffer_size!r}"
             )
-        self.composition  # noqa: B018 (validates the extraction and the sigmas)
 
     @property
     def composition(self) -> Composition:
         """Rank-weighted extraction, ``N`` samples, sample buffers, top-k depth ``D``."""
-        return Composition(
-            iso_sigma=self.iso_sigma,
-            line_sigma=self.line_sigma,
+        return self.modules(
             samples=self.num_samples,
             extraction=Extraction(
                 "rank-weighted",

@@ -14,7 +14,6 @@ import dataclasses
 from typing import Literal
 
 from uqd_algos.compose import Composed, Composition
-from uqd_algos.core import check_int
 
 __all__ = ["MapElitesConfig"]
 
@@ -36,11 +35,12 @@ class MapElitesConfig(Composed):
     iso_sigma: float = 0.005
     line_sigma: float = 0.05
 
+    positive_fields = ("num_samples",)
+
     def __post_init__(self) -> None:
-        check_int("num_samples", self.num_samples)
         if self.emitter not in ("isoline", "random"):
             raise ValueError(f"emitter must be 'isoline' or 'random', got {self.emitter!r}")
-        self.composition  # noqa: B018 (validates the sigmas)
+        super().__post_init__()
 
     @property
     def name(self) -> str:
@@ -52,9 +52,7 @@ class MapElitesConfig(Composed):
     @property
     def composition(self) -> Composition:
         """Uniform-top selection, ``N`` samples, no extraction, ``D = 1``, elitist insertion."""
-        return Composition(
+        return self.modules(
             variation=self.emitter,
-            iso_sigma=self.iso_sigma,
-            line_sigma=self.line_sigma,
             samples=self.num_samples,
         )

@@ -14,7 +14,6 @@ import dataclasses
 from typing import Literal
 
 from uqd_algos.compose import Composed, Composition
-from uqd_algos.core import check_int
 
 __all__ = ["MapElitesLowSpreadConfig"]
 
@@ -37,18 +36,13 @@ class MapElitesLowSpreadConfig(Composed):
     iso_sigma: float = 0.005
     line_sigma: float = 0.05
 
+    positive_fields = ("num_samples",)
     name = "map-elites-low-spread"
-
-    def __post_init__(self) -> None:
-        check_int("num_samples", self.num_samples)
-        self.composition  # noqa: B018 (validates the sigmas)
 
     @property
     def composition(self) -> Composition:
         """Uniform-top selection, ``N`` samples, ``D = 1``, the low-spread insertion."""
-        return Composition(
-            iso_sigma=self.iso_sigma,
-            line_sigma=self.line_sigma,
+        return self.modules(
             samples=self.num_samples,
             insertion="low-spread",
             batch_ties=self.batch_ties,

@@ -14,7 +14,6 @@ from __future__ import annotations
 import dataclasses
 
 from uqd_algos.compose import Composed, Composition
-from uqd_algos.core import check_int
 from uqd_algos.modules.extraction import Extraction
 
 __all__ = ["ParallelAdaptiveSamplingConfig"]
@@ -36,19 +35,13 @@ class ParallelAdaptiveSamplingConfig(Composed):
     iso_sigma: float = 0.005
     line_sigma: float = 0.05
 
+    positive_fields = ("depth",)
     name = "parallel-adaptive-sampling"
-
-    def __post_init__(self) -> None:
-        check_int("depth", self.depth)
-        check_int("max_samples", self.max_samples, optional=True)
-        self.composition  # noqa: B018 (validates the sigmas)
 
     @property
     def composition(self) -> Composition:
         """Archive-sampling's modules with the median-count samples per offspring."""
-        return Composition(
-            iso_sigma=self.iso_sigma,
-            line_sigma=self.line_sigma,
+        return self.modules(
             adaptive_samples=True,
             max_samples=self.max_samples,
             extraction=Extraction("all"),
