@@ -384,3 +384,21 @@ def test_run_refuses_bool_counts_and_takes_numpy_integers():
     result = uqd_algos.run("map-elites", "arm-v0", np.int64(64), np.int32(1), key, **kwargs)
     assert (result.sampling_size, result.generations) == (64, 1)
     assert type(result.sampling_size) is int and type(result.generations) is int
+
+
+def test_check_int_is_the_one_count_check():
+    assert uqd_algos.check_int("n", np.int64(3)) == 3 and type(uqd_algos.check_int("n", 3)) is int
+    assert uqd_algos.check_int("n", None, optional=True) is None
+    assert uqd_algos.check_int("seed", 0, minimum=0) == 0
+    with pytest.raises(TypeError, match="n must be a positive int, got bool True"):
+        uqd_algos.check_int("n", True)
+    with pytest.raises(TypeError, match=r"n must be a positive int or None, got float 2\.0"):
+        uqd_algos.check_int("n", 2.0, optional=True)
+    with pytest.raises(ValueError, match="seed must be an int >= 0, got -1"):
+        uqd_algos.check_int("seed", -1, minimum=0)
+    with pytest.raises(ValueError, match="n must be a positive int, got str '3'"):
+        uqd_algos.check_int("n", "3", type_error=ValueError)  # a config file's field
+    # the configs use it: a numpy count is taken, a bool refused by name
+    assert uqd_algos.make_config("deep-grid", depth=np.int32(4)).budget(64).batch_size == 64
+    with pytest.raises(TypeError, match="depth must be a positive int, got bool True"):
+        uqd_algos.make_config("extract-map-elites", depth=True)
