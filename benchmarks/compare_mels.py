@@ -13,6 +13,7 @@ fittest wins) and with QDax's (the last wins, ``batch_ties="last"``), the like-f
 Usage::
 
     python benchmarks/compare_mels.py [--seeds 5] [--generations 100] [--sampling-size 4096]
+        [--ties fittest last]
 
 Writes ``compare_mels.json`` and ``compare_mels.md``.
 """
@@ -141,17 +142,18 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--num-samples", type=int, default=32)
     parser.add_argument("--num-cells", type=int, default=1024)
     parser.add_argument("--num-reevals", type=int, default=512)
+    parser.add_argument("--ties", nargs="+", choices=TIES, default=list(TIES))
     args = parser.parse_args(argv)
 
-    runs = {f"uqd_algos[{ties}]": [] for ties in TIES} | {"qdax": []}
+    runs = {f"uqd_algos[{ties}]": [] for ties in args.ties} | {"qdax": []}
     for seed in range(args.seeds):
-        for ties in TIES:
+        for ties in args.ties:
             ours, centroids = run_ours(args, seed, ties)
             runs[f"uqd_algos[{ties}]"].append(ours)
         runs["qdax"].append(run_qdax(args, seed, centroids))
         print(f"seed {seed}: " + ", ".join(f"{code} {r[-1]}" for code, r in runs.items()))
     comparison = {}
-    for ties in TIES:
+    for ties in args.ties:
         for quantity in ("corrected_qd_score", "mean_spread", "coverage"):
             ours = [r[quantity] for r in runs[f"uqd_algos[{ties}]"]]
             theirs = [r[quantity] for r in runs["qdax"]]

@@ -136,11 +136,11 @@ def test_algorithm_benchmark_runs_at_smoke_scale(tmp_path):
 def test_mels_comparison_runs_at_smoke_scale(tmp_path):
     pytest.importorskip("qdax", reason="QDax is the 'adapters' extra")
     smoke = {"--seeds": 2, "--generations": 2, "--sampling-size": 128, "--num-samples": 4}
-    smoke |= {"--num-cells": 32, "--num-reevals": 4, "--out": tmp_path}
+    smoke |= {"--num-cells": 32, "--num-reevals": 4, "--ties": "last", "--out": tmp_path}
     payload = _benchmark("compare_mels").main(
         [str(part) for item in smoke.items() for part in item]
     )
-    assert set(payload["runs"]) == {"uqd_algos[fittest]", "uqd_algos[last]", "qdax"}
+    assert set(payload["runs"]) == {"uqd_algos[last]", "qdax"}  # one of our two tie rules
     for runs in payload["runs"].values():
         assert len(runs) == 2
         assert all(run["coverage"] > 0 and run["mean_spread"] > 0 for run in runs)
