@@ -148,16 +148,14 @@ class Composition:
         extraction = self.extraction
         per_offspring = 1 if self.adaptive_samples else self.samples
         sampling_size = check_int("sampling_size", sampling_size, minimum=0)
-        if extraction.kind == "rank-weighted":
-            reserved = min(int(extraction.share * sampling_size), extraction.cap)
-            if reserved // extraction.samples < 1:
-                raise ValueError(
-                    f"{name} is undefined for sampling_size={sampling_size}: the extraction "
-                    f"share {extraction.share} of it is below the {extraction.samples} "
-                    "evaluation(s) of one extracted solution"
-                )
-        else:
-            reserved = extraction.size(sampling_size, num_cells * self.depth) * extraction.samples
+        num_slots = num_cells * self.depth
+        reserved = extraction.evaluations(sampling_size, num_slots)
+        if extraction.kind == "rank-weighted" and extraction.size(sampling_size, num_slots) < 1:
+            raise ValueError(
+                f"{name} is undefined for sampling_size={sampling_size}: the extraction "
+                f"share {extraction.share} of it is below the {extraction.samples} "
+                "evaluation(s) of one extracted solution"
+            )
         batch = check_sampling_size(name, sampling_size, reserved, per_offspring)
         initial = batch if self.initial_population == "batch" else sampling_size // self.samples
         if extraction.kind == "rank-weighted" or self.adaptive_samples:
@@ -198,7 +196,7 @@ def _mean_pairwise_distance(descriptors: jax.Array) -> jax.Array:
     if n < 2:
         return jnp.zeros(descriptors.shape[0], jnp.float32)
     difference = descriptors[:, :, None, :] - descriptors[:, None, :, :]
-    distance = jnp.sqrt(jnp.sum(difference**2, axis=-1) + 0.0)
+    distance = jnp.sqrt(jnp.sum(difference**2, axis=-1))
     upper = jnp.triu(jnp.ones((n, n), bool), k=1)
     return jnp.sum(jnp.where(upper, distance, 0.0), axis=(1, 2)) / (n * (n - 1) / 2)
 

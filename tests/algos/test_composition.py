@@ -8,8 +8,9 @@ import pytest
 import uqd_algos
 import uqd_envs
 from tests.algos.recording import check_sample_means, recording_evaluator
+from tests.algos.stores import numbered_store
 from uqd_algos.compose import Composition, _mean_pairwise_distance, _modal_cells
-from uqd_algos.containers import Candidates, CellStore, empty_store
+from uqd_algos.containers import Candidates, empty_store
 from uqd_algos.core import Problem
 from uqd_algos.modules import estimates, insertion
 from uqd_algos.modules.extraction import Extraction, extract
@@ -46,22 +47,9 @@ def test_budgets_of_the_new_algorithms_refuse_impossible_sizes():
 # -- rank-weighted extraction --------------------------------------------------------------------
 
 
-def _sorted_store(fitness):
-    """A store whose slot (c, k) holds genotype 10 c + k; cells sorted best first."""
-    fitness = jnp.asarray(fitness, jnp.float32)
-    cells, depth = fitness.shape
-    ids = (10 * jnp.arange(cells)[:, None] + jnp.arange(depth)[None]).astype(jnp.float32)
-    return CellStore(
-        ids[..., None],
-        fitness,
-        jnp.zeros((cells, depth, 2)),
-        jnp.where(fitness > -jnp.inf, 1, 0).astype(jnp.int32),
-    )
-
-
 def test_rank_weighted_draws_follow_exponential_rank_weights():
     depth = 4
-    store = _sorted_store([[4.0, 3.0, 2.0, 1.0], [4.0, 3.0, 2.0, 1.0]])
+    store = numbered_store([[4.0, 3.0, 2.0, 1.0], [4.0, 3.0, 2.0, 1.0]])
     draws = 40_000
     keys = jax.random.split(jax.random.key(0), draws)
     slots, valid = jax.vmap(lambda k: extract(k, Extraction("rank-weighted"), store, 1))(keys)
@@ -73,7 +61,7 @@ def test_rank_weighted_draws_follow_exponential_rank_weights():
 
 
 def test_rank_weighted_draws_are_without_replacement_and_skip_empty_slots():
-    store = _sorted_store([[1.0, 0.5, -jnp.inf], [2.0, -jnp.inf, -jnp.inf], [-jnp.inf] * 3])
+    store = numbered_store([[1.0, 0.5, -jnp.inf], [2.0, -jnp.inf, -jnp.inf], [-jnp.inf] * 3])
     for seed in range(20):
         slots, valid = extract(jax.random.key(seed), Extraction("rank-weighted"), store, 5)
         slots, valid = np.asarray(slots), np.asarray(valid)

@@ -6,25 +6,11 @@ import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
 
+from tests.algos.stores import numbered_store
 from uqd_algos import containers
 from uqd_algos.containers import Candidates
 from uqd_algos.modules import insertion, selection
 from uqd_envs import archive
-
-
-def _store(fitness, genes=1):
-    """A store whose slot (c, k) holds genotype 10 c + k and the given fitness."""
-    fitness = jnp.asarray(fitness, jnp.float32)
-    cells, depth = fitness.shape
-    ids = 10 * jnp.arange(cells)[:, None] + jnp.arange(depth)[None]
-    filled = fitness > -jnp.inf
-    return containers.CellStore(
-        genotypes=jnp.where(filled, ids, -1)[..., None].astype(jnp.float32)
-        * jnp.ones((1, 1, genes)),
-        fitness=fitness,
-        descriptors=jnp.zeros((cells, depth, 2)),
-        counts=jnp.where(filled, 1, 0).astype(jnp.int32),
-    )
 
 
 def _batch(cells, fitness, first_id=100):
@@ -39,7 +25,7 @@ def _batch(cells, fitness, first_id=100):
 
 
 def test_top_depth_keeps_the_best_d_sorted_with_counts():
-    store = _store([[0.5, 0.1], [-jnp.inf, -jnp.inf], [0.9, -jnp.inf]])
+    store = numbered_store([[0.5, 0.1], [-jnp.inf, -jnp.inf], [0.9, -jnp.inf]])
     new = insertion.insert_top_depth(
         store, *_batch([0, 0, 1, 2, 2, 2], [0.3, 0.05, 0.2, 0.9, 0.95, -1.0])
     )
@@ -55,7 +41,7 @@ def test_top_depth_keeps_the_best_d_sorted_with_counts():
 
 
 def test_top_depth_drops_invalid_candidates():
-    store = _store([[-jnp.inf, -jnp.inf]])
+    store = numbered_store([[-jnp.inf, -jnp.inf]])
     cells, candidates = _batch([0, 0, 3], [0, 0, 0])
     fitness = jnp.asarray([jnp.nan, jnp.inf, 1.0])
     new = insertion.insert_top_depth(store, cells, candidates._replace(fitness=fitness))
@@ -63,7 +49,7 @@ def test_top_depth_drops_invalid_candidates():
 
 
 def test_elitist_single_depth_with_counts():
-    store = _store([[0.5], [-jnp.inf]])
+    store = numbered_store([[0.5], [-jnp.inf]])
     new = insertion.insert_elitist(store, *_batch([0, 0, 1], [0.4, 0.6, 0.1]))
     np.testing.assert_array_equal(new.fitness[:, 0], np.float32([0.6, 0.1]))
     np.testing.assert_array_equal(new.genotypes[:, 0, 0], [101, 102])
@@ -74,7 +60,7 @@ def test_elitist_single_depth_with_counts():
 
 
 def test_add_all_fills_empty_slots_first_then_overwrites_at_most_d():
-    store = _store([[0.5, -jnp.inf, -jnp.inf], [0.1, 0.2, 0.3]])
+    store = numbered_store([[0.5, -jnp.inf, -jnp.inf], [0.1, 0.2, 0.3]])
     new = insertion.insert_add_all(
         store,
         jax.random.key(0),
@@ -90,7 +76,7 @@ def test_add_all_fills_empty_slots_first_then_overwrites_at_most_d():
 
 
 def test_add_all_overwrites_random_occupants():
-    store = _store([[0.1, 0.2, 0.3, 0.4]])
+    store = numbered_store([[0.1, 0.2, 0.3, 0.4]])
     overwritten = []
     for seed in range(40):
         new = insertion.insert_add_all(store, jax.random.key(seed), *_batch([0], [-1.0]))
@@ -100,14 +86,16 @@ def test_add_all_overwrites_random_occupants():
 
 
 def test_top_layer_is_the_best_slot():
-    store = _store([[0.1, 0.3, 0.2], [-jnp.inf, -jnp.inf, -jnp.inf]])
+    store = numbered_store([[0.1, 0.3, 0.2], [-jnp.inf, -jnp.inf, -jnp.inf]])
     top = containers.top_layer(store)
     np.testing.assert_array_equal(top.fitness, np.float32([0.3, -np.inf]))
     np.testing.assert_array_equal(top.genotypes[0, 0], 1)
 
 
 def test_roulette_never_selects_the_worst_of_distinct_fitnesses():
-    store = _store([[0.1, 0.5, 0.3, -jnp.inf], [0.2, 0.2, 0.2, 0.2], [0.7, -jnp.inf, 0.1, 0.4]])
+    store = numbered_store(
+        [[0.1, 0.5, 0.3, -jnp.inf], [0.2, 0.2, 0.2, 0.2], [0.7, -jnp.inf, 0.1, 0.4]]
+    )
     parents = np.asarray(selection.select_roulette(jax.random.key(0), store, 30_000))[:, 0]
     assert 0 not in parents and 3 not in parents  # worst of cell 0, empty slot of cell 0
     assert 22 not in parents and 21 not in parents  # worst and empty slot of cell 2
@@ -119,12 +107,12 @@ def test_roulette_never_selects_the_worst_of_distinct_fitnesses():
 
 
 def test_cell_selection_is_uniform_over_filled_cells():
-    store = _store([[0.1], [-jnp.inf], [0.5], [0.2]])
+    store = numbered_store([[0.1], [-jnp.inf], [0.5], [0.2]])
     cells = np.asarray(selection.select_cells(jax.random.key(1), store, 30_000))
     counts = np.bincount(cells, minlength=4)
     assert counts[1] == 0
     np.testing.assert_allclose(counts[[0, 2, 3]] / 30_000, [1 / 3] * 3, atol=0.015)
-    best = selection.select_best(jax.random.key(2), _store([[0.1, 0.9]]), 10)
+    best = selection.select_best(jax.random.key(2), numbered_store([[0.1, 0.9]]), 10)
     np.testing.assert_array_equal(np.asarray(best)[:, 0], 1)
 
 

@@ -64,13 +64,17 @@ class Extraction:
                 f"extraction weights must be one of {list(RANK_WEIGHTS)}, got {self.weights!r}"
             )
 
-    def size(self, sampling_size: int, num_slots: int) -> int:
-        """Extraction entries per generation: 0, ``C * D`` or ``B_x``."""
+    def evaluations(self, sampling_size: int, num_slots: int) -> int:
+        """Evaluations reserved for extraction per generation: 0, ``C D r`` or ``S_x``."""
         if self.kind == "none":
             return 0
         if self.kind == "all":
-            return num_slots
-        return min(math.floor(self.share * sampling_size), self.cap) // self.samples
+            return num_slots * self.samples
+        return min(math.floor(self.share * sampling_size), self.cap)
+
+    def size(self, sampling_size: int, num_slots: int) -> int:
+        """Extraction entries per generation: 0, ``C * D`` or ``B_x = S_x // r``."""
+        return self.evaluations(sampling_size, num_slots) // self.samples
 
 
 def rank_weights(depth: int, weights: str) -> jax.Array:
