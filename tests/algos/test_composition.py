@@ -271,6 +271,10 @@ def test_a_composition_refuses_combinations_it_cannot_run():
         uqd_algos.make_config("extract-map-elites", line_sigma=-1.0)
     with pytest.raises(ValueError, match="buffer_size must be at least num_samples"):
         uqd_algos.make_config("extract-map-elites", buffer_size=1)
+    with pytest.raises(ValueError, match=r"batch_ties must be one of \('fittest', 'last'\)"):
+        uqd_algos.make_config("map-elites-low-spread", batch_ties="first")
+    with pytest.raises(ValueError, match="batch_ties 'last' needs the low-spread insertion"):
+        Composition(batch_ties="last")
 
 
 def test_every_composed_algorithm_declares_its_modules():
