@@ -25,6 +25,7 @@ import time
 from pathlib import Path
 
 import jax
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import machine, write_results
@@ -86,7 +87,11 @@ def bench_ours(name: str, sampling_size: int, generations: int, repeats: int) ->
     state = jax.jit(algorithm.init)(keys[2], lookup, request, fitness, descriptors)
     if name == "adaptive-sampling" and sampling_size > 4096:
         generations = max(1, generations // 10)  # sequential: S rounds per generation
-    segment = _compiled_segment(algorithm, task, generations)
+    fused = _compiled_segment(algorithm, task, generations)
+
+    def segment(state, key):
+        return fused(state, key, np.int32(generations))
+
     per_generation, compile_s = _timed_segment(segment, state, keys[3], generations, repeats)
     return {
         "algorithm": name,

@@ -211,9 +211,9 @@ def memory_probe(chunked: bool, task_id: str, num_cells: int, num_reevals: int) 
     }
 
 
-def bench_memory(num_cells: int, num_reevals: int) -> list[dict]:
+def bench_memory(num_cells: int, num_reevals: int, task_ids: tuple[str, ...]) -> list[dict]:
     results = []
-    for task_id in ("arm-selected-joints-v0", "arm-v0"):
+    for task_id in task_ids:
         for chunked in (True, False):
             probe = [task_id, str(int(chunked)), str(num_cells), str(num_reevals)]
             output = subprocess.run(
@@ -250,7 +250,12 @@ def main(argv: list[str] | None = None) -> dict:
         repeats, batches, num_cells, num_reevals = 10, (1024, 16384, 262144), 1024, 512
     throughput = [bench_throughput(b, repeats) for b in batches]
     corrected = bench_corrected(repeats, num_cells, num_reevals)
-    memory = bench_memory(num_cells, num_reevals)
+    # the full path (parameter noise) and the fast one (outcome noise only); a smoke run
+    # checks the probes on the full path alone
+    memory_tasks = (
+        ("arm-selected-joints-v0",) if args.smoke else ("arm-selected-joints-v0", "arm-v0")
+    )
+    memory = bench_memory(num_cells, num_reevals, memory_tasks)
     payload = {
         "machine": machine(),
         "throughput": throughput,

@@ -1,21 +1,53 @@
 """Test configuration: key-reuse checking on, quick hypothesis profile, fast compilation."""
 
+import atexit
 import os
+import shutil
+import tempfile
 
 # The suite is compile-bound: most tests compile a physics or algorithm program and run it
-# briefly. XLA's backend optimisation level 0 compiles a Brax episode in half the time (a
-# third less wall time for the physics tests), at the price of slower programs, which these
-# short runs do not feel. Set before JAX starts its backend, and inherited by the processes
-# the tests start. Tests compare results with stated tolerances or with another computation of
-# the same optimisation level, never with figures from another one. A developer's own
-# XLA_FLAGS (for example the device count of tests/envs/test_sharding.py's child) win.
-os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0")
+# briefly. Two XLA settings halve the compile time at the price of slower programs, which these
+# short runs do not feel: backend optimisation level 0 (a Brax episode compiles in half the
+# time), and the CPU backend's elemental emitters instead of its newer MLIR fusion emitters
+# (half again for an algorithm's generation on the Arm, a third to a half for an episode).
+# Set before JAX starts its backend, and inherited by the processes the tests start. Tests
+# compare results with stated tolerances or with another computation of the same settings,
+# never with figures from other ones. A developer's own XLA_FLAGS (for example the device
+# count of tests/envs/test_sharding.py's child) win.
+os.environ.setdefault(
+    "XLA_FLAGS", "--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false"
+)
 
-import jax
-import pytest
-from hypothesis import HealthCheck, settings
 
-from uqd_envs import compiled
+def _share_compiled_programs_within_this_run() -> None:
+    """Give the whole run one JAX persistent compilation cache, in a fresh temporary directory.
+
+    Many tests compile the same programs (an episode of a task, an algorithm's generation at the
+    suite's small sizes, JAX's own eager operations) in separate workers and in the processes
+    they start (``uqd`` commands, sweep workers, Ray): each program is now compiled once per run.
+    The first process to get here (the xdist controller, or a plain ``pytest``) makes the
+    directory and removes it at exit; the workers and every child inherit it through the
+    environment. Every program is cached, however quickly it compiled (most take well under
+    JAX's default threshold of one second). The cache starts empty in every run, so no test sees
+    a program compiled by another version of the code. A developer's own cache directory wins.
+    """
+    if "JAX_COMPILATION_CACHE_DIR" in os.environ:
+        return
+    directory = tempfile.mkdtemp(prefix="uqd-test-jax-cache-")
+    atexit.register(shutil.rmtree, directory, ignore_errors=True)
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = directory
+    os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
+    os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = "0"
+
+
+_share_compiled_programs_within_this_run()
+
+# imported after the environment above, which JAX reads when it starts
+import jax  # noqa: E402
+import pytest  # noqa: E402
+from hypothesis import HealthCheck, settings  # noqa: E402
+
+from uqd_envs import compiled  # noqa: E402
 
 jax.config.update("jax_debug_key_reuse", True)
 # start JAX now, with its default single CPU device, so that no test's order decides the device

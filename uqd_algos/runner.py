@@ -6,13 +6,13 @@ generation's evaluations are counted from the request masks and checked against 
 size. Two ways of running the generations draw the same keys:
 
 * **fused** (the default for tasks without a simulated episode, the Arm): the generations between
-  two log points are one compiled ``lax.scan``, so a generation costs no host round trip;
+  two log points are one compiled loop, so a generation costs no host round trip;
 * **staged** (the default for the physics tasks, and the only way for host-simulated ones): a
   host loop over compiled ``ask``, ``evaluate`` and ``tell``. The simulation, which dominates
   compile time (about 10 s for a Brax episode on a CPU), is then the task's own program (see
   :attr:`uqd_envs.Task.stages_evaluation`), compiled once per task and request size and shared
   by every algorithm and run of the process and by the re-evaluations of the same size, instead
-  of once per algorithm, sampling size and segment length; a host round trip per generation is
+  of once per algorithm, sampling size and log interval; a host round trip per generation is
   negligible next to an episode.
 
 At generation 0, every ``log_every`` generations and at the end, the archive is scored: QD-Score,
@@ -97,7 +97,16 @@ def _traced_evaluation(task: Task, genotypes, mask, key):
 
 
 @functools.lru_cache(maxsize=128)
-def _compiled_segment(algorithm: Algorithm, task: Task, length: int):
+def _compiled_segment(algorithm: Algorithm, task: Task, most: int):
+    """The jitted ``(state, segment_key, length) -> (state, used (most,))`` of the fused loop.
+
+    One program runs any segment of up to ``most`` generations (the log interval): the length
+    is an argument, not a constant, so the shorter last segment of a run and a segment resumed
+    between two log points reuse it instead of compiling one program per length. Generation
+    ``g`` plays with ``split(segment_key, most)[g]``, which is ``split(segment_key, length)[g]``
+    for every ``length > g`` (JAX's partitionable Threefry split draws each key from its own
+    index). ``used[g]`` is the evaluations of generation ``g``, 0 past ``length``.
+    """
     rounds = algorithm.budget.requests_per_generation
     ask = functools.partial(_ask_stage, algorithm)
     evaluate = functools.partial(_traced_evaluation, task)
@@ -109,9 +118,17 @@ def _compiled_segment(algorithm: Algorithm, task: Task, length: int):
         )
         return state, jnp.sum(used)
 
+    def skip(state, key):
+        return state, jnp.int32(0)
+
     @jax.jit
-    def segment(state, key):
-        return jax.lax.scan(generation, state, jax.random.split(key, length))
+    def segment(state, key, length):
+        def step(state, indexed_key):
+            index, key = indexed_key
+            return jax.lax.cond(index < length, generation, skip, state, key)
+
+        keys = jax.random.split(key, most)
+        return jax.lax.scan(step, state, (jnp.arange(most), keys))
 
     return segment
 
@@ -264,12 +281,13 @@ class _StagedSegment:
     """Generations as a host loop over compiled ``ask``, ``evaluate`` and ``tell``.
 
     Every stage is compiled ahead of the clock: the round stages and the simulation when the
-    segment is made, the key derivation of a segment length by :meth:`keys`. The simulation is
+    segment is made, the key derivation of the longest segment by :meth:`keys`. The simulation is
     compiled per task and request size (see :func:`_compiled_evaluation`), not per algorithm
-    and segment length as in the fused segment. The keys are those of :func:`_compiled_segment`.
+    and log interval as in the fused segment. The keys are those of :func:`_compiled_segment`.
 
     Attributes:
         compile_s: Seconds spent compiling so far.
+        rounds: Requests per generation.
     """
 
     def __init__(self, algorithm: Algorithm, task: Task, state, key) -> None:
@@ -282,13 +300,13 @@ class _StagedSegment:
         )
         outcome = _outcome_shapes(task, request.mask.shape[0])
         self._tell, tell_s = executables.compiled(tell, tell_key, state, request, *outcome)
-        self._rounds = algorithm.budget.requests_per_generation
+        self.rounds = algorithm.budget.requests_per_generation
         self._key = key
         self.compile_s = ask_s + evaluate_s + tell_s
 
     def keys(self, length: int) -> Callable:
         """``segment_key -> round keys`` for ``length`` generations, compiled now."""
-        keys, seconds = executables.compiled(_round_keys(length, self._rounds), self._key)
+        keys, seconds = executables.compiled(_round_keys(length, self.rounds), self._key)
         self.compile_s += seconds
         return keys
 
@@ -303,7 +321,7 @@ class _StagedSegment:
             state, used = play_round(self._ask, self._evaluate, self._tell, state, round_key)
             counts.append(used)
         used = np.asarray([np.asarray(count) for count in counts], np.int64)
-        return state, used.reshape(-1, self._rounds).sum(axis=1)
+        return state, used.reshape(-1, self.rounds).sum(axis=1)
 
 
 class _Scores(NamedTuple):
@@ -538,7 +556,7 @@ def run(
         on_log: Called with a :class:`Checkpoint` after every log point (a result store saves
             it); the time it takes is not counted.
         resume: A checkpoint of this same run (same arguments) to carry on from.
-        fused: Compile the generations between two log points into one ``lax.scan`` (True)
+        fused: Compile the generations between two log points into one loop (True)
             or loop over compiled ``ask``, ``evaluate`` and ``tell`` on the host (False).
             Both draw the same keys. ``None`` fuses tasks without a simulated episode (the
             Arm, where a generation takes microseconds) and stages the others, whose
@@ -626,23 +644,25 @@ def run(
         scored = None
     if not fused and done < generations:
         staged = _StagedSegment(built, task, state, keys.loop)
+    most = min(log_every, generations)  # the longest segment: every one runs its program
     with _Progress(progress, f"{built.name} on {spec.id}", generations, done) as advance:
         while done < generations:
             length = min(log_every - done % log_every, generations - done)
             segment_key = jax.random.fold_in(keys.loop, done)
             if staged is not None:
-                round_keys = staged.keys(length)
+                round_keys = staged.keys(most)  # (a prefix of them: see _compiled_segment)
                 start = time.perf_counter()
-                state, used = staged(state, round_keys(segment_key))
+                state, used = staged(state, round_keys(segment_key)[: length * staged.rounds])
                 jax.block_until_ready(state)
             else:
                 segment, seconds = executables.compiled(
-                    _compiled_segment(built, task, length), state, segment_key
+                    _compiled_segment(built, task, most), state, segment_key, np.int32(length)
                 )
                 compile_s += seconds
                 start = time.perf_counter()
-                state, used = segment(state, segment_key)
+                state, used = segment(state, segment_key, np.int32(length))
                 jax.block_until_ready(state)
+                used = np.asarray(used)[:length]
             clock += time.perf_counter() - start
             used = np.asarray(used)
             if np.any(used > sampling_size):

@@ -233,27 +233,27 @@ REPLICATION = dict(log_every=30, num_reevals=64, num_cells=256, progress=False)
 
 @pytest.fixture(scope="module")
 def replication():
-    results = {}
-    for task in ("arm-v0", "arm-deterministic-v0"):
-        for name in uqd_algos.list_algorithms():
-            result = uqd_algos.run(name, task, 1024, 30, jax.random.key(0), **REPLICATION)
-            results[task, name] = result.final
-    return results
+    return {
+        name: uqd_algos.run(name, "arm-v0", 1024, 30, jax.random.key(0), **REPLICATION).final
+        for name in uqd_algos.list_algorithms()
+    }
 
 
-@pytest.mark.xdist_group("test_algorithms-replication")  # one computation of the fixture
 def test_map_elites_has_the_largest_qd_score_loss_on_the_noisy_arm(replication):
-    losses = {name: replication["arm-v0", name].qd_score_loss for name in uqd_algos.ALGORITHMS}
+    losses = {name: final.qd_score_loss for name, final in replication.items()}
     assert max(losses, key=losses.get) == "map-elites", losses
     # and every uncertainty-aware algorithm loses less than it
     for name, loss in losses.items():
         assert loss > 0, (name, loss)
 
 
-@pytest.mark.xdist_group("test_algorithms-replication")  # one computation of the fixture
-def test_no_algorithm_loses_qd_score_on_the_deterministic_arm(replication):
-    for name in uqd_algos.ALGORITHMS:
-        row = replication["arm-deterministic-v0", name]
+@pytest.mark.parametrize("name", uqd_algos.list_algorithms())
+def test_no_algorithm_loses_qd_score_on_the_deterministic_arm(name):
+    # every re-evaluation of every stored solution gives back its stored fitness and cell, at
+    # any scale: the small one of the determinism test above
+    kwargs = dict(log_every=2, num_reevals=8, num_cells=64, progress=False)
+    result = uqd_algos.run(name, "arm-deterministic-v0", 256, 3, jax.random.key(0), **kwargs)
+    for row in result.rows:
         assert abs(row.qd_score_loss) < 1e-6, (name, row)
         assert row.qd_score > 0
 
