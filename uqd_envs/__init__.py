@@ -27,10 +27,11 @@ from uqd_envs import archive, compiled, metrics, noise, policies, sharding
 from uqd_envs.catalog import register_builtin_tasks
 from uqd_envs.registry import Registry, TaskFactory
 from uqd_envs.spec import TaskSpec
-from uqd_envs.task import Task
+from uqd_envs.task import GroundTruth, Task
 
 __all__ = [
     "Registry",
+    "GroundTruth",
     "Task",
     "TaskFactory",
     "TaskSpec",

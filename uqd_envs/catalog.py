@@ -11,6 +11,9 @@
 | ``arm-selected-joints-v0`` | ``x_6 += 0.1 N(0,1)`` before scoring; ``f := 0`` |
 | ``arm-bivariance-desc-v0`` | ``d += N(0, s^2 I)``, ``s`` by the sign of ``prod x``; ``f := 0`` |
 | ``arm-fitprop-desc-v0`` | ``d += N(0, s^2 I)``, ``s = -0.2 clip(f, -0.5, 0)``; ``f := 0`` |
+| ``arm-two-var-v0`` | ``d += N(0, s^2 I)``, ``s`` 0.01 or 0.1 by the sign of ``prod(x - 0.5)`` |
+| ``direct-*-v0`` | the five direct mappings (docs/methodology.md: Synthetic tasks) |
+| ``sphere-v0``, ``rastrigin-v0`` | ``f += 0.05 N(0,1)``, ``d += 0.01 N(0,I)`` |
 | ``hexapod-v0`` | ``f += 0.05 N(0,1)``, ``d += 0.05 N(0,I)``; deterministic simulation |
 | ``hexapod-deterministic-v0`` | none |
 | ``walker-v0`` | reset ``q += U(+-0.005)``, ``qd = U(+-0.005)`` |
@@ -18,14 +21,19 @@
 | ``ant-v0`` | reset ``q += U(+-0.1)``, ``qd = 0.1 N(0,1)`` |
 | ``ant-deterministic-v0`` | none |
 
-The last seven are the "UQD Benchmark" Arm tasks (arXiv 2304.12454) with the defaults of the
-authors' ``configs/config.yaml``. That benchmark scores archives without a QD offset; we keep the
-Arm's ``qd_offset = 1`` for every variant, so that the QD-Score of a zero-fitness task counts
-filled cells. The physics tasks (Hexapod, Walker, Ant) run on the Brax backend; their factories
-take ``episode_length`` and ``pipeline`` options.
+``arm-gaussian-fit-v0`` to ``arm-fitprop-desc-v0`` are the "UQD Benchmark" Arm tasks (arXiv
+2304.12454) with the defaults of the authors' ``configs/config.yaml``; ``arm-two-var-v0``, the
+direct mappings, Sphere and Rastrigin come from the performance-reproducibility and Extract-QD
+papers, and the tasks with a published preference declare it (``TaskSpec.preference``). That
+benchmark scores archives without a QD offset; we keep the Arm's ``qd_offset = 1`` for every
+variant, so that the QD-Score of a zero-fitness task counts filled cells. The physics tasks
+(Hexapod, Walker, Ant) run on the Brax backend; their factories take ``episode_length`` and
+``pipeline`` options.
 """
 
 from __future__ import annotations
+
+import math
 
 from uqd_envs import noise
 from uqd_envs.registry import Registry
@@ -33,9 +41,10 @@ from uqd_envs.spec import TaskSpec
 from uqd_envs.tasks.ant import ant_bounds, make_ant
 from uqd_envs.tasks.arm import make_arm
 from uqd_envs.tasks.hexapod import hexapod_bounds, make_hexapod
+from uqd_envs.tasks.synthetic import make_direct_mapping, make_optimisation, optimisation_bounds
 from uqd_envs.tasks.walker import make_walker, walker_bounds
 
-__all__ = ["register_builtin_tasks", "ARM_SPECS", "PHYSICS_SPECS"]
+__all__ = ["register_builtin_tasks", "ARM_SPECS", "PHYSICS_SPECS", "SYNTHETIC_SPECS"]
 
 
 def _arm_spec(
@@ -44,6 +53,7 @@ def _arm_spec(
     description: str,
     *,
     fitness_bounds: tuple[float, float] = (-0.5, 0.0),
+    preference: tuple[float, float] | None = None,
 ) -> TaskSpec:
     return TaskSpec(
         id=task_id,
@@ -57,6 +67,7 @@ def _arm_spec(
         qd_offset=1.0,
         noise=noise_model,
         deterministic_simulation=True,
+        preference=preference,
         backends=("jax",),
         jittable=True,
         description=description,
@@ -114,8 +125,122 @@ ARM_SPECS: tuple[TaskSpec, ...] = (
             factors=(0.1, 0.1), fitness_range=(-0.5, 0.0), zero_fitness=True
         ),
         "8-DoF arm, descriptor noise growing as the arm fitness falls, zero fitness "
-        "(UQD benchmark gaussian_desc_fitprop_variance)",
+        "(UQD benchmark gaussian_desc_fitprop_variance; the trade-off paper's Continuous-Var)",
         fitness_bounds=(0.0, 0.0),
+        preference=(0.0, 0.2),
+    ),
+    _arm_spec(
+        "arm-two-var-v0",
+        noise.BiVarianceDescriptor(
+            std_nonnegative=(0.01, 0.01), std_negative=(0.1, 0.1), centre=0.5, zero_fitness=True
+        ),
+        "8-DoF arm, descriptor noise std 0.01 where prod(x - 0.5) >= 0 and 0.1 elsewhere, zero "
+        "fitness (the trade-off paper's Two-Var)",
+        fitness_bounds=(0.0, 0.0),
+        preference=(0.0, 0.2),
+    ),
+)
+
+
+def _direct_mapping_spec(
+    task_id: str,
+    noise_model: noise.NoiseModel,
+    description: str,
+    *,
+    preference: tuple[float, float] | None,
+    scale: float = 1.0,
+) -> TaskSpec:
+    return TaskSpec(
+        id=task_id,
+        genotype_size=3,
+        genotype_bounds=(0.0, 1.0),
+        init_bounds=(0.0, 1.0),
+        init_sampler="half-normal",
+        init_std=0.1,
+        descriptor_size=2,
+        descriptor_bounds=((0.0, 0.0), (1.0, 1.0)),
+        fitness_bounds=(0.0, scale),
+        qd_offset=0.0,
+        noise=noise_model,
+        deterministic_simulation=True,
+        preference=preference,
+        backends=("jax",),
+        jittable=True,
+        description=description,
+    )
+
+
+SYNTHETIC_SPECS: tuple[tuple[TaskSpec, object], ...] = (
+    (
+        _direct_mapping_spec(
+            "direct-no-trade-off-v0",
+            noise.AdditiveGaussian(fitness_std=0.0, descriptor_std=0.05),
+            "direct mapping f = x_2, d = (x_0, x_1); d += 0.05 N(0, I) everywhere (no trade-off)",
+            preference=None,
+        ),
+        make_direct_mapping,
+    ),
+    (
+        _direct_mapping_spec(
+            "direct-linear-trade-off-v0",
+            noise.FitnessScaledDescriptor(factor=1.0),
+            "direct mapping f = 0.2 x_2, d = (x_0, x_1); d += f N(0, I): the fitter, the noisier "
+            "(Linear trade-off)",
+            preference=(0.02, 0.02),
+            scale=0.2,
+        ),
+        make_direct_mapping,
+    ),
+    (
+        _direct_mapping_spec(
+            "direct-avoidable-peak-v0",
+            noise.FitnessGatedDescriptor(std=0.05, fitness_range=(0.9, math.inf)),
+            "direct mapping f = x_2, d = (x_0, x_1); d += 0.05 N(0, I) where f >= 0.9, a peak "
+            "worth avoiding at this preference (Avoidable Peak)",
+            preference=(0.2, 0.02),
+        ),
+        make_direct_mapping,
+    ),
+    (
+        _direct_mapping_spec(
+            "direct-unavoidable-peak-v0",
+            noise.FitnessGatedDescriptor(std=0.05, fitness_range=(0.9, math.inf)),
+            "direct mapping f = x_2, d = (x_0, x_1); d += 0.05 N(0, I) where f >= 0.9, a peak "
+            "worth its noise at this preference (Unavoidable Peak)",
+            preference=(0.02, 0.02),
+        ),
+        make_direct_mapping,
+    ),
+    (
+        _direct_mapping_spec(
+            "direct-deceptive-v0",
+            noise.FitnessGatedDescriptor(std=0.1, fitness_range=(0.6, 0.7)),
+            "direct mapping f = x_2, d = (x_0, x_1); d += 0.1 N(0, I) where 0.6 <= f <= 0.7, a "
+            "noisy band on the way up (Deceptive)",
+            preference=(0.05, 0.05),
+        ),
+        make_direct_mapping,
+    ),
+    *(
+        (
+            TaskSpec(
+                id=f"{function}-v0",
+                genotype_size=8,
+                genotype_bounds=(0.0, 1.0),
+                init_bounds=(0.0, 1.0),
+                descriptor_size=2,
+                descriptor_bounds=((-5.0, -5.0), (5.0, 5.0)),
+                noise=noise.AdditiveGaussian(fitness_std=0.05, descriptor_std=0.01),
+                deterministic_simulation=True,
+                backends=("jax",),
+                jittable=True,
+                description=f"noisy {function.capitalize()} in 8 dims, x = 10 g - 5, d = "
+                "(x_0, x_1); f += 0.05 N(0,1), d += 0.01 N(0,I) (Extract-QD)",
+                **optimisation_bounds(function, 8),
+            ),
+            make_optimisation,
+        )
+        for function in ("sphere", "rastrigin")
     ),
 )
 
@@ -132,6 +257,7 @@ def _hexapod_spec(task_id: str, noise_model: noise.NoiseModel, description: str)
         noise=noise_model,
         deterministic_simulation=True,
         control_dt=0.02,
+        preference=(140.0, 0.14),  # the trade-off paper's
         backends=("brax-spring",),
         jittable=True,
         description=description,
@@ -151,6 +277,7 @@ def _walker_spec(task_id: str, *, deterministic: bool, description: str) -> Task
         noise=noise.NoNoise(),  # the uncertainty is the simulator's reset noise
         deterministic_simulation=deterministic,
         control_dt=0.008,
+        preference=(260.0, 0.04),  # the trade-off paper's
         backends=("brax-spring",),
         jittable=True,
         description=description,
@@ -170,6 +297,7 @@ def _ant_spec(task_id: str, *, deterministic: bool, description: str) -> TaskSpe
         noise=noise.NoNoise(),  # the uncertainty is the simulator's reset noise
         deterministic_simulation=deterministic,
         control_dt=0.05,
+        preference=(220.0, 6.0),  # the trade-off paper's
         backends=("brax-spring",),
         jittable=True,
         description=description,
@@ -232,6 +360,8 @@ def register_builtin_tasks(registry: Registry) -> Registry:
     """Registers every built-in task in ``registry`` and returns it."""
     for spec in ARM_SPECS:
         registry.register(spec, make_arm)
+    for spec, factory in SYNTHETIC_SPECS:
+        registry.register(spec, factory)
     for spec, factory in PHYSICS_SPECS:
         registry.register(spec, factory)
     return registry

@@ -9,6 +9,11 @@
 | ``UncertainHexapod-v0`` | the 18 target joint angles (rad) | 250 steps of 0.02 s |
 | ``UncertainWalker-v0`` | 6 motor commands in ``[-1, 1]`` | 1000 steps of 0.008 s |
 | ``UncertainAnt-v0`` | 8 motor commands in ``[-1, 1]`` | 250 steps of 0.05 s |
+| ``UncertainSphere-v0``, ``UncertainRastrigin-v0`` | the 8 genes in ``[0, 1]`` | one step |
+| ``UncertainDirect*-v0`` (the five direct-mapping tasks) | the 3 genes in ``[0, 1]`` | one step |
+
+The synthetic ones (:class:`UncertainTaskEnv`) evaluate their registered task with a key drawn
+from ``self.np_random``.
 
 The physics environments simulate the MuJoCo backend's models with its step function, so that
 they are the same simulation. All randomness comes from ``self.np_random`` after
@@ -39,11 +44,23 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-__all__ = ["ENV_IDS", "episode_seeds", "register_gymnasium_envs"]
+__all__ = ["ENV_IDS", "UncertainTaskEnv", "episode_seeds", "register_gymnasium_envs"]
 
 ENV_IDS = tuple(
     f"Uncertain{name}{variant}-v0"
-    for name in ("Arm", "Hexapod", "Walker", "Ant")
+    for name in (
+        "Arm",
+        "Hexapod",
+        "Walker",
+        "Ant",
+        "Sphere",
+        "Rastrigin",
+        "DirectNoTradeOff",
+        "DirectLinearTradeOff",
+        "DirectAvoidablePeak",
+        "DirectUnavoidablePeak",
+        "DirectDeceptive",
+    )
     for variant in ("", "Deterministic")
 )
 
@@ -328,6 +345,105 @@ class UncertainArmEnv(gymnasium.Env):
         return image
 
 
+class UncertainTaskEnv(gymnasium.Env):
+    """A one-shot task (no episode) as a one-step environment: the synthetic tasks.
+
+    The action is a genotype in the task's genotype bounds; the observation is a constant zero;
+    the reward is the fitness. The step evaluates the task itself (:meth:`uqd_envs.Task.evaluate`)
+    with a key drawn from ``self.np_random``, so a seeded episode is reproducible and its outcome
+    is a sample of the task's declared noise; the ``Deterministic`` variants evaluate the
+    noiseless task.
+
+    Args:
+        task_id: A registered one-shot task (``episode_length`` ``None``).
+        deterministic: Evaluate without the declared noise.
+        episode_length: ``None`` or 1 (the episode is one step).
+        render_mode: ``None`` or ``"rgb_array"`` (the descriptor as a dot in its box).
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 1}
+
+    def __init__(
+        self,
+        task_id: str,
+        *,
+        deterministic: bool = False,
+        episode_length: int | None = None,
+        render_mode: str | None = None,
+    ) -> None:
+        import uqd_envs
+        from uqd_envs.noise import NoNoise
+
+        spec = uqd_envs.get_spec(task_id)
+        if spec.episode_length is not None:
+            raise ValueError(
+                f"task_id: {task_id!r} has episodes of {spec.episode_length} steps; this "
+                "environment takes one-shot tasks"
+            )
+        if episode_length not in (None, 1):
+            raise ValueError(
+                f"episode_length: {task_id}'s episodes are one step, got {episode_length}"
+            )
+        if render_mode is not None and render_mode != "rgb_array":
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.deterministic = bool(deterministic)
+        self.task = uqd_envs.make(task_id, **({"noise": NoNoise()} if deterministic else {}))
+        self.render_mode = render_mode
+        low, high = spec.genotype_bounds
+        self.action_space = spaces.Box(low, high, (spec.genotype_size,), np.float32)
+        self.observation_space = spaces.Box(0.0, 0.0, (1,), np.float32)
+        low, high = (np.asarray(side, np.float64) for side in spec.descriptor_bounds)
+        self._descriptor = (low + high) / 2  # before the first step: the box centre
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Starts the one-step episode (``seed`` seeds the outcome noise)."""
+        super().reset(seed=seed)
+        return np.zeros(1, np.float32), {"state_descriptor": self._descriptor.copy()}
+
+    def step(self, action):
+        """Evaluates the genotype ``action``; the episode ends at once."""
+        import jax
+
+        genotype = np.asarray(action, np.float64).reshape(-1)
+        if genotype.shape != self.action_space.shape:
+            raise ValueError(
+                f"action must have {self.action_space.shape[0]} values, got shape {genotype.shape}"
+            )
+        _check_finite_action(genotype)
+        seed = int(self.np_random.integers(2**32, dtype=np.uint64))
+        keys = jax.random.split(jax.random.key(seed), 1)
+        fitness, descriptor = self.task.evaluate(genotype[None].astype(np.float32), keys)
+        fitness = float(fitness[0])
+        self._descriptor = np.asarray(descriptor[0], np.float64)
+        info = {
+            "state_descriptor": self._descriptor.copy(),
+            "fitness": fitness,
+            "descriptor": self._descriptor.copy(),
+        }
+        return np.zeros(1, np.float32), fitness, True, False, info
+
+    def render(self):
+        """The descriptor as a dot in its box, 64 x 64 RGB."""
+        if self.render_mode != "rgb_array":
+            return None
+        image = np.full((64, 64, 3), 255, np.uint8)
+        low, high = (np.asarray(side) for side in self.task.spec.descriptor_bounds)
+        x, y = np.clip((self._descriptor[:2] - low[:2]) / (high[:2] - low[:2]), 0.0, 1.0)
+        image[min(int(63 * (1 - y)), 63), min(int(63 * x), 63)] = (30, 30, 200)
+        return image
+
+
+_ONE_STEP_TASKS = {
+    "Sphere": "sphere-v0",
+    "Rastrigin": "rastrigin-v0",
+    "DirectNoTradeOff": "direct-no-trade-off-v0",
+    "DirectLinearTradeOff": "direct-linear-trade-off-v0",
+    "DirectAvoidablePeak": "direct-avoidable-peak-v0",
+    "DirectUnavoidablePeak": "direct-unavoidable-peak-v0",
+    "DirectDeceptive": "direct-deceptive-v0",
+}
+"""The one-shot tasks served by :class:`UncertainTaskEnv`, by environment name."""
+
 _ENTRY_POINTS = {
     "Arm": "UncertainArmEnv",
     "Hexapod": "UncertainHexapodEnv",
@@ -337,7 +453,16 @@ _ENTRY_POINTS = {
 
 
 def register_gymnasium_envs() -> None:
-    """Registers the eight environments with Gymnasium (idempotent)."""
+    """Registers the environments of :data:`ENV_IDS` with Gymnasium (idempotent)."""
+    for name, task_id in _ONE_STEP_TASKS.items():
+        for variant, deterministic in (("", False), ("Deterministic", True)):
+            env_id = f"Uncertain{name}{variant}-v0"
+            if env_id not in gymnasium.registry:
+                gymnasium.register(
+                    id=env_id,
+                    entry_point="uqd_envs.gymnasium_envs:UncertainTaskEnv",
+                    kwargs={"task_id": task_id, "deterministic": deterministic},
+                )
     for name, cls in _ENTRY_POINTS.items():
         for variant, deterministic in (("", False), ("Deterministic", True)):
             env_id = f"Uncertain{name}{variant}-v0"

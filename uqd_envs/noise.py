@@ -36,6 +36,8 @@ __all__ = [
     "SelectedParameterGaussian",
     "BiVarianceDescriptor",
     "FitnessProportionalDescriptor",
+    "FitnessGatedDescriptor",
+    "FitnessScaledDescriptor",
 ]
 
 
@@ -76,10 +78,13 @@ class NoiseModel:
     Attributes:
         is_deterministic: ``True`` when the model draws nothing (the keys are ignored).
         perturbs_params: ``True`` when :meth:`perturb_params` is not the identity.
+        has_true_outcome: ``True`` when :meth:`true_outcome` gives the expected outcome and
+            the descriptor spread in closed form.
     """
 
     is_deterministic = True
     perturbs_params = False
+    has_true_outcome = False
 
     def validate_for(self, *, genotype_size: int, descriptor_size: int) -> None:
         """Checks that the parameters fit a task's sizes.
@@ -112,6 +117,31 @@ class NoiseModel:
         del key, params
         return fitness, descriptor
 
+    def true_outcome(
+        self, params: jax.Array, fitness: jax.Array, descriptor: jax.Array
+    ) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """The expected outcome of one individual and the std of its descriptor noise.
+
+        Defined when :attr:`has_true_outcome` (the noise has a known mean and spread): the
+        ground truth of docs/methodology.md: Ground truth.
+
+        Args:
+            params: ``(G,)`` parameters.
+            fitness: ``()`` noiseless fitness.
+            descriptor: ``(d,)`` noiseless descriptor.
+
+        Returns:
+            ``(fitness (), descriptor (d,), fitness_std (), descriptor_std (d,))``: the
+            expectations of the noisy fitness and descriptor, and their standard deviations.
+
+        Raises:
+            NotImplementedError: For a model without a known mean and spread.
+        """
+        raise NotImplementedError(
+            f"{type(self).__name__} declares no expected outcome and spread "
+            "(has_true_outcome is False)"
+        )
+
 
 def _check_dims(name: str, value: float | tuple[float, ...], size: int, what: str) -> None:
     if isinstance(value, tuple) and len(value) != size:
@@ -121,6 +151,12 @@ def _check_dims(name: str, value: float | tuple[float, ...], size: int, what: st
 @dataclasses.dataclass(frozen=True)
 class NoNoise(NoiseModel):
     """No noise: the deterministic variant of a task."""
+
+    has_true_outcome = True
+
+    def true_outcome(self, params, fitness, descriptor):  # noqa: D102
+        del params
+        return fitness, descriptor, jnp.zeros_like(fitness), jnp.zeros_like(descriptor)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -139,6 +175,7 @@ class AdditiveGaussian(NoiseModel):
     fitness_std: float = 0.0
     descriptor_std: float | tuple[float, ...] = 0.0
     is_deterministic = False
+    has_true_outcome = True
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "fitness_std", _check_std("fitness_std", self.fitness_std))
@@ -157,6 +194,11 @@ class AdditiveGaussian(NoiseModel):
         standard = jax.random.normal(key, (1 + size,), jnp.float32)  # one draw for f and d
         fitness = fitness + self.fitness_std * standard[0]
         return fitness, descriptor + _per_dim(self.descriptor_std, size) * standard[1:]
+
+    def true_outcome(self, params, fitness, descriptor):  # noqa: D102
+        del params
+        fitness_std = jnp.full_like(fitness, self.fitness_std)
+        return fitness, descriptor, fitness_std, _per_dim(self.descriptor_std, descriptor.shape[-1])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -278,31 +320,46 @@ class BiVarianceDescriptor(NoiseModel):
     """Descriptor noise whose std depends on a regime (``gaussian_desc_bi_variance``).
 
     ``d += N(0, diag(s)^2)`` with ``s = std_nonnegative`` where the product of the raw
-    (unclipped) genes is ``>= 0`` and ``s = std_negative`` otherwise. With ``zero_fitness`` the
-    fitness is set to 0. The defaults are the authors' config, where both stds are equal.
+    (unclipped) genes minus ``centre`` is ``>= 0`` and ``s = std_negative`` otherwise. With
+    ``zero_fitness`` the fitness is set to 0. The defaults are the UQD benchmark's config, where
+    both stds are equal and the centre is 0; the trade-off paper's Two-Var Arm has stds 0.01 and
+    0.1 about the centre 0.5.
     """
 
     std_nonnegative: float | tuple[float, ...] = 0.01
     std_negative: float | tuple[float, ...] = 0.01
+    centre: float = 0.0
     zero_fitness: bool = True
     is_deterministic = False
+    has_true_outcome = True
 
     def __post_init__(self) -> None:
         for name in ("std_nonnegative", "std_negative"):
             object.__setattr__(self, name, _check_std(name, getattr(self, name)))
+        centre = _check_finite("centre", self.centre)
+        if not isinstance(centre, float):
+            raise ValueError(f"centre must be one number, got {self.centre!r}")
+        object.__setattr__(self, "centre", centre)
 
     def validate_for(self, *, genotype_size: int, descriptor_size: int) -> None:  # noqa: D102
         for name in ("std_nonnegative", "std_negative"):
             _check_dims(name, getattr(self, name), descriptor_size, "descriptor_size")
 
     def perturb_outcome(self, key, params, fitness, descriptor):  # noqa: D102
-        size = descriptor.shape[-1]
-        nonnegative = jnp.prod(params) >= 0
-        std = jnp.where(
-            nonnegative, _per_dim(self.std_nonnegative, size), _per_dim(self.std_negative, size)
-        )
+        std = self._std(params, descriptor.shape[-1])
         descriptor = descriptor + std * jax.random.normal(key, descriptor.shape, jnp.float32)
         return (jnp.zeros_like(fitness) if self.zero_fitness else fitness), descriptor
+
+    def _std(self, params: jax.Array, size: int) -> jax.Array:
+        nonnegative = jnp.prod(params - self.centre) >= 0
+        return jnp.where(
+            nonnegative, _per_dim(self.std_nonnegative, size), _per_dim(self.std_negative, size)
+        )
+
+    def true_outcome(self, params, fitness, descriptor):  # noqa: D102
+        std = self._std(params, descriptor.shape[-1])
+        expected = jnp.zeros_like(fitness) if self.zero_fitness else fitness
+        return expected, descriptor, jnp.zeros_like(fitness), std
 
 
 @dataclasses.dataclass(frozen=True)
@@ -318,6 +375,7 @@ class FitnessProportionalDescriptor(NoiseModel):
     fitness_range: tuple[float, float] = (-0.5, 0.0)
     zero_fitness: bool = True
     is_deterministic = False
+    has_true_outcome = True
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "factors", _check_std("factors", self.factors))
@@ -331,8 +389,100 @@ class FitnessProportionalDescriptor(NoiseModel):
 
     def perturb_outcome(self, key, params, fitness, descriptor):  # noqa: D102
         del params
-        low, high = self.fitness_range
-        scale = 1.0 - (jnp.clip(fitness, low, high) - low) / (high - low)
-        std = _per_dim(self.factors, descriptor.shape[-1]) * scale
+        std = self._std(fitness, descriptor.shape[-1])
         descriptor = descriptor + std * jax.random.normal(key, descriptor.shape, jnp.float32)
         return (jnp.zeros_like(fitness) if self.zero_fitness else fitness), descriptor
+
+    def _std(self, fitness: jax.Array, size: int) -> jax.Array:
+        low, high = self.fitness_range
+        scale = 1.0 - (jnp.clip(fitness, low, high) - low) / (high - low)
+        return _per_dim(self.factors, size) * scale
+
+    def true_outcome(self, params, fitness, descriptor):  # noqa: D102
+        del params
+        std = self._std(fitness, descriptor.shape[-1])
+        expected = jnp.zeros_like(fitness) if self.zero_fitness else fitness
+        return expected, descriptor, jnp.zeros_like(fitness), std
+
+
+@dataclasses.dataclass(frozen=True)
+class FitnessGatedDescriptor(NoiseModel):
+    """``d += std * N(0, I)`` only where the noiseless fitness lies in ``fitness_range``.
+
+    The peak and deceptive direct-mapping tasks of the performance-reproducibility paper
+    (docs/methodology.md: Synthetic trade-off tasks): a band of fitness values is noisy, the
+    rest reproducible. The range is closed; ``math.inf`` leaves a side open.
+
+    Attributes:
+        std: The noise std in the band, one number or one per descriptor dimension.
+        fitness_range: ``(low, high)`` of the noisy band.
+    """
+
+    std: float | tuple[float, ...] = 0.05
+    fitness_range: tuple[float, float] = (0.9, math.inf)
+    is_deterministic = False
+    has_true_outcome = True
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "std", _check_std("std", self.std))
+        try:
+            low, high = (float(v) for v in self.fitness_range)
+        except (TypeError, ValueError) as error:
+            raise TypeError(
+                f"fitness_range must be a pair (low, high) of numbers, got {self.fitness_range!r}"
+            ) from error
+        if math.isnan(low) or math.isnan(high) or not low <= high:
+            raise ValueError(f"fitness_range must satisfy low <= high, got {self.fitness_range!r}")
+        object.__setattr__(self, "fitness_range", (low, high))
+
+    def validate_for(self, *, genotype_size: int, descriptor_size: int) -> None:  # noqa: D102
+        _check_dims("std", self.std, descriptor_size, "descriptor_size")
+
+    def _std(self, fitness: jax.Array, size: int) -> jax.Array:
+        low, high = self.fitness_range
+        noisy = (fitness >= low) & (fitness <= high)
+        return jnp.where(noisy, _per_dim(self.std, size), 0.0)
+
+    def perturb_outcome(self, key, params, fitness, descriptor):  # noqa: D102
+        del params
+        std = self._std(fitness, descriptor.shape[-1])
+        return fitness, descriptor + std * jax.random.normal(key, descriptor.shape, jnp.float32)
+
+    def true_outcome(self, params, fitness, descriptor):  # noqa: D102
+        del params
+        std = self._std(fitness, descriptor.shape[-1])
+        return fitness, descriptor, jnp.zeros_like(fitness), std
+
+
+@dataclasses.dataclass(frozen=True)
+class FitnessScaledDescriptor(NoiseModel):
+    """``d += factor * f * N(0, I)``: the fitter, the less reproducible (the linear trade-off).
+
+    The noiseless fitness must be non-negative (it is a standard deviation once scaled).
+
+    Attributes:
+        factor: The std per unit of fitness.
+    """
+
+    factor: float = 1.0
+    is_deterministic = False
+    has_true_outcome = True
+
+    def __post_init__(self) -> None:
+        factor = _check_std("factor", self.factor)
+        if not isinstance(factor, float):
+            raise ValueError(f"factor must be one number, got {self.factor!r}")
+        object.__setattr__(self, "factor", factor)
+
+    def _std(self, fitness: jax.Array, size: int) -> jax.Array:
+        return jnp.broadcast_to(self.factor * jnp.maximum(fitness, 0.0), (size,))
+
+    def perturb_outcome(self, key, params, fitness, descriptor):  # noqa: D102
+        del params
+        std = self._std(fitness, descriptor.shape[-1])
+        return fitness, descriptor + std * jax.random.normal(key, descriptor.shape, jnp.float32)
+
+    def true_outcome(self, params, fitness, descriptor):  # noqa: D102
+        del params
+        std = self._std(fitness, descriptor.shape[-1])
+        return fitness, descriptor, jnp.zeros_like(fitness), std

@@ -14,11 +14,11 @@ from typing import Literal
 
 from uqd_envs.noise import NoiseModel
 
-__all__ = ["TaskSpec"]
+__all__ = ["TaskSpec", "check_preference"]
 
 _ID_PATTERN = re.compile(r"^[a-z0-9]+(?:-[a-z0-9]+)*-v(\d+)$")
 
-InitSampler = Literal["uniform", "mlp-lecun-uniform"]
+InitSampler = Literal["uniform", "half-normal", "mlp-lecun-uniform"]
 
 
 def _as_float_pair(name: str, value: object) -> tuple[float, float]:
@@ -29,6 +29,25 @@ def _as_float_pair(name: str, value: object) -> tuple[float, float]:
     if math.isnan(low) or math.isnan(high) or not low <= high:
         raise ValueError(f"{name} must satisfy low <= high, got {value!r}")
     return low, high
+
+
+def check_preference(name: str, value: object) -> tuple[float, float]:
+    """``value`` as a ``(delta_f, delta_r)`` pair of finite numbers ``>= 0``, not both 0.
+
+    Raises:
+        TypeError: If ``value`` is not a pair of numbers.
+        ValueError: If a value is negative, not finite, or both are 0.
+    """
+    if isinstance(value, str | bytes) or not hasattr(value, "__len__") or len(value) != 2:
+        raise TypeError(f"{name} must be a pair (delta_f, delta_r) of numbers, got {value!r}")
+    if any(isinstance(v, bool) or not isinstance(v, int | float) for v in value):
+        raise TypeError(f"{name} must be a pair (delta_f, delta_r) of numbers, got {value!r}")
+    delta_f, delta_r = (float(v) for v in value)
+    if not (math.isfinite(delta_f) and math.isfinite(delta_r)) or min(delta_f, delta_r) < 0:
+        raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
+    if delta_f == delta_r == 0:
+        raise ValueError(f"{name} must not be (0, 0), got {value!r}")
+    return delta_f, delta_r
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -44,7 +63,9 @@ class TaskSpec:
         init_bounds: ``(low, high)`` of the uniform initial-population sampler (for
             ``init_sampler="uniform"``).
         init_sampler: How :meth:`Task.init_params` draws the initial population: ``"uniform"``
-            in ``init_bounds`` or ``"mlp-lecun-uniform"`` (lecun-uniform weights, zero biases).
+            in ``init_bounds``, ``"half-normal"`` (``|N(0, init_std^2)|`` per gene, clipped to
+            ``init_bounds``) or ``"mlp-lecun-uniform"`` (lecun-uniform weights, zero biases).
+        init_std: The std of the ``"half-normal"`` sampler.
         descriptor_size: Descriptor dimension ``d``.
         descriptor_bounds: ``(low, high)`` per descriptor dimension, each a tuple of length
             ``d``: the box in which CVT centroids are drawn. Noisy descriptors may leave it.
@@ -56,6 +77,11 @@ class TaskSpec:
             all uncertainty comes from ``noise`` (this enables the re-evaluation fast path).
         episode_length: Number of control steps of one episode, ``None`` for one-shot tasks.
         control_dt: Seconds per control step, ``None`` for one-shot tasks.
+        preference: ``(delta_f, delta_r)``, the trade-off between performance and
+            reproducibility the task's users asked for (docs/methodology.md: Performance and
+            reproducibility): a fitness gain of ``delta_f`` is worth a reproducibility loss of
+            ``delta_r``. The Weighted, Delta and MOME-R algorithms take it unless given their
+            own; ``None`` when no preference was ever published for the task.
         backends: Names of the backends that implement the task; the first is the default.
         jittable: ``True`` when ``evaluate`` is a pure JAX function (jit, vmap, scan).
         description: One-line human description.
@@ -66,6 +92,7 @@ class TaskSpec:
     genotype_bounds: tuple[float, float]
     init_bounds: tuple[float, float]
     init_sampler: InitSampler = "uniform"
+    init_std: float = 0.0
     descriptor_size: int
     descriptor_bounds: tuple[tuple[float, ...], tuple[float, ...]]
     fitness_bounds: tuple[float, float]
@@ -74,6 +101,7 @@ class TaskSpec:
     deterministic_simulation: bool = True
     episode_length: int | None = None
     control_dt: float | None = None
+    preference: tuple[float, float] | None = None
     backends: tuple[str, ...] = ("jax",)
     jittable: bool = True
     description: str = ""
@@ -94,10 +122,19 @@ class TaskSpec:
         object.__setattr__(
             self, "fitness_bounds", _as_float_pair("fitness_bounds", self.fitness_bounds)
         )
-        if self.init_sampler not in ("uniform", "mlp-lecun-uniform"):
+        if self.init_sampler not in ("uniform", "half-normal", "mlp-lecun-uniform"):
             raise ValueError(
-                f"init_sampler must be 'uniform' or 'mlp-lecun-uniform', got {self.init_sampler!r}"
+                "init_sampler must be 'uniform', 'half-normal' or 'mlp-lecun-uniform', got "
+                f"{self.init_sampler!r}"
             )
+        if not (isinstance(self.init_std, int | float) and math.isfinite(self.init_std)) or (
+            self.init_std < 0 or (self.init_sampler == "half-normal") != (self.init_std > 0)
+        ):
+            raise ValueError(
+                "init_std must be a finite number > 0 for the 'half-normal' sampler and 0 "
+                f"otherwise, got {self.init_std!r} with init_sampler={self.init_sampler!r}"
+            )
+        object.__setattr__(self, "init_std", float(self.init_std))
         try:
             low, high = (tuple(float(v) for v in side) for side in self.descriptor_bounds)
         except (TypeError, ValueError) as error:
@@ -120,6 +157,8 @@ class TaskSpec:
             raise TypeError(
                 f"noise must be a uqd_envs.noise.NoiseModel, got {type(self.noise).__name__}"
             )
+        if self.preference is not None:
+            object.__setattr__(self, "preference", check_preference("preference", self.preference))
         if not self.backends or not all(isinstance(b, str) for b in self.backends):
             raise ValueError(f"backends must be a non-empty tuple of names, got {self.backends!r}")
         object.__setattr__(self, "backends", tuple(self.backends))
@@ -138,6 +177,20 @@ class TaskSpec:
     def is_deterministic(self) -> bool:
         """``True`` when the same genotype always gives the same (fitness, descriptor)."""
         return self.deterministic_simulation and self.noise.is_deterministic
+
+    @property
+    def has_ground_truth(self) -> bool:
+        """``True`` when the expected outcome and its spread are known without sampling.
+
+        That holds when the simulator is deterministic, the noise model acts on the outcome
+        alone and declares its mean and spread (:attr:`NoiseModel.has_true_outcome`): see
+        :meth:`uqd_envs.Task.ground_truth`.
+        """
+        return (
+            self.deterministic_simulation
+            and not self.noise.perturbs_params
+            and self.noise.has_true_outcome
+        )
 
     @property
     def has_outcome_only_noise(self) -> bool:

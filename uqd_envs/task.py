@@ -30,7 +30,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from types import MappingProxyType
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -39,6 +39,7 @@ from uqd_envs import _validation, sharding
 from uqd_envs.spec import TaskSpec
 
 __all__ = [
+    "GroundTruth",
     "Task",
     "SimulateFn",
     "InitFn",
@@ -68,6 +69,27 @@ SimulateFn = Callable[[jax.Array, jax.Array | None], tuple[jax.Array, jax.Array]
 
 InitFn = Callable[[jax.Array, int], jax.Array]
 """``(key, n) -> (n, G)`` initial genotypes."""
+
+
+class GroundTruth(NamedTuple):
+    """A batch's expected outcomes and spreads (:meth:`Task.ground_truth`).
+
+    Attributes:
+        fitness: ``(B,)`` expected fitness.
+        descriptor: ``(B, d)`` expected descriptor.
+        fitness_std: ``(B,)`` standard deviation of the fitness.
+        descriptor_std: ``(B, d)`` standard deviation of each descriptor dimension.
+    """
+
+    fitness: jax.Array
+    descriptor: jax.Array
+    fitness_std: jax.Array
+    descriptor_std: jax.Array
+
+    @property
+    def spread(self) -> jax.Array:
+        """``(B,)`` mean descriptor std over the dimensions: minus the reproducibility."""
+        return jnp.mean(self.descriptor_std, axis=-1)
 
 
 class Task:
@@ -110,10 +132,10 @@ class Task:
         spec.noise.validate_for(
             genotype_size=spec.genotype_size, descriptor_size=spec.descriptor_size
         )
-        if init_fn is None and spec.init_sampler != "uniform":
+        if init_fn is None and spec.init_sampler not in ("uniform", "half-normal"):
             raise ValueError(
-                f"spec.init_sampler={spec.init_sampler!r} needs an init_fn; only 'uniform' has a "
-                "default sampler"
+                f"spec.init_sampler={spec.init_sampler!r} needs an init_fn; only 'uniform' and "
+                "'half-normal' have a default sampler"
             )
         self._spec = spec
         self._simulate = simulate
@@ -125,6 +147,7 @@ class Task:
         self._descriptor_centre = (low + high) / 2
         self._stages_evaluation = not spec.jittable or spec.episode_length is not None
         self._jitted_evaluate = None
+        self._ground_truth = None
         self._simulate_stage = simulate
         if not self._stages_evaluation:
             self._jitted_evaluate = jax.jit(self._traced_evaluate)
@@ -316,6 +339,54 @@ class Task:
         descriptor = jnp.where(valid[:, None], descriptor, self._descriptor_centre)
         return fitness, descriptor.astype(jnp.float32)
 
+    def ground_truth(self, params: Any) -> GroundTruth:
+        """The expected outcome of each genotype and its spread, without sampling.
+
+        The simulator's noiseless outcome passed through the noise model's declared mean and
+        spread (:meth:`~uqd_envs.noise.NoiseModel.true_outcome`). An invalid simulation gives
+        fitness ``-inf``, the box centre and zero spreads, as :meth:`evaluate` does.
+
+        Args:
+            params: ``(B, G)`` floating-point genotypes.
+
+        Returns:
+            A :class:`GroundTruth` of ``(B,)`` and ``(B, d)`` float32 arrays.
+
+        Raises:
+            ValueError: If the task has no ground truth (``spec.has_ground_truth`` is false:
+                a stochastic simulation, parameter noise, or a noise model without a declared
+                spread), or for the bad inputs :meth:`evaluate` refuses.
+        """
+        if not self._spec.has_ground_truth:
+            raise ValueError(
+                f"task {self._spec.id!r} has no ground truth: it needs a deterministic "
+                "simulation and outcome noise with a declared mean and spread "
+                f"(noise {type(self._spec.noise).__name__}, deterministic_simulation="
+                f"{self._spec.deterministic_simulation})"
+            )
+        params = _validation.as_genotypes("params", params, self._spec.genotype_size)
+        if self._ground_truth is None:
+            self._ground_truth = (
+                jax.jit(self._true_outcome) if self._spec.jittable else self._true_outcome
+            )
+        return GroundTruth(*self._ground_truth(params))
+
+    def _true_outcome(self, params: jax.Array) -> tuple[jax.Array, ...]:
+        fitness, descriptor = self._simulate(params, None)
+        fitness = jnp.asarray(fitness, jnp.float32)
+        descriptor = jnp.asarray(descriptor, jnp.float32)
+        valid = jnp.isfinite(fitness) & jnp.all(jnp.isfinite(descriptor), axis=-1)
+        truth = jax.vmap(self._spec.noise.true_outcome)(params, fitness, descriptor)
+        fitness, descriptor, fitness_std, descriptor_std = (
+            jnp.asarray(x, jnp.float32) for x in truth
+        )
+        return (
+            jnp.where(valid, fitness, -jnp.inf),
+            jnp.where(valid[:, None], descriptor, self._descriptor_centre),
+            jnp.where(valid, fitness_std, 0.0),
+            jnp.where(valid[:, None], descriptor_std, 0.0),
+        )
+
     # -- populations ----------------------------------------------------------------------------
 
     def init_params(self, key: Any, n: int) -> jax.Array:
@@ -333,9 +404,11 @@ class Task:
         if self._init_fn is not None:
             return jnp.asarray(self._init_fn(key, n), jnp.float32)
         low, high = self._spec.init_bounds
-        return jax.random.uniform(
-            key, (n, self._spec.genotype_size), jnp.float32, minval=low, maxval=high
-        )
+        shape = (n, self._spec.genotype_size)
+        if self._spec.init_sampler == "half-normal":
+            draws = jnp.abs(self._spec.init_std * jax.random.normal(key, shape, jnp.float32))
+            return jnp.clip(draws, low, high)
+        return jax.random.uniform(key, shape, jnp.float32, minval=low, maxval=high)
 
     def random_params(self, key: Any, n: int) -> jax.Array:
         """Draws ``n`` genotypes uniformly in ``spec.genotype_bounds`` (the random emitter).

@@ -59,7 +59,8 @@ def check_task(
             batch of one differently from a larger batch).
         atol: Absolute tolerance of the batch-invariance comparison.
         min_varying_fraction: For noisy tasks, the fraction of individuals whose sample must
-            change when the keys change.
+            change when the keys change (of those with a declared spread, for a task with a
+            ground truth, where the others must not change at all).
 
     Raises:
         AssertionError: If a property does not hold.
@@ -142,6 +143,23 @@ def check_task(
             f"deterministic task {spec.id} gave different samples for different keys "
             f"(individuals {np.flatnonzero(changed).tolist()})"
         )
+    elif spec.has_ground_truth and spec.episode_length is None:
+        # the declared spreads say who is noisy: exactly those change with the keys (one-shot
+        # tasks only: for an episodic task the ground truth would simulate every episode again)
+        truth = task.ground_truth(params)
+        noisy = (np.asarray(truth.fitness_std) > 0) | np.any(
+            np.asarray(truth.descriptor_std) > 0, axis=1
+        )
+        assert not changed[~noisy].any(), (
+            f"task {spec.id}: individuals {np.flatnonzero(changed & ~noisy).tolist()} changed "
+            "with the keys where the declared spread is zero"
+        )
+        if noisy.any():
+            assert changed[noisy].mean() >= min_varying_fraction, (
+                f"noisy task {spec.id}: only {changed[noisy].mean():.0%} of the individuals with "
+                f"a declared spread changed with the keys (expected at least "
+                f"{min_varying_fraction:.0%})"
+            )
     else:
         assert changed.mean() >= min_varying_fraction, (
             f"noisy task {spec.id}: only {changed.mean():.0%} of individuals changed with the "

@@ -20,7 +20,7 @@ from uqd_envs.tasks.walker import WALKER_POLICY
 
 
 def test_every_task_has_a_noisy_and_a_deterministic_environment():
-    assert len(ENV_IDS) == 8
+    assert len(ENV_IDS) == 2 * 11  # the Arm, three physics tasks and seven synthetic ones
     assert all(env_id in gymnasium.registry for env_id in ENV_IDS)
 
 

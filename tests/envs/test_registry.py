@@ -5,7 +5,7 @@ import pytest
 
 import uqd_envs
 from uqd_envs import noise
-from uqd_envs.catalog import ARM_SPECS, PHYSICS_SPECS, register_builtin_tasks
+from uqd_envs.catalog import ARM_SPECS, PHYSICS_SPECS, SYNTHETIC_SPECS, register_builtin_tasks
 from uqd_envs.registry import Registry
 from uqd_envs.spec import TaskSpec
 from uqd_envs.task import Task
@@ -42,7 +42,7 @@ def test_make_gives_the_declared_spec(task_id):
 def test_fresh_registry_matches_default():
     fresh = register_builtin_tasks(Registry())
     assert fresh.list_tasks() == uqd_envs.list_tasks()
-    assert len(fresh) == len(ARM_SPECS) + len(PHYSICS_SPECS)
+    assert len(fresh) == len(ARM_SPECS) + len(SYNTHETIC_SPECS) + len(PHYSICS_SPECS)
     assert "arm-v0" in fresh and "arm-v9" not in fresh
     assert list(fresh) == list(fresh.list_tasks())
 

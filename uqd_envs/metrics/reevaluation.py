@@ -341,6 +341,7 @@ def reevaluate(
     selector: Selector | None = None,
     uncorrected: Uncorrected = "matched",
     max_evaluations_per_chunk: int = 65_536,
+    ground_truth: bool = False,
 ) -> ReevaluationResult:
     """Re-evaluates an archive ``num_reevals`` times and builds its corrected archive.
 
@@ -367,6 +368,12 @@ def reevaluate(
             ``"authors"`` (the mean of ``D`` fresh draws, add-all insertion); see the module
             docstring.
         max_evaluations_per_chunk: Bound on the evaluations materialised at once.
+        ground_truth: Use the task's ground truth (:meth:`uqd_envs.Task.ground_truth`)
+            instead of ``num_reevals`` samples: each row's expected fitness and descriptor,
+            and their true spreads as the stds (docs/methodology.md: Ground truth). For
+            symmetric noise the median of infinitely many samples is the expectation, so this
+            is the limit of the sampled result; ``key`` then draws nothing. Needs a task with
+            ``spec.has_ground_truth`` and no ``selector``.
 
     Returns:
         A :class:`ReevaluationResult`. An archive with no filled row re-evaluates nothing and
@@ -375,7 +382,8 @@ def reevaluate(
     Raises:
         TypeError: If the task, an array dtype or the key is of the wrong kind.
         ValueError: On a shape mismatch, NaN genotypes in filled rows, an unknown statistic,
-            a missing fitness for a deep archive, or a non-positive count.
+            a missing fitness for a deep archive, a non-positive count, or ``ground_truth``
+            for a task without one or with a selector.
     """
     genotypes, slot_fitness, centroids = _check_inputs(
         task, genotypes, fitness, occupancy, centroids
@@ -415,6 +423,16 @@ def reevaluate(
     if uncorrected not in ("matched", "authors"):
         raise ValueError(f"uncorrected must be 'matched' or 'authors', got {uncorrected!r}")
 
+    if not isinstance(ground_truth, bool):
+        raise TypeError(f"ground_truth must be a bool, got {type(ground_truth).__name__}")
+    if ground_truth and not task.spec.has_ground_truth:
+        raise ValueError(
+            f"ground_truth=True needs a task with a ground truth; {task.spec.id!r} has none "
+            "(see TaskSpec.has_ground_truth)"
+        )
+    if ground_truth and selector is not None:
+        raise ValueError("ground_truth=True takes each row's best slot: pass no selector")
+
     num_rows, num_slots, genes = genotypes.shape
     host_fitness = np.asarray(slot_fitness)
     row_occupancy = np.any(host_fitness > -np.inf, axis=1)
@@ -445,9 +463,6 @@ def reevaluate(
     block_fitness[:num_filled] = host_fitness[filled_rows]
 
     compiled.release_if_crowded()  # see uqd_envs.compiled
-    run, reduce = _chunk_fn(
-        task, num_reevals, statistic, selector, task.spec.has_outcome_only_noise
-    )
     estimates = (
         np.full((num_rows,), -np.inf, np.float32),
         np.zeros((num_rows, descriptor_size), np.float32),
@@ -463,20 +478,33 @@ def reevaluate(
             estimate[rows] = output[: len(rows)]
         slot_draws[rows] = np.asarray(samples[2])[: len(rows)]
 
-    # pipelined: the next chunk is dispatched (asynchronously) before this one is reduced on the
-    # host, so the simulation and NumPy's statistics overlap; at most two chunks are alive
-    pending = None
-    for start in range(0, num_filled, chunk):
-        block = slice(start, start + chunk)
-        inputs = (block_genotypes[block], block_fitness[block], keys[block])
-        if task.spec.jittable:  # each device re-evaluates its own rows
-            inputs = sharding.shard_batch(*inputs, on_cpu=task.shards_on_cpu)
-        samples = run(*inputs)
+    if ground_truth:
+        best = np.argmax(host_fitness, axis=1)
+        slot_draws[:] = best[:, None]
+        if num_filled:
+            chosen = np.asarray(genotypes)[filled_rows, best[filled_rows]]
+            truth = task.ground_truth(chosen)
+            for estimate, output in zip(estimates, truth, strict=True):
+                estimate[filled_rows] = np.asarray(output)
+    else:
+        run, reduce = _chunk_fn(
+            task, num_reevals, statistic, selector, task.spec.has_outcome_only_noise
+        )
+        # pipelined: the next chunk is dispatched (asynchronously) before this one is reduced
+        # on the host, so the simulation and NumPy's statistics overlap; at most two chunks
+        # are alive
+        pending = None
+        for start in range(0, num_filled, chunk):
+            block = slice(start, start + chunk)
+            inputs = (block_genotypes[block], block_fitness[block], keys[block])
+            if task.spec.jittable:  # each device re-evaluates its own rows
+                inputs = sharding.shard_batch(*inputs, on_cpu=task.shards_on_cpu)
+            samples = run(*inputs)
+            if pending is not None:
+                store(*pending)
+            pending = (start, samples)
         if pending is not None:
             store(*pending)
-        pending = (start, samples)
-    if pending is not None:
-        store(*pending)
     estimate_f, estimate_d, std_f, std_d = (jnp.asarray(e) for e in estimates)
 
     best_slot = jnp.argmax(slot_fitness, axis=1)
