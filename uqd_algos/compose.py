@@ -25,6 +25,7 @@ One generation:
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any, ClassVar, Literal, NamedTuple
 
 import jax
@@ -44,10 +45,12 @@ from uqd_algos.modules import estimates, insertion, samples, selection, variatio
 from uqd_algos.modules.extraction import Extraction, extract
 from uqd_envs.archive import cell_index
 from uqd_envs.metrics import roulette_selector
+from uqd_envs.spec import check_preference
 
 __all__ = ["Composed", "Composition", "Layout", "build"]
 
-INSERTIONS = ("elitist", "top-k", "add-all", "low-spread")
+INSERTIONS = ("elitist", "top-k", "add-all", "low-spread", "delta")
+ORDERINGS = ("fitness", "reproducibility", "weighted")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,8 +73,15 @@ class Composition:
         estimates: ``"mean"`` (cumulative mean over every sample) or ``"buffer"`` (the mean of
             the last ``buffer_size`` samples).
         buffer_size: ``E``, samples a buffer holds.
-        insertion: ``"elitist"`` (``D = 1``), ``"top-k"`` (elitist depth ``D`` by fitness),
-            ``"add-all"`` (Deep-Grid) or ``"low-spread"`` (ME-LS, ``D = 1``).
+        insertion: ``"elitist"`` (``D = 1``), ``"top-k"`` (elitist depth ``D`` by the
+            ordering), ``"add-all"`` (Deep-Grid), ``"low-spread"`` (ME-LS, ``D = 1``) or
+            ``"delta"`` (the Delta rule in batch order, docs/methodology.md: ME-Delta).
+        ordering: The score the elitist and top-k insertions keep the best of: ``"fitness"``,
+            ``"reproducibility"`` (``r = -`` the mean descriptor std of a solution's samples)
+            or ``"weighted"`` (``f + w r`` with ``w = (delta_f + rho) / (delta_r + rho)``).
+        preference: ``(delta_f, delta_r)`` of the weighted ordering and the Delta rule;
+            ``None`` takes the task's (:attr:`~uqd_algos.core.Problem.preference`).
+        rho: ``rho`` of the weight.
         batch_ties: Which of several candidates of one cell in a batch the low-spread rule
             keeps: ``"fittest"`` or ``"last"`` (QDax's scatter on a CPU).
         final: The final archive: ``"top-layer"`` (each cell's best slot) or ``"roulette"``
@@ -91,7 +101,10 @@ class Composition:
     depth: int = 1
     estimates: Literal["mean", "buffer"] = "mean"
     buffer_size: int = 500
-    insertion: Literal["elitist", "top-k", "add-all", "low-spread"] = "elitist"
+    insertion: Literal["elitist", "top-k", "add-all", "low-spread", "delta"] = "elitist"
+    ordering: Literal["fitness", "reproducibility", "weighted"] = "fitness"
+    preference: tuple[float, float] | None = None
+    rho: float = 1e-4
     batch_ties: Literal["fittest", "last"] = "fittest"
     final: Literal["top-layer", "roulette"] = "top-layer"
     initial_population: Literal["batch", "sampling-size"] = "batch"
@@ -105,6 +118,7 @@ class Composition:
             "final": ("top-layer", "roulette"),
             "initial_population": ("batch", "sampling-size"),
             "batch_ties": ("fittest", "last"),
+            "ordering": ORDERINGS,
         }
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
@@ -125,11 +139,40 @@ class Composition:
             )
         if self.batch_ties != "fittest" and self.insertion != "low-spread":
             raise ValueError(f"batch_ties {self.batch_ties!r} needs the low-spread insertion")
+        if self.preference is not None:
+            object.__setattr__(self, "preference", check_preference("preference", self.preference))
+        if not (isinstance(self.rho, int | float) and self.rho > 0 and math.isfinite(self.rho)):
+            raise ValueError(f"rho must be a finite number > 0, got {self.rho!r}")
+        if self.ordering != "fitness" and self.insertion not in ("elitist", "top-k"):
+            raise ValueError(
+                f"ordering {self.ordering!r} needs the elitist or top-k insertion, got "
+                f"{self.insertion!r}"
+            )
+        if self.reproducible and (
+            self.extraction.kind != "none" or self.estimates != "mean" or self.adaptive_samples
+        ):
+            raise ValueError(
+                "the reproducibility of a solution comes from the samples of its one batch: "
+                "ordering by it and the delta insertion need no extraction, mean estimates "
+                "and a fixed number of samples"
+            )
+        if self.insertion == "delta" and self.depth != 1:
+            raise ValueError(f"insertion 'delta' needs depth 1, got {self.depth}")
         if self.insertion == "low-spread" and self.extraction.kind != "none":
             raise ValueError(
                 "insertion 'low-spread' keeps no samples to re-evaluate: extraction "
                 f"must be 'none', got {self.extraction.kind!r}"
             )
+
+    @property
+    def reproducible(self) -> bool:
+        """Whether the slots keep a reproducibility (``extra["reproducibility"]``)."""
+        return self.ordering != "fitness" or self.insertion == "delta"
+
+    @property
+    def needs_preference(self) -> bool:
+        """Whether the rule takes ``(delta_f, delta_r)`` (the weighted ordering, the Delta rule)."""
+        return self.ordering == "weighted" or self.insertion == "delta"
 
     def budget(self, name: str, sampling_size: int, num_cells: int) -> Budget:
         """What one generation costs.
@@ -210,6 +253,12 @@ def build(config: Any, problem: Problem) -> Algorithm:
     """
     composition: Composition = config.composition
     budget = config.budget(problem.sampling_size, problem.num_cells)
+    preference = composition.preference or problem.preference
+    if composition.needs_preference and preference is None:
+        raise ValueError(
+            f"{config.name} needs a preference (delta_f, delta_r): the task declares none "
+            "(TaskSpec.preference); give the algorithm its own (preference=...)"
+        )
     extraction = composition.extraction
     depth = composition.depth
     num_slots = problem.num_cells * depth
@@ -231,11 +280,27 @@ def build(config: Any, problem: Problem) -> Algorithm:
     def extra_template():
         if windowed:
             return {"sample_row": jnp.zeros((problem.num_cells, depth), jnp.int32)}
+        if composition.reproducible:
+            return {"reproducibility": jnp.zeros((problem.num_cells, depth), jnp.float32)}
         if composition.insertion == "low-spread":
             return {"spread": jnp.zeros((problem.num_cells, depth), jnp.float32)}
         return None
 
+    def score(slots):
+        """The ordering score of slots or candidates (``-inf`` where empty)."""
+        reproducibility = slots.extra["reproducibility"]
+        filled = slots.fitness > -jnp.inf
+        if composition.ordering == "reproducibility":
+            return jnp.where(filled, reproducibility, -jnp.inf)
+        delta_f, delta_r = preference
+        weight = (delta_f + composition.rho) / (delta_r + composition.rho)
+        return slots.fitness + weight * jnp.where(filled, reproducibility, 0.0)
+
     def insert(key, store, cells, candidates):
+        if composition.insertion == "delta":
+            return insertion.insert_delta(store, cells, candidates, *preference)
+        if composition.ordering != "fitness":  # (with D = 1, the elitist rule on the score)
+            return insertion.insert_top_depth(store, cells, candidates, score)
         if composition.insertion == "elitist":
             return insertion.insert_elitist(store, cells, candidates)
         if composition.insertion == "top-k":
@@ -262,6 +327,8 @@ def build(config: Any, problem: Problem) -> Algorithm:
             (free,) = jnp.nonzero(~taken, size=count, fill_value=pool_rows)
             pool = estimates.fill(pool, free, sample_f, sample_d)
             extra = {"sample_row": free}
+        if composition.reproducible:  # minus the mean descriptor std of the k samples
+            extra = {"reproducibility": -jnp.mean(jnp.std(sample_d, axis=1), axis=-1)}
         if composition.insertion == "low-spread":
             sample_cells = cell_index(sample_d.reshape(-1, sample_d.shape[-1]), state.lookup)
             cells = _modal_cells(sample_cells.reshape(count, k))

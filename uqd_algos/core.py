@@ -73,6 +73,8 @@ class Problem:
         genotype_size: ``G``.
         descriptor_size: ``d``.
         genotype_bounds: ``(low, high)`` of the random emitter.
+        preference: The task's ``(delta_f, delta_r)`` (:attr:`uqd_envs.TaskSpec.preference`),
+            which the Weighted, Delta and MOME-R algorithms take unless given their own.
     """
 
     sampling_size: int
@@ -80,6 +82,7 @@ class Problem:
     genotype_size: int
     descriptor_size: int
     genotype_bounds: tuple[float, float]
+    preference: tuple[float, float] | None = None
 
 
 class Request(NamedTuple):

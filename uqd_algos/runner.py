@@ -418,8 +418,9 @@ def _setup(algorithm, task, sampling_size, num_cells) -> _Setup:
         genotype_size=spec.genotype_size,
         descriptor_size=spec.descriptor_size,
         genotype_bounds=spec.genotype_bounds,
+        preference=spec.preference,
     )
-    # the build raises for an undefined size
+    # the build raises for an undefined size (or a missing preference)
     return _Setup(task, config, executables.built(config, problem), sampling_size)
 
 

@@ -11,6 +11,7 @@ import pytest
 import uqd_algos
 import uqd_envs
 from tests.algos.recording import check_sample_means, recording_evaluator
+from tests.algos.registry import needs_preference, task_for
 from uqd_algos.core import Problem
 from uqd_envs import archive
 
@@ -79,6 +80,9 @@ def test_registry_names_and_errors():
         "adaptive-sampling",
         "extract-map-elites",
         "map-elites-low-spread",
+        "map-elites-sampling-reprod",
+        "map-elites-weighted",
+        "map-elites-delta",
     )
     assert uqd_algos.make_config("deep-grid", depth=8).depth == 8
     with pytest.raises(ValueError, match=r"unknown algorithm 'map-elite'.*'map-elites'"):
@@ -182,7 +186,8 @@ PRE_COMPOSITION = np.load(pathlib.Path(__file__).parent / "data" / "pre_composit
 @pytest.mark.parametrize("name", uqd_algos.list_algorithms())
 def test_every_algorithm_runs_within_budget_and_is_deterministic(name):
     kwargs = dict(log_every=2, num_reevals=8, num_cells=64, progress=False)
-    first = uqd_algos.run(name, "arm-v0", 256, 3, jax.random.key(0), **kwargs)
+    task = task_for(name)
+    first = uqd_algos.run(name, task, 256, 3, jax.random.key(0), **kwargs)
     if f"{name}/fitness" in PRE_COMPOSITION:
         # the same run as before: bit-equal on the machine that recorded it (the arithmetic is
         # unchanged); 1e-6 relative leaves room for another CPU's instruction set
@@ -194,8 +199,8 @@ def test_every_algorithm_runs_within_budget_and_is_deterministic(name):
             np.testing.assert_allclose(
                 getattr(first.store, field), PRE_COMPOSITION[f"{name}/{field}"], rtol=1e-6
             )
-    again = uqd_algos.run(name, "arm-v0", 256, 3, jax.random.key(0), **kwargs)
-    other = uqd_algos.run(name, "arm-v0", 256, 3, jax.random.key(1), **kwargs)
+    again = uqd_algos.run(name, task, 256, 3, jax.random.key(0), **kwargs)
+    other = uqd_algos.run(name, task, 256, 3, jax.random.key(1), **kwargs)
     assert [row.generation for row in first.rows] == [0, 2, 3]
     evaluations = first.columns()["evaluations"]
     assert 0 < evaluations[0] <= 256  # the initial population fits one generation's budget
@@ -236,6 +241,7 @@ def replication():
     return {
         name: uqd_algos.run(name, "arm-v0", 1024, 30, jax.random.key(0), **REPLICATION).final
         for name in uqd_algos.list_algorithms()
+        if not needs_preference(name)  # (the Arm declares no preference)
     }
 
 
@@ -252,7 +258,11 @@ def test_no_algorithm_loses_qd_score_on_the_deterministic_arm(name):
     # every re-evaluation of every stored solution gives back its stored fitness and cell, at
     # any scale: the small one of the determinism test above
     kwargs = dict(log_every=2, num_reevals=8, num_cells=64, progress=False)
-    result = uqd_algos.run(name, "arm-deterministic-v0", 256, 3, jax.random.key(0), **kwargs)
+    # (an algorithm that takes a preference is given its own: the Arm declares none)
+    config = uqd_algos.make_config(
+        name, **({"preference": (0.02, 0.02)} if needs_preference(name) else {})
+    )
+    result = uqd_algos.run(config, "arm-deterministic-v0", 256, 3, jax.random.key(0), **kwargs)
     for row in result.rows:
         assert abs(row.qd_score_loss) < 1e-6, (name, row)
         assert row.qd_score > 0

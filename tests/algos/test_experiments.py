@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 import uqd_algos
+from tests.algos.registry import task_for
 from uqd_algos import experiments
 from uqd_algos.experiments import RunSpec, RunStore
 
@@ -183,7 +184,7 @@ def _same_outcome(a, b):
 
 @pytest.mark.parametrize("name", uqd_algos.list_algorithms())
 def test_a_run_resumed_from_a_stored_checkpoint_equals_the_uninterrupted_run(name, tmp_path):
-    spec = tiny_spec(name)
+    spec = tiny_spec(name, task=task_for(name))
     if name == "adaptive-sampling":
         spec = tiny_spec(name, sampling_size=160, generations=4)
     checkpoints = []

@@ -12,6 +12,12 @@
 | ``adaptive-sampling`` | :class:`AdaptiveSamplingConfig` | ``depth=10`` (Justesen et al. 2019) |
 | ``extract-map-elites`` | :class:`ExtractMapElitesConfig` | ``depth=8, num_samples=2`` |
 | ``map-elites-low-spread`` | :class:`MapElitesLowSpreadConfig` | ``num_samples=32`` |
+| ``map-elites-sampling-reprod`` | :class:`MapElitesReproducibilityConfig` | ``rule="reprod"`` |
+| ``map-elites-weighted`` | :class:`MapElitesReproducibilityConfig` | ``rule="weighted"`` |
+| ``map-elites-delta`` | :class:`MapElitesReproducibilityConfig` | ``rule="delta"`` |
+
+The last three take the task's preference ``(delta_f, delta_r)`` (Weighted and Delta refuse a
+task without one) and evaluate each offspring ``num_samples=32`` times.
 
 Every algorithm but Adaptive-sampling (sequential) is a :class:`~uqd_algos.compose.Composition`
 of modules; its config's ``composition`` property declares it.
@@ -29,6 +35,7 @@ from uqd_algos.algorithms.deep_grid import DeepGridConfig
 from uqd_algos.algorithms.extract_map_elites import ExtractMapElitesConfig
 from uqd_algos.algorithms.map_elites import MapElitesConfig
 from uqd_algos.algorithms.map_elites_low_spread import MapElitesLowSpreadConfig
+from uqd_algos.algorithms.map_elites_reproducibility import MapElitesReproducibilityConfig
 from uqd_algos.algorithms.parallel_adaptive_sampling import ParallelAdaptiveSamplingConfig
 from uqd_algos.core import AlgorithmConfig
 
@@ -40,6 +47,7 @@ __all__ = [
     "ExtractMapElitesConfig",
     "MapElitesConfig",
     "MapElitesLowSpreadConfig",
+    "MapElitesReproducibilityConfig",
     "ParallelAdaptiveSamplingConfig",
     "list_algorithms",
     "make_config",
@@ -56,6 +64,9 @@ ALGORITHMS: dict[str, AlgorithmConfig] = {
     "adaptive-sampling": AdaptiveSamplingConfig(depth=10),
     "extract-map-elites": ExtractMapElitesConfig(),
     "map-elites-low-spread": MapElitesLowSpreadConfig(),
+    "map-elites-sampling-reprod": MapElitesReproducibilityConfig(rule="reprod"),
+    "map-elites-weighted": MapElitesReproducibilityConfig(rule="weighted"),
+    "map-elites-delta": MapElitesReproducibilityConfig(rule="delta"),
 }
 """The registered algorithms with their published defaults (docs/methodology.md: Algorithms)."""
 

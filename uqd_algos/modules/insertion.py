@@ -20,6 +20,7 @@ included, moves with it:
 
 from __future__ import annotations
 
+import functools
 import itertools
 from collections.abc import Callable
 from typing import Literal
@@ -30,7 +31,14 @@ import jax.numpy as jnp
 from uqd_algos.containers import Candidates, CellStore, empty_like
 from uqd_envs import archive
 
-__all__ = ["insert_elitist", "insert_top_depth", "insert_add_all", "insert_low_spread"]
+__all__ = [
+    "delta_rule",
+    "insert_add_all",
+    "insert_delta",
+    "insert_elitist",
+    "insert_low_spread",
+    "insert_top_depth",
+]
 
 
 def _valid(store: CellStore, cells, candidates: Candidates) -> jax.Array:
@@ -211,3 +219,93 @@ def insert_low_spread(
         store,
         CellStore(*candidates),
     )
+
+
+def delta_rule(
+    fitness: jax.Array,
+    reproducibility: jax.Array,
+    fitness_c: jax.Array,
+    reproducibility_c: jax.Array,
+    delta_f: float,
+    delta_r: float,
+) -> jax.Array:
+    """Whether ``(fitness, reproducibility)`` replaces the occupant ``(fitness_c, ...c)``.
+
+    The Delta rule of the performance-reproducibility paper (docs/methodology.md: ME-Delta):
+    any of (A) ``f > f_c + delta_f``; (B) ``f >= f_c`` and ``r >= r_c``; (C) ``f > f_c -
+    delta_f`` and ``r >= r_c + delta_r``. An empty occupant (``f_c = -inf``) is always
+    replaced by a valid candidate (A).
+    """
+    empty = fitness_c == -jnp.inf
+    gain = fitness > fitness_c + delta_f
+    both = (fitness >= fitness_c) & (reproducibility >= reproducibility_c)
+    traded = (fitness > fitness_c - delta_f) & (reproducibility >= reproducibility_c + delta_r)
+    return jnp.isfinite(fitness) & (empty | gain | both | traded)
+
+
+def _at(x: jax.Array, *, cell, k: int) -> jax.Array:
+    return x[cell, k]
+
+
+def _set_at(x: jax.Array, value: jax.Array, *, cell, k: int) -> jax.Array:
+    return x.at[cell, k].set(value)
+
+
+def _choose(flag: jax.Array, first, second):
+    """``first`` where ``flag``, else ``second`` (pytrees of one slot's fields)."""
+    return jax.tree_util.tree_map(lambda a, b: jnp.where(flag, a, b), first, second)
+
+
+def insert_delta(
+    store: CellStore,
+    cells: jax.Array,
+    candidates: Candidates,
+    delta_f: float,
+    delta_r: float,
+) -> CellStore:
+    """The Delta rule applied one candidate at a time, in batch order.
+
+    Each valid candidate walks its cell's slots from the top (slot 0): where it passes
+    :func:`delta_rule` against the occupant it takes the slot and the evicted occupant walks on
+    down; whatever is left past the last slot is dropped. With ``D = 1`` this is ME-Delta. The
+    result depends on the batch order (the rule is not transitive), so the same batch in the
+    same order always gives the same store. The slots' and the candidates' reproducibility is
+    ``extra["reproducibility"]``.
+
+    Args:
+        store: The store.
+        cells: int32 ``(B,)``.
+        candidates: The batch, in the order it is inserted.
+        delta_f: The fitness preference ``delta_f``.
+        delta_r: The reproducibility preference ``delta_r``.
+    """
+    depth = store.depth
+    valid = _valid(store, cells, candidates)
+    cells = jnp.clip(cells, 0, store.num_cells - 1)
+
+    def walk(store: CellStore, item):
+        cell, ok, candidate = item
+        carried = tuple(candidate)
+        moving = ok
+        for k in range(depth):
+            occupant = jax.tree_util.tree_map(functools.partial(_at, cell=cell, k=k), tuple(store))
+            passes = moving & delta_rule(
+                carried[1],
+                carried[4]["reproducibility"],
+                occupant[1],
+                occupant[4]["reproducibility"],
+                delta_f,
+                delta_r,
+            )
+            placed = _choose(passes, carried, occupant)
+            store = CellStore(
+                *jax.tree_util.tree_map(
+                    functools.partial(_set_at, cell=cell, k=k), tuple(store), placed
+                )
+            )
+            carried = _choose(passes, occupant, carried)
+            moving = jnp.where(passes, occupant[1] > -jnp.inf, moving)
+        return store, None
+
+    store, _ = jax.lax.scan(walk, store, (cells, valid, tuple(candidates)))
+    return store

@@ -1,0 +1,211 @@
+"""ME-Sampling-Reprod, ME-Weighted and ME-Delta: their rules on hand-built cells, and runs."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import uqd_algos
+import uqd_envs
+from tests.algos.recording import recording_evaluator
+from uqd_algos.compose import Composition
+from uqd_algos.containers import Candidates, empty_store
+from uqd_algos.core import Problem
+from uqd_algos.modules import insertion
+from uqd_envs import archive
+
+
+def _store(fitness, reproducibility):
+    """Cells of one slot holding genotype ``c`` (``-1`` when empty)."""
+    store = empty_store(len(fitness), 1, 1, 2, {"reproducibility": jnp.zeros((len(fitness), 1))})
+    fitness = jnp.asarray(fitness, jnp.float32)[:, None]
+    filled = fitness > -jnp.inf
+    return store._replace(
+        genotypes=jnp.where(filled, jnp.arange(len(fitness))[:, None], -1.0)[..., None],
+        fitness=fitness,
+        counts=jnp.where(filled, 32, 0).astype(jnp.int32),
+        extra={"reproducibility": jnp.asarray(reproducibility, jnp.float32)[:, None]},
+    )
+
+
+def _candidates(fitness, reproducibility):
+    n = len(fitness)
+    return Candidates(
+        (100 + jnp.arange(n, dtype=jnp.float32))[:, None],
+        jnp.asarray(fitness, jnp.float32),
+        jnp.zeros((n, 2)),
+        jnp.full(n, 32, jnp.int32),
+        {"reproducibility": jnp.asarray(reproducibility, jnp.float32)},
+    )
+
+
+def _winners(store):
+    return np.asarray(store.genotypes[:, 0, 0]).tolist()
+
+
+@pytest.mark.parametrize(
+    ("candidate", "replaces"),
+    [
+        ((1.6, -0.9), True),  # (A) f > f_c + delta_f, however unreproducible
+        ((1.4, -0.9), False),  # fitter, but by less than delta_f and less reproducible
+        ((1.0, -0.5), True),  # (B) as fit and as reproducible: the newcomer wins
+        ((0.95, -0.39), True),  # (C) within delta_f, and reproducible by delta_r more
+        ((0.95, -0.41), False),  # within delta_f, but not reproducible enough
+        ((0.4, 0.0), False),  # too unfit for (C) whatever its reproducibility
+    ],
+)
+def test_the_delta_rule_on_one_cell(candidate, replaces):
+    # occupant (f, r) = (1.0, -0.5); preference (delta_f, delta_r) = (0.5, 0.1)
+    store = _store([1.0], [-0.5])
+    new = insertion.insert_delta(
+        store, jnp.zeros(1, jnp.int32), _candidates(*zip(candidate)), 0.5, 0.1
+    )
+    assert _winners(new) == ([100.0] if replaces else [0.0])
+    assert bool(insertion.delta_rule(*map(jnp.float32, candidate), 1.0, -0.5, 0.5, 0.1)) == replaces
+
+
+def test_the_delta_rule_fills_empty_cells_and_drops_invalid_candidates():
+    store = _store([-jnp.inf, -jnp.inf], [jnp.nan, jnp.nan])
+    cells = jnp.asarray([0, 1, 1], jnp.int32)
+    new = insertion.insert_delta(
+        store, cells, _candidates([-5.0, jnp.nan, -jnp.inf], [-10.0, 0.0, 0.0]), 0.5, 0.1
+    )
+    assert _winners(new) == [100.0, -1.0]  # any valid candidate takes an empty cell
+    np.testing.assert_array_equal(new.counts[:, 0], [32, 0])
+
+
+def test_the_delta_rule_depends_on_the_batch_order_and_repeats_it():
+    # two candidates neither of which replaces the other: whichever comes first keeps the cell
+    store = _store([-jnp.inf], [jnp.nan])
+    cells = jnp.zeros(2, jnp.int32)
+    x, y = (1.35, -0.9), (1.3, -0.85)
+    for a, b in ((x, y), (y, x)):
+        assert not bool(insertion.delta_rule(*map(jnp.float32, b), *a, 0.3, 0.1))
+    forward = insertion.insert_delta(
+        store, cells, _candidates([1.35, 1.3], [-0.9, -0.85]), 0.3, 0.1
+    )
+    backward = insertion.insert_delta(
+        store, cells, _candidates([1.3, 1.35], [-0.85, -0.9]), 0.3, 0.1
+    )
+    assert _winners(forward) == [100.0] and float(forward.fitness[0, 0]) == np.float32(1.35)
+    assert _winners(backward) == [100.0] and float(backward.fitness[0, 0]) == np.float32(1.3)
+    # the same batch in the same order: the same store
+    again = insertion.insert_delta(store, cells, _candidates([1.35, 1.3], [-0.9, -0.85]), 0.3, 0.1)
+    jax.tree_util.tree_map(np.testing.assert_array_equal, forward, again)
+
+
+def test_a_deeper_cell_walks_the_evicted_occupant_down():
+    store = empty_store(1, 2, 1, 2, {"reproducibility": jnp.zeros((1, 2))})
+    store = store._replace(
+        genotypes=jnp.asarray([[[0.0], [1.0]]]),
+        fitness=jnp.asarray([[1.0, 0.5]]),
+        counts=jnp.full((1, 2), 32, jnp.int32),
+        extra={"reproducibility": jnp.asarray([[-0.5, -0.2]])},
+    )
+    # beats slot 0 by (A): it takes it, and the old slot 0 beats slot 1 by (A) in turn
+    new = insertion.insert_delta(
+        store, jnp.zeros(1, jnp.int32), _candidates([2.0], [-1.0]), 0.3, 0.1
+    )
+    np.testing.assert_array_equal(new.genotypes[0, :, 0], [100.0, 0.0])
+    np.testing.assert_array_equal(new.extra["reproducibility"][0], np.float32([-1.0, -0.5]))
+
+
+def _problem(preference=None):
+    return Problem(64, 16, 8, 2, (0.0, 1.0), preference)
+
+
+def _lookup():
+    centroids = archive.cvt_centroids(
+        jax.random.key(0), 16, descriptor_bounds=((0, 0), (1, 1)), num_samples=2000
+    )
+    return archive.cell_lookup(centroids)
+
+
+def _one_generation(name, preference=(0.0, 0.2), **overrides):
+    task = uqd_envs.make("arm-two-var-v0")
+    algorithm = uqd_algos.make_config(name, num_samples=4, **overrides).build(_problem(preference))
+    keys = iter(jax.random.split(jax.random.key(3), 8))
+    samples: dict[bytes, list] = {}
+    evaluate = recording_evaluator(task, keys, samples)
+    request = algorithm.init_request(task.init_params(next(keys), algorithm.budget.init_batch_size))
+    state = algorithm.init(next(keys), _lookup(), request, *evaluate(request))
+    return state.store, samples
+
+
+@pytest.mark.parametrize("name", ["map-elites-sampling-reprod", "map-elites-weighted"])
+def test_stored_reproducibility_is_minus_the_mean_descriptor_std_of_the_samples(name):
+    store, samples = _one_generation(name)
+    filled = np.flatnonzero(np.asarray(store.occupancy[:, 0]))
+    assert filled.size > 0
+    for cell in filled:
+        drawn = samples[np.asarray(store.genotypes[cell, 0]).tobytes()]
+        descriptors = np.asarray([d for _, d in drawn])
+        assert descriptors.shape == (4, 2)
+        expected = -descriptors.std(axis=0).mean()
+        assert float(store.extra["reproducibility"][cell, 0]) == pytest.approx(expected, rel=1e-5)
+        assert float(store.fitness[cell, 0]) == pytest.approx(np.mean([f for f, _ in drawn]))
+
+
+def test_weighted_and_reprod_keep_the_best_score_and_leave_ties_to_the_elite():
+    build = Composition(samples=2, ordering="weighted", preference=(1.0, 0.0))
+    assert build.needs_preference and build.reproducible
+    store = _store([1.0, -jnp.inf], [-0.5, jnp.nan])
+    weight = (1.0 + 1e-4) / (0.0 + 1e-4)  # w = (delta_f + rho) / (delta_r + rho)
+
+    def score(slots):
+        filled = slots.fitness > -jnp.inf
+        return slots.fitness + weight * jnp.where(filled, slots.extra["reproducibility"], 0.0)
+
+    cells = jnp.asarray([0, 0, 1], jnp.int32)
+    # cell 0: 1.0 - 0.5 w is the elite's; 0.0 - 0.49 w is better, 5.0 - 0.6 w is worse
+    new = insertion.insert_top_depth(
+        store, cells, _candidates([5.0, 0.0, -3.0], [-0.6, -0.49, -1.0]), score
+    )
+    assert _winners(new) == [101.0, 102.0]
+    tie = insertion.insert_top_depth(store, cells[:1], _candidates([1.0], [-0.5]), score)
+    assert _winners(tie) == [0.0, -1.0]  # strict: an equal score keeps the elite
+
+
+def test_the_weighted_and_delta_algorithms_take_the_tasks_preference_or_their_own():
+    with pytest.raises(ValueError, match="map-elites-weighted needs a preference"):
+        uqd_algos.make_config("map-elites-weighted").build(_problem(None))
+    with pytest.raises(ValueError, match="map-elites-delta needs a preference"):
+        uqd_algos.run("map-elites-delta", "arm-v0", 64, 1, jax.random.key(0), progress=False)
+    # the reprod rule takes none; the others take their own over the task's
+    uqd_algos.make_config("map-elites-sampling-reprod").build(_problem(None))
+    own = uqd_algos.make_config("map-elites-weighted", preference=(0.5, 0.5))
+    assert own.composition.preference == (0.5, 0.5)
+    own.build(_problem(None))
+    with pytest.raises(ValueError, match="preference must be finite"):
+        uqd_algos.make_config("map-elites-weighted", preference=(-1.0, 0.5))
+    with pytest.raises(ValueError, match="rule must be one of"):
+        uqd_algos.make_config("map-elites-weighted", rule="pareto")
+    with pytest.raises(ValueError, match="rho must be a finite number > 0"):
+        uqd_algos.make_config("map-elites-weighted", rho=0.0)
+    with pytest.raises(ValueError, match="ordering 'weighted' needs the elitist or top-k"):
+        Composition(ordering="weighted", insertion="add-all", depth=2)
+    with pytest.raises(ValueError, match="need no extraction, mean estimates"):
+        Composition(ordering="reproducibility", estimates="buffer")
+
+
+def test_budgets_are_those_of_map_elites_sampling():
+    for name in ("map-elites-sampling-reprod", "map-elites-weighted", "map-elites-delta"):
+        budget = uqd_algos.make_config(name).budget(4096)
+        assert (budget.batch_size, budget.evaluations_per_generation) == (128, 4096)
+        with pytest.raises(ValueError, match="smallest valid sampling_size is 32"):
+            uqd_algos.make_config(name).budget(31)
+
+
+def test_on_the_two_variance_arm_the_reproducibility_rules_prefer_low_noise_genotypes():
+    # the Arm Two-Var has zero fitness: the only thing to prefer is the low-noise half of the
+    # genotype space (prod(x - 0.5) >= 0); MAP-Elites-sampling keeps whichever came first
+    kwargs = dict(log_every=20, num_reevals=4, num_cells=64, progress=False)
+    share = {}
+    for name in ("map-elites-sampling", "map-elites-weighted", "map-elites-delta"):
+        result = uqd_algos.run(name, "arm-two-var-v0", 1024, 20, jax.random.key(0), **kwargs)
+        genotypes = np.asarray(result.archive.genotypes)[
+            np.asarray(result.archive.fitness) > -np.inf
+        ]
+        share[name] = float(np.mean(np.prod(genotypes - 0.5, axis=1) >= 0))
+    assert share["map-elites-weighted"] > share["map-elites-sampling"] + 0.1, share
+    assert share["map-elites-delta"] > share["map-elites-sampling"] + 0.1, share

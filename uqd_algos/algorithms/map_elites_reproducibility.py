@@ -1,0 +1,77 @@
+"""MAP-Elites for performance and reproducibility: ME-Sampling-Reprod, ME-Weighted, ME-Delta.
+
+See docs/methodology.md: Performance and reproducibility.
+
+One elite per cell, each offspring evaluated ``N = 32`` times (``B = S / N``), no
+re-evaluation: MAP-Elites-sampling with another rule for who keeps a cell. A solution's
+reproducibility is ``r = -`` the mean over the descriptor dimensions of the (population) std of
+its ``N`` descriptor samples; its fitness and descriptor are the means. The rules:
+
+* ``reprod`` (ME-Sampling-Reprod): the most reproducible solution keeps the cell (its stored
+  fitness stays the mean fitness, so the uncorrected metrics keep their meaning);
+* ``weighted`` (ME-Weighted): the largest ``f + w r``, ``w = (delta_f + rho) / (delta_r + rho)``;
+* ``delta`` (ME-Delta): the Delta rule, one offspring at a time in batch order
+  (:func:`uqd_algos.modules.insertion.delta_rule`).
+
+``(delta_f, delta_r)`` is the task's declared preference unless the config gives one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+from uqd_algos.compose import Composed, Composition
+
+__all__ = ["MapElitesReproducibilityConfig"]
+
+_NAMES = {
+    "reprod": "map-elites-sampling-reprod",
+    "weighted": "map-elites-weighted",
+    "delta": "map-elites-delta",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class MapElitesReproducibilityConfig(Composed):
+    """MAP-Elites-sampling with a reproducibility-aware rule for the cell's elite.
+
+    Attributes:
+        rule: ``"reprod"``, ``"weighted"`` or ``"delta"`` (see the module docstring).
+        num_samples: Evaluations per offspring ``N``.
+        preference: ``(delta_f, delta_r)``; ``None`` takes the task's.
+        rho: ``rho`` of the weighted rule's ``w``.
+        iso_sigma: Iso+LineDD isotropic std.
+        line_sigma: Iso+LineDD line std.
+    """
+
+    rule: Literal["reprod", "weighted", "delta"] = "weighted"
+    num_samples: int = 32
+    preference: tuple[float, float] | None = None
+    rho: float = 1e-4
+    iso_sigma: float = 0.005
+    line_sigma: float = 0.05
+
+    positive_fields = ("num_samples",)
+
+    def __post_init__(self) -> None:
+        if self.rule not in _NAMES:
+            raise ValueError(f"rule must be one of {tuple(_NAMES)}, got {self.rule!r}")
+        super().__post_init__()
+
+    @property
+    def name(self) -> str:
+        """The registry name of this rule."""
+        return _NAMES[self.rule]
+
+    @property
+    def composition(self) -> Composition:
+        """Uniform-top selection, ``N`` samples, no extraction, ``D = 1``, the rule's insertion."""
+        ordering = {"reprod": "reproducibility", "weighted": "weighted", "delta": "fitness"}
+        return self.modules(
+            samples=self.num_samples,
+            ordering=ordering[self.rule],
+            insertion="delta" if self.rule == "delta" else "elitist",
+            preference=self.preference,
+            rho=self.rho,
+        )
