@@ -1,7 +1,10 @@
 """The Brax pipeline option: MJX solver limits and the MJX pipeline on every physics task."""
 
+import os
+
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 import pytest
 
@@ -53,3 +56,24 @@ def test_unsupported_hexapod_pipelines_are_refused():
     for pipeline in ("positional", "generalized"):
         with pytest.raises(ValueError, match="the Hexapod supports the pipelines"):
             uqd_envs.make("hexapod-v0", pipeline=pipeline)
+
+
+def test_brax_accepts_mujoco_models_without_geom_solmix():
+    # MuJoCo 4.1 dropped MjModel.geom_solmix, which Brax 0.14's validate_model reads: every
+    # Brax task failed to load with an AttributeError
+    model = mujoco.MjModel.from_xml_path(os.fspath(hexapod.HEXAPOD_XML))
+
+    class WithoutSolmix:  # the model as MuJoCo 4.1 gives it, whatever MuJoCo is installed
+        def __getattr__(self, name):
+            if name == "geom_solmix":
+                raise AttributeError(name)
+            return getattr(model, name)
+
+    mjcf = brax_backend._brax_mjcf()
+    mjcf.validate_model(WithoutSolmix())  # no AttributeError: there is nothing uneven to refuse
+    assert brax_backend._brax_mjcf().validate_model is mjcf.validate_model  # wrapped once
+    if hasattr(model, "geom_solmix"):  # an older MuJoCo: Brax's own check still refuses
+        uneven = mujoco.MjModel.from_xml_path(os.fspath(hexapod.HEXAPOD_XML))
+        uneven.geom_solmix[0] = 0.5
+        with pytest.raises(NotImplementedError, match="geom_solmix"):
+            mjcf.validate_model(uneven)

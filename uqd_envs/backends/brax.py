@@ -22,6 +22,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from uqd_envs.policies import MLPPolicy
 
@@ -60,6 +61,42 @@ def _quiet():
         yield
 
 
+class _UniformSolmix:
+    """An ``MjModel`` seen with a uniform ``geom_solmix`` (see :func:`_brax_mjcf`)."""
+
+    def __init__(self, model) -> None:
+        self._model = model
+
+    def __getattr__(self, name: str):
+        if name == "geom_solmix":
+            return np.ones(self._model.ngeom)
+        return getattr(self._model, name)
+
+
+def _brax_mjcf():
+    """``brax.io.mjcf``, made to accept the models of MuJoCo 4.1 and later.
+
+    MuJoCo 4.1 dropped ``MjModel.geom_solmix``; Brax 0.14's ``validate_model`` still reads it, to
+    refuse a model whose geoms mix their solver parameters unevenly, and so fails on every model
+    (an ``AttributeError`` for the Ant, the Walker and the Hexapod alike). Where the field is
+    gone there is nothing uneven to refuse, and the check reads a uniform one; with an older
+    MuJoCo Brax's own check runs unchanged. Brax's other checks always run.
+    """
+    from brax.io import mjcf
+
+    original = mjcf.validate_model
+    if not getattr(original, "uqd_accepts_missing_solmix", False):
+
+        def validate_model(model) -> None:
+            if not hasattr(model, "geom_solmix"):
+                model = _UniformSolmix(model)
+            return original(model)
+
+        validate_model.uqd_accepts_missing_solmix = True
+        mjcf.validate_model = validate_model
+    return mjcf
+
+
 def _check_pipeline(pipeline: str) -> None:
     if pipeline not in PIPELINES:
         raise ValueError(f"pipeline must be one of {PIPELINES}, got {pipeline!r}")
@@ -87,9 +124,7 @@ def load_system(path: str | os.PathLike, pipeline: str):
     """
     _check_pipeline(pipeline)
     with _quiet():
-        from brax.io import mjcf
-
-        return mjcf.load(os.fspath(path))
+        return _brax_mjcf().load(os.fspath(path))
 
 
 def make_env(name: str, pipeline: str, **kwargs: Any):
@@ -105,6 +140,7 @@ def make_env(name: str, pipeline: str, **kwargs: Any):
     with _quiet():
         from brax import envs
 
+        _brax_mjcf()  # (the environments load their models through it)
         env = envs.get_environment(name, backend=pipeline, **kwargs)
     if pipeline == "mjx":  # Brax limits the solver of some environments only (the Ant's)
         env.sys = env.sys.tree_replace(MJX_SOLVER_LIMITS)
