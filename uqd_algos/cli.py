@@ -296,7 +296,12 @@ def _cmd_demo(args) -> int:
     names = []  # MAP-Elites is defined at every S >= 1, which --sampling-size ensures
     for name in uqd_algos.list_algorithms():
         try:
-            uqd_algos.make_config(name).budget(args.sampling_size, args.num_cells)
+            config = uqd_algos.make_config(name)
+            config.budget(args.sampling_size, args.num_cells)
+            composition = getattr(config, "composition", None)
+            takes_preference = composition is not None and composition.needs_preference
+            if takes_preference and task.spec.preference is None:
+                raise ValueError(f"it needs a preference, which {args.task} does not declare")
             names.append(name)
         except ValueError as error:
             print(f"skipped {name}: {error}")

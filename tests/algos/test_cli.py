@@ -124,6 +124,11 @@ def test_demo_at_small_scale(tmp_path, capsys):
     printed = capsys.readouterr().out
     for name in ("map-elites", "deep-grid-sampling", "archive-sampling", "adaptive-sampling"):
         assert name in printed
+    # the noisy Arm declares no preference: the algorithms that take one are left out, saying so
+    for name in ("map-elites-weighted", "map-elites-delta"):
+        assert f"skipped {name}: it needs a preference, which arm-v0 does not declare" in printed
+        assert not (out / name).exists()
+    assert (out / "map-elites-sampling-reprod" / "rows.parquet").exists()
     assert (out / "corrected_archives.png").stat().st_size > 10_000
     assert (out / "map-elites" / "rows.parquet").exists()
 
