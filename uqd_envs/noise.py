@@ -406,7 +406,28 @@ class FitnessProportionalDescriptor(NoiseModel):
 
 
 @dataclasses.dataclass(frozen=True)
-class FitnessGatedDescriptor(NoiseModel):
+class _FitnessDependentDescriptor(NoiseModel):
+    """``d += s(f) N(0, I)``, a descriptor std set by the noiseless fitness (``_std``)."""
+
+    is_deterministic = False
+    has_true_outcome = True
+
+    def _std(self, fitness: jax.Array, size: int) -> jax.Array:
+        raise NotImplementedError
+
+    def perturb_outcome(self, key, params, fitness, descriptor):
+        del params
+        std = self._std(fitness, descriptor.shape[-1])
+        return fitness, descriptor + std * jax.random.normal(key, descriptor.shape, jnp.float32)
+
+    def true_outcome(self, params, fitness, descriptor):
+        del params
+        std = self._std(fitness, descriptor.shape[-1])
+        return fitness, descriptor, jnp.zeros_like(fitness), std
+
+
+@dataclasses.dataclass(frozen=True)
+class FitnessGatedDescriptor(_FitnessDependentDescriptor):
     """``d += std * N(0, I)`` only where the noiseless fitness lies in ``fitness_range``.
 
     The peak and deceptive direct-mapping tasks of the performance-reproducibility paper
@@ -420,8 +441,6 @@ class FitnessGatedDescriptor(NoiseModel):
 
     std: float | tuple[float, ...] = 0.05
     fitness_range: tuple[float, float] = (0.9, math.inf)
-    is_deterministic = False
-    has_true_outcome = True
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "std", _check_std("std", self.std))
@@ -443,19 +462,9 @@ class FitnessGatedDescriptor(NoiseModel):
         noisy = (fitness >= low) & (fitness <= high)
         return jnp.where(noisy, _per_dim(self.std, size), 0.0)
 
-    def perturb_outcome(self, key, params, fitness, descriptor):  # noqa: D102
-        del params
-        std = self._std(fitness, descriptor.shape[-1])
-        return fitness, descriptor + std * jax.random.normal(key, descriptor.shape, jnp.float32)
-
-    def true_outcome(self, params, fitness, descriptor):  # noqa: D102
-        del params
-        std = self._std(fitness, descriptor.shape[-1])
-        return fitness, descriptor, jnp.zeros_like(fitness), std
-
 
 @dataclasses.dataclass(frozen=True)
-class FitnessScaledDescriptor(NoiseModel):
+class FitnessScaledDescriptor(_FitnessDependentDescriptor):
     """``d += factor * f * N(0, I)``: the fitter, the less reproducible (the linear trade-off).
 
     The noiseless fitness must be non-negative (it is a standard deviation once scaled).
@@ -465,8 +474,6 @@ class FitnessScaledDescriptor(NoiseModel):
     """
 
     factor: float = 1.0
-    is_deterministic = False
-    has_true_outcome = True
 
     def __post_init__(self) -> None:
         factor = _check_std("factor", self.factor)
@@ -476,13 +483,3 @@ class FitnessScaledDescriptor(NoiseModel):
 
     def _std(self, fitness: jax.Array, size: int) -> jax.Array:
         return jnp.broadcast_to(self.factor * jnp.maximum(fitness, 0.0), (size,))
-
-    def perturb_outcome(self, key, params, fitness, descriptor):  # noqa: D102
-        del params
-        std = self._std(fitness, descriptor.shape[-1])
-        return fitness, descriptor + std * jax.random.normal(key, descriptor.shape, jnp.float32)
-
-    def true_outcome(self, params, fitness, descriptor):  # noqa: D102
-        del params
-        std = self._std(fitness, descriptor.shape[-1])
-        return fitness, descriptor, jnp.zeros_like(fitness), std

@@ -8,9 +8,8 @@ import pytest
 import uqd_algos
 import uqd_envs
 from tests.algos.recording import check_sample_means, recording_evaluator
-from tests.algos.stores import numbered_store
+from tests.algos.stores import numbered_candidates, numbered_store, one_slot_store
 from uqd_algos.compose import Composition, _mean_pairwise_distance, _modal_cells
-from uqd_algos.containers import Candidates, empty_store
 from uqd_algos.core import Problem
 from uqd_algos.modules import estimates, insertion
 from uqd_algos.modules.extraction import Extraction, extract
@@ -183,24 +182,11 @@ def test_spread_is_the_mean_pairwise_distance():
 
 
 def _low_spread_store(fitness, spread):
-    store = empty_store(2, 1, 1, 2, {"spread": jnp.zeros((2, 1))})
-    fitness = jnp.asarray(fitness, jnp.float32)[:, None]
-    return store._replace(
-        fitness=fitness,
-        counts=jnp.where(fitness > -jnp.inf, 32, 0).astype(jnp.int32),
-        extra={"spread": jnp.asarray(spread, jnp.float32)[:, None]},
-    )
+    return one_slot_store(fitness, spread=spread)
 
 
 def _candidates(fitness, spread):
-    n = len(fitness)
-    return Candidates(
-        (100 + jnp.arange(n, dtype=jnp.float32))[:, None],
-        jnp.asarray(fitness, jnp.float32),
-        jnp.zeros((n, 2)),
-        jnp.full(n, 32, jnp.int32),
-        {"spread": jnp.asarray(spread, jnp.float32)},
-    )
+    return numbered_candidates(fitness, spread=spread)
 
 
 def test_low_spread_inserts_iff_fitter_and_not_more_spread():

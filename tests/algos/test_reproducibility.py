@@ -8,35 +8,20 @@ import pytest
 import uqd_algos
 import uqd_envs
 from tests.algos.recording import recording_evaluator
+from tests.algos.stores import numbered_candidates, one_slot_store
 from uqd_algos.compose import Composition
-from uqd_algos.containers import Candidates, empty_store
+from uqd_algos.containers import empty_store
 from uqd_algos.core import Problem
 from uqd_algos.modules import insertion
 from uqd_envs import archive
 
 
 def _store(fitness, reproducibility):
-    """Cells of one slot holding genotype ``c`` (``-1`` when empty)."""
-    store = empty_store(len(fitness), 1, 1, 2, {"reproducibility": jnp.zeros((len(fitness), 1))})
-    fitness = jnp.asarray(fitness, jnp.float32)[:, None]
-    filled = fitness > -jnp.inf
-    return store._replace(
-        genotypes=jnp.where(filled, jnp.arange(len(fitness))[:, None], -1.0)[..., None],
-        fitness=fitness,
-        counts=jnp.where(filled, 32, 0).astype(jnp.int32),
-        extra={"reproducibility": jnp.asarray(reproducibility, jnp.float32)[:, None]},
-    )
+    return one_slot_store(fitness, reproducibility=reproducibility)
 
 
 def _candidates(fitness, reproducibility):
-    n = len(fitness)
-    return Candidates(
-        (100 + jnp.arange(n, dtype=jnp.float32))[:, None],
-        jnp.asarray(fitness, jnp.float32),
-        jnp.zeros((n, 2)),
-        jnp.full(n, 32, jnp.int32),
-        {"reproducibility": jnp.asarray(reproducibility, jnp.float32)},
-    )
+    return numbered_candidates(fitness, reproducibility=reproducibility)
 
 
 def _winners(store):
