@@ -190,3 +190,28 @@ def test_gated_noise_refuses_a_bad_band():
         noise.FitnessGatedDescriptor(std=0.1, fitness_range=(0.7, 0.6))
     with pytest.raises(ValueError, match="factor must be"):
         noise.FitnessScaledDescriptor(factor=-1.0)
+
+
+def test_trade_off_metrics_from_the_ground_truth():
+    task = uqd_envs.make("arm-two-var-v0")
+    low, high = (0.6,) * 8, (0.4,) + (0.6,) * 7  # prod(x - 0.5) >= 0 (std 0.01) and < 0 (0.1)
+    genotypes = np.asarray([low, low, high, low, high], np.float32)
+    filled = np.asarray([True, True, True, True, False])
+    # four filled cells: three low-noise (spread 0.01), one at 0.1
+    assert metrics.low_noise_share(task, genotypes, filled, max_spread=0.01) == 0.75
+    assert metrics.mean_true_spread(task, genotypes, filled) == pytest.approx(0.0325, rel=1e-6)
+    assert metrics.low_noise_share(task, genotypes, max_spread=0.1) == 1.0  # all five cells
+    assert metrics.low_noise_share(task, genotypes, max_spread=0.0) == 0.0
+    nothing = np.zeros(5, bool)
+    assert math.isnan(metrics.mean_true_spread(task, genotypes, nothing))
+    assert math.isnan(metrics.low_noise_share(task, genotypes, nothing, max_spread=0.01))
+    with pytest.raises(ValueError, match="max_spread must be a finite number >= 0"):
+        metrics.low_noise_share(task, genotypes, max_spread=-0.1)
+    with pytest.raises(TypeError, match="max_spread must be a number"):
+        metrics.low_noise_share(task, genotypes, max_spread="0.01")
+    with pytest.raises(ValueError, match=r"genotypes must have shape \(N, 8\)"):
+        metrics.mean_true_spread(task, genotypes[:, :3])
+    with pytest.raises(ValueError, match="occupancy must be a bool array of shape"):
+        metrics.mean_true_spread(task, genotypes, filled[:3])
+    with pytest.raises(ValueError, match="has no ground truth"):
+        metrics.mean_true_spread(uqd_envs.make("arm-multimodal-fit-v0"), genotypes)

@@ -8,6 +8,8 @@
   :func:`reproducibility_score`, :func:`fitness_reproducibility_score`, their per-cell terms
   :func:`reproducibility_per_cell` and :func:`max_dispersion_per_cell` (``V_max``).
 * :mod:`~uqd_envs.metrics.convergence`: :func:`time_to_convergence`.
+* :mod:`~uqd_envs.metrics.tradeoff`: :func:`mean_true_spread`, :func:`low_noise_share` (from a
+  task's ground truth).
 """
 
 from uqd_envs.metrics.convergence import time_to_convergence
@@ -35,6 +37,7 @@ from uqd_envs.metrics.reproducibility import (
     reproducibility_per_cell,
     reproducibility_score,
 )
+from uqd_envs.metrics.tradeoff import low_noise_share, mean_true_spread
 
 __all__ = [
     "DISPERSIONS",
@@ -46,8 +49,10 @@ __all__ = [
     "coverage",
     "dispersion_archives",
     "fitness_reproducibility_score",
+    "low_noise_share",
     "max_dispersion_per_cell",
     "max_fitness",
+    "mean_true_spread",
     "qd_metrics",
     "qd_score",
     "qd_score_loss",
