@@ -8,6 +8,7 @@ always run.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import jax
@@ -21,8 +22,20 @@ __all__ = [
     "as_positive_int",
     "as_bool_mask",
     "as_float_array",
+    "as_float_pair",
     "is_traced",
 ]
+
+
+def as_float_pair(name: str, value: Any) -> tuple[float, float]:
+    """``value`` as a ``(low, high)`` pair of floats with ``low <= high`` (either may be inf)."""
+    try:
+        low, high = (float(v) for v in value)
+    except (TypeError, ValueError) as error:
+        raise TypeError(f"{name} must be a pair (low, high) of numbers, got {value!r}") from error
+    if math.isnan(low) or math.isnan(high) or not low <= high:
+        raise ValueError(f"{name} must satisfy low <= high, got {value!r}")
+    return low, high
 
 
 def is_traced(x: Any) -> bool:

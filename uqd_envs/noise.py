@@ -27,6 +27,8 @@ from collections.abc import Sequence
 import jax
 import jax.numpy as jnp
 
+from uqd_envs import _validation
+
 __all__ = [
     "NoiseModel",
     "NoNoise",
@@ -444,15 +446,8 @@ class FitnessGatedDescriptor(_FitnessDependentDescriptor):
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "std", _check_std("std", self.std))
-        try:
-            low, high = (float(v) for v in self.fitness_range)
-        except (TypeError, ValueError) as error:
-            raise TypeError(
-                f"fitness_range must be a pair (low, high) of numbers, got {self.fitness_range!r}"
-            ) from error
-        if math.isnan(low) or math.isnan(high) or not low <= high:
-            raise ValueError(f"fitness_range must satisfy low <= high, got {self.fitness_range!r}")
-        object.__setattr__(self, "fitness_range", (low, high))
+        fitness_range = _validation.as_float_pair("fitness_range", self.fitness_range)
+        object.__setattr__(self, "fitness_range", fitness_range)
 
     def validate_for(self, *, genotype_size: int, descriptor_size: int) -> None:  # noqa: D102
         _check_dims("std", self.std, descriptor_size, "descriptor_size")

@@ -12,6 +12,7 @@ import math
 import re
 from typing import Literal
 
+from uqd_envs import _validation
 from uqd_envs.noise import NoiseModel
 
 __all__ = ["TaskSpec", "check_preference"]
@@ -19,16 +20,6 @@ __all__ = ["TaskSpec", "check_preference"]
 _ID_PATTERN = re.compile(r"^[a-z0-9]+(?:-[a-z0-9]+)*-v(\d+)$")
 
 InitSampler = Literal["uniform", "half-normal", "mlp-lecun-uniform"]
-
-
-def _as_float_pair(name: str, value: object) -> tuple[float, float]:
-    try:
-        low, high = (float(v) for v in value)  # type: ignore[union-attr]
-    except (TypeError, ValueError) as error:
-        raise TypeError(f"{name} must be a pair (low, high) of numbers, got {value!r}") from error
-    if math.isnan(low) or math.isnan(high) or not low <= high:
-        raise ValueError(f"{name} must satisfy low <= high, got {value!r}")
-    return low, high
 
 
 def check_preference(name: str, value: object) -> tuple[float, float]:
@@ -116,11 +107,15 @@ class TaskSpec:
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"{name} must be a positive int, got {value!r}")
         object.__setattr__(
-            self, "genotype_bounds", _as_float_pair("genotype_bounds", self.genotype_bounds)
+            self,
+            "genotype_bounds",
+            _validation.as_float_pair("genotype_bounds", self.genotype_bounds),
         )
-        object.__setattr__(self, "init_bounds", _as_float_pair("init_bounds", self.init_bounds))
         object.__setattr__(
-            self, "fitness_bounds", _as_float_pair("fitness_bounds", self.fitness_bounds)
+            self, "init_bounds", _validation.as_float_pair("init_bounds", self.init_bounds)
+        )
+        object.__setattr__(
+            self, "fitness_bounds", _validation.as_float_pair("fitness_bounds", self.fitness_bounds)
         )
         if self.init_sampler not in ("uniform", "half-normal", "mlp-lecun-uniform"):
             raise ValueError(

@@ -456,11 +456,6 @@ def reevaluate(
     pad_keys = jax.random.split(pad_root, max(padding, 1) + 1)
     draw_root = pad_keys[-1]
     pad_keys = np.asarray(jax.random.key_data(pad_keys[:-1]))
-    keys = np.concatenate([row_keys[filled_rows], pad_keys[:padding]])
-    block_genotypes = np.zeros((num_chunks * chunk, num_slots, genes), np.float32)
-    block_genotypes[:num_filled] = np.asarray(genotypes)[filled_rows]
-    block_fitness = np.zeros((num_chunks * chunk, num_slots), np.float32)
-    block_fitness[:num_filled] = host_fitness[filled_rows]
 
     compiled.release_if_crowded()  # see uqd_envs.compiled
     estimates = (
@@ -487,6 +482,11 @@ def reevaluate(
             for estimate, output in zip(estimates, truth, strict=True):
                 estimate[filled_rows] = np.asarray(output)
     else:
+        keys = np.concatenate([row_keys[filled_rows], pad_keys[:padding]])
+        block_genotypes = np.zeros((num_chunks * chunk, num_slots, genes), np.float32)
+        block_genotypes[:num_filled] = np.asarray(genotypes)[filled_rows]
+        block_fitness = np.zeros((num_chunks * chunk, num_slots), np.float32)
+        block_fitness[:num_filled] = host_fitness[filled_rows]
         run, reduce = _chunk_fn(
             task, num_reevals, statistic, selector, task.spec.has_outcome_only_noise
         )
