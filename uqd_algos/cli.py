@@ -298,9 +298,7 @@ def _cmd_demo(args) -> int:
         try:
             config = uqd_algos.make_config(name)
             config.budget(args.sampling_size, args.num_cells)
-            composition = getattr(config, "composition", None)
-            takes_preference = composition is not None and composition.needs_preference
-            if takes_preference and task.spec.preference is None:
+            if getattr(config, "needs_task_preference", False) and task.spec.preference is None:
                 raise ValueError(f"it needs a preference, which {args.task} does not declare")
             names.append(name)
         except ValueError as error:

@@ -25,13 +25,14 @@ One generation:
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Any, ClassVar, Literal, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-from uqd_algos.containers import Candidates, CellStore, empty_like, empty_store
+from uqd_algos.containers import Candidates, CellStore, empty_like, empty_store, top_layer
 from uqd_algos.core import (
     Algorithm,
     ArchiveState,
@@ -41,15 +42,16 @@ from uqd_algos.core import (
     check_int,
     check_sampling_size,
 )
-from uqd_algos.modules import estimates, insertion, samples, selection, variation
+from uqd_algos.modules import estimates, insertion, pareto, samples, selection, variation
 from uqd_algos.modules.extraction import Extraction, extract
 from uqd_envs.archive import cell_index
 from uqd_envs.metrics import roulette_selector
 from uqd_envs.spec import check_preference
 
-__all__ = ["Composed", "Composition", "Layout", "build"]
+__all__ = ["FINALS", "INSERTIONS", "ORDERINGS", "Composed", "Composition", "Layout", "build"]
 
-INSERTIONS = ("elitist", "top-k", "add-all", "low-spread", "delta")
+INSERTIONS = ("elitist", "top-k", "add-all", "low-spread", "delta", "pareto")
+FINALS = ("top-layer", "roulette", "preference", "fitness", "reproducibility")
 ORDERINGS = ("fitness", "reproducibility", "weighted")
 
 
@@ -58,8 +60,10 @@ class Composition:
     """The modules of one algorithm (static configuration).
 
     Attributes:
-        selection: Parent selection, ``"uniform-top"`` (uniform filled cell, its top slot) or
-            ``"roulette"`` (Deep-Grid's in-cell roulette).
+        selection: Parent selection, ``"uniform-top"`` (uniform filled cell, its top slot),
+            ``"roulette"`` (Deep-Grid's in-cell roulette), ``"uniform-member"`` (uniform filled
+            cell, uniform filled slot: MOME-R) or ``"crowding"`` (uniform filled cell, a front
+            member by crowding distance: MOME-R's biased variant).
         variation: ``"isoline"`` (Iso+LineDD of two selected parents) or ``"random"`` (uniform
             genotypes in the task's bounds; no selection).
         iso_sigma: Iso+LineDD isotropic std.
@@ -75,7 +79,11 @@ class Composition:
         buffer_size: ``E``, samples a buffer holds.
         insertion: ``"elitist"`` (``D = 1``), ``"top-k"`` (elitist depth ``D`` by the
             ordering), ``"add-all"`` (Deep-Grid), ``"low-spread"`` (ME-LS, ``D = 1``) or
-            ``"delta"`` (the Delta rule in batch order, docs/methodology.md: ME-Delta).
+            ``"delta"`` (the Delta rule in batch order, docs/methodology.md: ME-Delta) or
+            ``"pareto"`` (a Pareto front of at most ``D`` members per cell over fitness and
+            reproducibility, docs/methodology.md: MOME-R).
+        overflow: What a full Pareto front keeps: ``"first"`` (its members) or
+            ``"crowding"`` (the ``D`` largest crowding distances).
         ordering: The score the elitist and top-k insertions keep the best of: ``"fitness"``,
             ``"reproducibility"`` (``r = -`` the mean descriptor std of a solution's samples)
             or ``"weighted"`` (``f + w r`` with ``w = (delta_f + rho) / (delta_r + rho)``).
@@ -84,8 +92,11 @@ class Composition:
         rho: ``rho`` of the weight.
         batch_ties: Which of several candidates of one cell in a batch the low-spread rule
             keeps: ``"fittest"`` or ``"last"`` (QDax's scatter on a CPU).
-        final: The final archive: ``"top-layer"`` (each cell's best slot) or ``"roulette"``
-            (Deep-Grid's in-cell draw for the corrected metrics).
+        final: The final archive: ``"top-layer"`` (each cell's best slot by the ordering; the
+            first slot for the Delta rule), ``"roulette"`` (Deep-Grid's in-cell draw for the
+            corrected metrics) or the slot of the largest ``"preference"`` score
+            (``f + (delta_f / delta_r) r``, no ``rho``), ``"fitness"`` or
+            ``"reproducibility"`` (MOME-R's projections of its fronts).
         initial_population: ``"batch"`` (``B`` individuals, the 2023 paper) or
             ``"sampling-size"`` (``floor(S / N)`` individuals, the Extract-QD code).
     """
@@ -101,21 +112,25 @@ class Composition:
     depth: int = 1
     estimates: Literal["mean", "buffer"] = "mean"
     buffer_size: int = 500
-    insertion: Literal["elitist", "top-k", "add-all", "low-spread", "delta"] = "elitist"
+    insertion: Literal["elitist", "top-k", "add-all", "low-spread", "delta", "pareto"] = "elitist"
+    overflow: Literal["first", "crowding"] = "first"
     ordering: Literal["fitness", "reproducibility", "weighted"] = "fitness"
     preference: tuple[float, float] | None = None
     rho: float = 1e-4
     batch_ties: Literal["fittest", "last"] = "fittest"
-    final: Literal["top-layer", "roulette"] = "top-layer"
+    final: Literal["top-layer", "roulette", "preference", "fitness", "reproducibility"] = (
+        "top-layer"
+    )
     initial_population: Literal["batch", "sampling-size"] = "batch"
 
     def __post_init__(self) -> None:
         choices = {
-            "selection": tuple(selection.SELECTIONS),
+            "selection": (*selection.SELECTIONS, "crowding"),
             "variation": ("isoline", "random"),
             "estimates": estimates.ESTIMATES,
             "insertion": INSERTIONS,
-            "final": ("top-layer", "roulette"),
+            "final": FINALS,
+            "overflow": pareto.OVERFLOWS,
             "initial_population": ("batch", "sampling-size"),
             "batch_ties": ("fittest", "last"),
             "ordering": ORDERINGS,
@@ -149,15 +164,19 @@ class Composition:
                 f"{self.insertion!r}"
             )
         if self.reproducible and (
-            self.extraction.kind != "none" or self.estimates != "mean" or self.adaptive_samples
+            self.adaptive_samples or (self.extraction.kind != "none" and self.estimates == "mean")
         ):
             raise ValueError(
-                "the reproducibility of a solution comes from the samples of its one batch: "
-                "ordering by it and the delta insertion need no extraction, mean estimates "
-                "and a fixed number of samples"
+                "the reproducibility of a solution comes from its descriptor samples: ordering "
+                "by it and the delta insertion need a fixed number of samples, and sample "
+                "buffers (estimates='buffer') when solutions are re-evaluated"
             )
-        if self.insertion == "delta" and self.depth != 1:
-            raise ValueError(f"insertion 'delta' needs depth 1, got {self.depth}")
+        if self.selection == "crowding" and self.insertion != "pareto":
+            raise ValueError(
+                f"selection 'crowding' needs the pareto insertion, got {self.insertion!r}"
+            )
+        if self.overflow != "first" and self.insertion != "pareto":
+            raise ValueError(f"overflow {self.overflow!r} needs the pareto insertion")
         if self.insertion == "low-spread" and self.extraction.kind != "none":
             raise ValueError(
                 "insertion 'low-spread' keeps no samples to re-evaluate: extraction "
@@ -167,12 +186,18 @@ class Composition:
     @property
     def reproducible(self) -> bool:
         """Whether the slots keep a reproducibility (``extra["reproducibility"]``)."""
-        return self.ordering != "fitness" or self.insertion == "delta"
+        return (
+            self.ordering != "fitness"
+            or self.insertion in ("delta", "pareto")
+            or self.final in ("preference", "reproducibility")
+        )
 
     @property
     def needs_preference(self) -> bool:
-        """Whether the rule takes ``(delta_f, delta_r)`` (the weighted ordering, the Delta rule)."""
-        return self.ordering == "weighted" or self.insertion == "delta"
+        """Whether ``(delta_f, delta_r)`` is needed (weighted ordering, Delta, preference final)."""
+        return (
+            self.ordering == "weighted" or self.insertion == "delta" or self.final == "preference"
+        )
 
     def budget(self, name: str, sampling_size: int, num_cells: int) -> Budget:
         """What one generation costs.
@@ -278,13 +303,15 @@ def build(config: Any, problem: Problem) -> Algorithm:
     pool_rows = num_slots + max(most_offspring, budget.init_batch_size)
 
     def extra_template():
+        slots = (problem.num_cells, depth)
+        extra = {}
         if windowed:
-            return {"sample_row": jnp.zeros((problem.num_cells, depth), jnp.int32)}
+            extra["sample_row"] = jnp.zeros(slots, jnp.int32)
         if composition.reproducible:
-            return {"reproducibility": jnp.zeros((problem.num_cells, depth), jnp.float32)}
+            extra["reproducibility"] = jnp.zeros(slots, jnp.float32)
         if composition.insertion == "low-spread":
-            return {"spread": jnp.zeros((problem.num_cells, depth), jnp.float32)}
-        return None
+            extra["spread"] = jnp.zeros(slots, jnp.float32)
+        return extra or None
 
     def score(slots):
         """The ordering score of slots or candidates (``-inf`` where empty)."""
@@ -296,7 +323,24 @@ def build(config: Any, problem: Problem) -> Algorithm:
         weight = (delta_f + composition.rho) / (delta_r + composition.rho)
         return slots.fitness + weight * jnp.where(filled, reproducibility, 0.0)
 
+    def top_score(slots):
+        """The slots' order inside a cell ``(C, D)``: the top layer is its argmax."""
+        if composition.ordering != "fitness":
+            return score(slots)
+        if composition.insertion == "delta":  # the walk keeps the top layer in the first slot
+            return jnp.where(slots.occupancy, -jnp.arange(depth, dtype=jnp.float32), -jnp.inf)
+        return slots.fitness
+
+    def final_archive(store):
+        if composition.final in pareto.PROJECTIONS:
+            return top_layer(
+                store, lambda s: pareto.projection_scores(s, composition.final, preference)
+            )
+        return top_layer(store, top_score)
+
     def insert(key, store, cells, candidates):
+        if composition.insertion == "pareto":
+            return pareto.insert_pareto(store, cells, candidates, composition.overflow)
         if composition.insertion == "delta":
             return insertion.insert_delta(store, cells, candidates, *preference)
         if composition.ordering != "fitness":  # (with D = 1, the elitist rule on the score)
@@ -318,7 +362,7 @@ def build(config: Any, problem: Problem) -> Algorithm:
         """
         count, k = sample_f.shape
         counts = jnp.full(count, k, jnp.int32)
-        extra = cells = None
+        extra, cells = {}, None
         mean_f, mean_d = sample_f.mean(axis=1), sample_d.mean(axis=1)
         if windowed:
             store = state.store
@@ -326,15 +370,15 @@ def build(config: Any, problem: Problem) -> Algorithm:
             taken = jnp.zeros(pool_rows, bool).at[referring].set(True, mode="drop")
             (free,) = jnp.nonzero(~taken, size=count, fill_value=pool_rows)
             pool = estimates.fill(pool, free, sample_f, sample_d)
-            extra = {"sample_row": free}
+            extra["sample_row"] = free
         if composition.reproducible:  # minus the mean descriptor std of the k samples
-            extra = {"reproducibility": -jnp.mean(jnp.std(sample_d, axis=1), axis=-1)}
+            extra["reproducibility"] = -jnp.mean(jnp.std(sample_d, axis=1), axis=-1)
         if composition.insertion == "low-spread":
             sample_cells = cell_index(sample_d.reshape(-1, sample_d.shape[-1]), state.lookup)
             cells = _modal_cells(sample_cells.reshape(count, k))
             mean_d = state.lookup.centroids[cells]
-            extra = {"spread": _mean_pairwise_distance(sample_d)}
-        return Candidates(genotypes, mean_f, mean_d, counts, extra), cells, pool
+            extra["spread"] = _mean_pairwise_distance(sample_d)
+        return Candidates(genotypes, mean_f, mean_d, counts, extra or None), cells, pool
 
     def new_solutions(state, pool, request, fitness, descriptors, layout, count):
         """The offspring's candidates, their cells (or None) and the pool (see ``estimate``)."""
@@ -393,7 +437,10 @@ def build(config: Any, problem: Problem) -> Algorithm:
             mean_f, mean_d, counts = estimates.running_mean(
                 picked.fitness, picked.descriptors, picked.counts, valid, sample_f, sample_d
             )
-        return Candidates(picked.genotypes, mean_f, mean_d, counts, picked.extra), pool
+        extra = picked.extra
+        if composition.reproducible:  # (windowed): the std of the whole window
+            extra = {**extra, "reproducibility": estimates.reproducibility(pool, own)}
+        return Candidates(picked.genotypes, mean_f, mean_d, counts, extra), pool
 
     def remainder(store: CellStore, layout) -> CellStore:
         """The container once the extracted solutions have left it."""
@@ -475,7 +522,9 @@ def build(config: Any, problem: Problem) -> Algorithm:
             return variation.uniform_genotypes(
                 key, count, problem.genotype_size, problem.genotype_bounds
             )
-        select = selection.SELECTIONS[composition.selection]
+        select = selection.SELECTIONS.get(composition.selection, pareto.select_crowding)
+        if composition.selection == "uniform-top":
+            select = functools.partial(selection.select_best, score=top_score)
         first_key, second_key, variation_key = jax.random.split(key, 3)
         return variation.isoline_variation(
             variation_key,
@@ -547,6 +596,7 @@ def build(config: Any, problem: Problem) -> Algorithm:
         ask,
         tell,
         metric_selector=roulette_selector if composition.final == "roulette" else None,
+        final_archive=final_archive,
     )
 
 
@@ -570,6 +620,12 @@ class Composed:
         for name in self.positive_fields:
             check_int(name, getattr(self, name))
         self.composition  # noqa: B018 (a Composition checks itself)
+
+    @property
+    def needs_task_preference(self) -> bool:
+        """Whether it takes a preference and has none of its own: a task must declare one."""
+        composition = self.composition
+        return composition.needs_preference and composition.preference is None
 
     def modules(self, **modules: Any) -> Composition:
         """The composition of ``modules`` with this config's Iso+LineDD sigmas."""

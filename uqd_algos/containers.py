@@ -11,6 +11,7 @@ it in :attr:`CellStore.extra`, a pytree of ``(C, D, ...)`` arrays that every ins
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
@@ -18,7 +19,7 @@ import jax.numpy as jnp
 
 from uqd_envs import archive
 
-__all__ = ["Candidates", "CellStore", "empty_store", "empty_like", "top_layer"]
+__all__ = ["Candidates", "CellStore", "empty_like", "empty_store", "take_slots", "top_layer"]
 
 
 class CellStore(NamedTuple):
@@ -114,19 +115,36 @@ def empty_like(store: CellStore) -> CellStore:
     )
 
 
-def top_layer(store: CellStore) -> archive.Archive:
-    """The best slot of every cell, as a single-depth :class:`~uqd_envs.archive.Archive`.
+def take_slots(store: CellStore, slots: jax.Array) -> archive.Archive:
+    """Slot ``slots[c]`` of every cell ``c``, as a single-depth :class:`~uqd_envs.archive.Archive`.
 
-    The final archive of every algorithm but Deep-Grid (whose corrected metrics draw the in-cell
-    roulette instead).
+    Args:
+        store: The store.
+        slots: int ``(C,)`` the slot taken from each cell.
     """
-    best = jnp.argmax(store.fitness, axis=1)
 
     def take(x):
-        return jnp.take_along_axis(x, best.reshape((-1, 1) + (1,) * (x.ndim - 2)), axis=1)[:, 0]
+        return jnp.take_along_axis(x, slots.reshape((-1, 1) + (1,) * (x.ndim - 2)), axis=1)[:, 0]
 
     return archive.Archive(
         genotypes=take(store.genotypes),
         fitness=take(store.fitness),
         descriptors=take(store.descriptors),
     )
+
+
+def top_layer(
+    store: CellStore, score: Callable[[CellStore], jax.Array] | None = None
+) -> archive.Archive:
+    """The best slot of every cell, as a single-depth :class:`~uqd_envs.archive.Archive`.
+
+    The final archive of every algorithm but Deep-Grid (whose corrected metrics draw the in-cell
+    roulette instead) and MOME-R (a projection of each cell's front).
+
+    Args:
+        store: The store.
+        score: The slots' ordering score ``(C, D)`` (``-inf`` where empty); ``None`` takes the
+            fitness. Ties go to the lowest slot.
+    """
+    values = store.fitness if score is None else score(store)
+    return take_slots(store, jnp.argmax(values, axis=1))

@@ -134,6 +134,8 @@ class Algorithm:
         tell: ``(key, state, request, fitness (R,), descriptors (R, d)) -> state``.
         metric_selector: In-cell selector for the corrected metrics of deep archives
             (Deep-Grid), or ``None`` to re-evaluate each cell's best solution.
+        final_archive: ``(store) -> Archive``, the final archive of one solution per cell
+            (the top layer, or MOME-R's projection); ``None``: each cell's fittest slot.
     """
 
     name: str
@@ -145,6 +147,7 @@ class Algorithm:
     ask: Callable[[jax.Array, Any], Request]
     tell: Callable[..., Any]
     metric_selector: Selector | None = None
+    final_archive: Callable[[Any], Any] | None = None
 
 
 @runtime_checkable

@@ -339,7 +339,7 @@ class _Scores(NamedTuple):
 
 def _score(algorithm: Algorithm, task: Task, state, centroids, key, num_reevals) -> _Scores:
     store = state.store
-    elites = top_layer(store)
+    elites = (algorithm.final_archive or top_layer)(store)
     offset = task.spec.qd_offset
 
     def best_solution(best_key):

@@ -7,9 +7,8 @@ PREFERENCE_TASK = "direct-linear-trade-off-v0"
 
 
 def needs_preference(name: str) -> bool:
-    """Whether the registered algorithm ``name`` takes a preference (Weighted, Delta)."""
-    composition = getattr(uqd_algos.make_config(name), "composition", None)
-    return composition is not None and composition.needs_preference
+    """Whether the registered algorithm ``name`` takes the task's preference (Weighted, Delta)."""
+    return getattr(uqd_algos.make_config(name), "needs_task_preference", False)
 
 
 def task_for(name: str) -> str:

@@ -83,6 +83,10 @@ def test_registry_names_and_errors():
         "map-elites-sampling-reprod",
         "map-elites-weighted",
         "map-elites-delta",
+        "archive-sampling-reprod",
+        "archive-sampling-weighted",
+        "archive-sampling-delta",
+        "mome-r",
     )
     assert uqd_algos.make_config("deep-grid", depth=8).depth == 8
     with pytest.raises(ValueError, match=r"unknown algorithm 'map-elite'.*'map-elites'"):
@@ -241,8 +245,15 @@ def replication():
     return {
         name: uqd_algos.run(name, "arm-v0", 1024, 30, jax.random.key(0), **REPLICATION).final
         for name in uqd_algos.list_algorithms()
-        if not needs_preference(name)  # (the Arm declares no preference)
+        # the algorithms that rank by QD-Score's fitness: not the trade-off family, which picks
+        # elites for their reproducibility (tests/algos/test_reproducibility.py, test_mome_r.py)
+        if not _trades_off(name)
     }
+
+
+def _trades_off(name: str) -> bool:
+    composition = getattr(uqd_algos.make_config(name), "composition", None)
+    return composition is not None and composition.reproducible
 
 
 def test_map_elites_has_the_largest_qd_score_loss_on_the_noisy_arm(replication):

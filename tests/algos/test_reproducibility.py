@@ -7,12 +7,13 @@ import pytest
 
 import uqd_algos
 import uqd_envs
-from tests.algos.recording import recording_evaluator
+from tests.algos.recording import check_sample_means, recording_evaluator
 from tests.algos.stores import numbered_candidates, one_slot_store
 from uqd_algos.compose import Composition
 from uqd_algos.containers import empty_store
 from uqd_algos.core import Problem
 from uqd_algos.modules import insertion
+from uqd_algos.modules.extraction import Extraction
 from uqd_envs import archive
 
 
@@ -169,8 +170,8 @@ def test_the_weighted_and_delta_algorithms_take_the_tasks_preference_or_their_ow
         uqd_algos.make_config("map-elites-weighted", rho=0.0)
     with pytest.raises(ValueError, match="ordering 'weighted' needs the elitist or top-k"):
         Composition(ordering="weighted", insertion="add-all", depth=2)
-    with pytest.raises(ValueError, match="need no extraction, mean estimates"):
-        Composition(ordering="reproducibility", estimates="buffer")
+    with pytest.raises(ValueError, match="need a fixed number of samples"):
+        Composition(ordering="reproducibility", adaptive_samples=True)
 
 
 def test_budgets_are_those_of_map_elites_sampling():
@@ -194,3 +195,83 @@ def test_on_the_two_variance_arm_the_reproducibility_rules_prefer_low_noise_geno
         share[name] = float(np.mean(np.prod(genotypes - 0.5, axis=1) >= 0))
     assert share["map-elites-weighted"] > share["map-elites-sampling"] + 0.1, share
     assert share["map-elites-delta"] > share["map-elites-sampling"] + 0.1, share
+
+
+# -- Archive-sampling-Reprod, -Weighted and -Delta: the depth ordered by sample windows -----------
+
+AS_NAMES = ("archive-sampling-reprod", "archive-sampling-weighted", "archive-sampling-delta")
+
+
+def _generations(name, count, preference=(0.02, 0.02)):
+    """Init and ``count`` generations of ``name`` on the linear trade-off, every sample recorded."""
+    task = uqd_envs.make("direct-linear-trade-off-v0")
+    spec = task.spec
+    problem = Problem(96, 16, spec.genotype_size, 2, spec.genotype_bounds, preference)
+    algorithm = uqd_algos.make_config(name).build(problem)
+    keys = iter(jax.random.split(jax.random.key(5), 3 * count + 4))
+    samples: dict[bytes, list] = {}
+    evaluate = recording_evaluator(task, keys, samples)
+    # a uniform initial population, so that it fills many cells at once
+    population = jax.random.uniform(next(keys), (algorithm.budget.init_batch_size, 3))
+    request = algorithm.init_request(population)
+    state = algorithm.init(next(keys), _lookup(), request, *evaluate(request))
+    for _ in range(count):
+        request = algorithm.ask(next(keys), state)
+        state = algorithm.tell(next(keys), state, request, *evaluate(request))
+    return algorithm, state, samples
+
+
+@pytest.mark.parametrize("name", AS_NAMES)
+def test_archive_sampling_rules_order_each_cell_by_their_window_scores(name):
+    algorithm, state, samples = _generations(name, 3)
+    store = state.store
+    # every slot's estimates are its window's means, its reproducibility the window's
+    assert check_sample_means(store, samples, window=500) > 4
+    filled = np.asarray(store.occupancy)
+    reproducibility = np.asarray(store.extra["reproducibility"])
+    for cell, slot in zip(*np.nonzero(filled), strict=True):
+        drawn = np.asarray(
+            [d for _, d in samples[np.asarray(store.genotypes[cell, slot]).tobytes()]]
+        )
+        assert reproducibility[cell, slot] == pytest.approx(-drawn.std(axis=0).mean(), abs=1e-6)
+    fitness = np.asarray(store.fitness)
+    both = filled.all(axis=1)
+    assert both.any()  # some cells hold two solutions
+    if name == "archive-sampling-reprod":  # the top layer is the more reproducible
+        assert np.all(reproducibility[both, 0] >= reproducibility[both, 1])
+    elif name == "archive-sampling-weighted":  # w = 1 here: by f + r
+        score = fitness + (0.02 + 1e-4) / (0.02 + 1e-4) * reproducibility
+        assert np.all(score[both, 0] >= score[both, 1] - 1e-6)
+    else:  # the lower slot never beats the top one by the Delta rule
+        beats = insertion.delta_rule(
+            fitness[both, 1],
+            reproducibility[both, 1],
+            fitness[both, 0],
+            reproducibility[both, 0],
+            0.02,
+            0.02,
+        )
+        assert not np.any(np.asarray(beats) & (fitness[both, 1] != fitness[both, 0]))
+    # the final archive and the parents are the top layer
+    final = algorithm.final_archive(store)
+    np.testing.assert_array_equal(final.genotypes[filled[:, 0]], store.genotypes[filled[:, 0], 0])
+
+
+def test_archive_sampling_rules_budget_and_refusals():
+    for name in AS_NAMES:
+        budget = uqd_algos.make_config(name).budget(4096, 1024)
+        # B = (S - C D r) // N and an initial population of S // N
+        assert (budget.batch_size, budget.init_batch_size) == (1024, 2048)
+        assert budget.evaluations_per_generation == 4096
+        with pytest.raises(ValueError, match="smallest valid sampling_size is 2050"):
+            uqd_algos.make_config(name).budget(2048, 1024)
+    with pytest.raises(ValueError, match="archive-sampling-weighted needs a preference"):
+        uqd_algos.make_config("archive-sampling-weighted").build(_problem(None))
+    uqd_algos.make_config("archive-sampling-reprod").build(_problem(None))
+    with pytest.raises(ValueError, match="buffer_size must be at least num_samples"):
+        uqd_algos.make_config("archive-sampling-delta", buffer_size=1)
+    # cumulative means forget the samples a re-evaluated solution's reproducibility needs
+    with pytest.raises(ValueError, match="sample buffers"):
+        Composition(
+            ordering="reproducibility", extraction=Extraction("all"), depth=2, insertion="top-k"
+        )

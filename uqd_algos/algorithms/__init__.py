@@ -15,9 +15,15 @@
 | ``map-elites-sampling-reprod`` | :class:`MapElitesReproducibilityConfig` | ``rule="reprod"`` |
 | ``map-elites-weighted`` | :class:`MapElitesReproducibilityConfig` | ``rule="weighted"`` |
 | ``map-elites-delta`` | :class:`MapElitesReproducibilityConfig` | ``rule="delta"`` |
+| ``archive-sampling-reprod`` | :class:`ArchiveSamplingReproducibilityConfig` | ``"reprod"`` |
+| ``archive-sampling-weighted`` | :class:`ArchiveSamplingReproducibilityConfig` | ``"weighted"`` |
+| ``archive-sampling-delta`` | :class:`ArchiveSamplingReproducibilityConfig` | ``"delta"`` |
+| ``mome-r`` | :class:`MomeReproducibilityConfig` | ``front_size=50, num_samples=32`` |
 
-The last three take the task's preference ``(delta_f, delta_r)`` (Weighted and Delta refuse a
-task without one) and evaluate each offspring ``num_samples=32`` times.
+The last seven order by reproducibility or trade it against fitness: they take the task's
+preference ``(delta_f, delta_r)`` (Weighted, Delta and MOME-R's preference projection refuse a
+task without one). The MAP-Elites ones and MOME-R evaluate each offspring ``num_samples=32``
+times, the Archive-sampling ones ``num_samples=2`` with ``depth=2``.
 
 Every algorithm but Adaptive-sampling (sequential) is a :class:`~uqd_algos.compose.Composition`
 of modules; its config's ``composition`` property declares it.
@@ -31,11 +37,15 @@ from typing import Any
 
 from uqd_algos.algorithms.adaptive_sampling import AdaptiveSamplingConfig
 from uqd_algos.algorithms.archive_sampling import ArchiveSamplingConfig
+from uqd_algos.algorithms.archive_sampling_reproducibility import (
+    ArchiveSamplingReproducibilityConfig,
+)
 from uqd_algos.algorithms.deep_grid import DeepGridConfig
 from uqd_algos.algorithms.extract_map_elites import ExtractMapElitesConfig
 from uqd_algos.algorithms.map_elites import MapElitesConfig
 from uqd_algos.algorithms.map_elites_low_spread import MapElitesLowSpreadConfig
 from uqd_algos.algorithms.map_elites_reproducibility import MapElitesReproducibilityConfig
+from uqd_algos.algorithms.mome_reproducibility import MomeReproducibilityConfig
 from uqd_algos.algorithms.parallel_adaptive_sampling import ParallelAdaptiveSamplingConfig
 from uqd_algos.core import AlgorithmConfig
 
@@ -43,11 +53,13 @@ __all__ = [
     "ALGORITHMS",
     "AdaptiveSamplingConfig",
     "ArchiveSamplingConfig",
+    "ArchiveSamplingReproducibilityConfig",
     "DeepGridConfig",
     "ExtractMapElitesConfig",
     "MapElitesConfig",
     "MapElitesLowSpreadConfig",
     "MapElitesReproducibilityConfig",
+    "MomeReproducibilityConfig",
     "ParallelAdaptiveSamplingConfig",
     "list_algorithms",
     "make_config",
@@ -67,6 +79,10 @@ ALGORITHMS: dict[str, AlgorithmConfig] = {
     "map-elites-sampling-reprod": MapElitesReproducibilityConfig(rule="reprod"),
     "map-elites-weighted": MapElitesReproducibilityConfig(rule="weighted"),
     "map-elites-delta": MapElitesReproducibilityConfig(rule="delta"),
+    "archive-sampling-reprod": ArchiveSamplingReproducibilityConfig(rule="reprod"),
+    "archive-sampling-weighted": ArchiveSamplingReproducibilityConfig(rule="weighted"),
+    "archive-sampling-delta": ArchiveSamplingReproducibilityConfig(rule="delta"),
+    "mome-r": MomeReproducibilityConfig(),
 }
 """The registered algorithms with their published defaults (docs/methodology.md: Algorithms)."""
 

@@ -21,7 +21,16 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-__all__ = ["ESTIMATES", "SamplePool", "running_mean", "empty_pool", "append", "fill", "means"]
+__all__ = [
+    "ESTIMATES",
+    "SamplePool",
+    "append",
+    "empty_pool",
+    "fill",
+    "means",
+    "reproducibility",
+    "running_mean",
+]
 
 ESTIMATES = ("mean", "buffer")
 
@@ -141,3 +150,20 @@ def means(pool: SamplePool, rows: jax.Array) -> tuple[jax.Array, jax.Array, jax.
         jnp.sum(jnp.where(held[..., None], pool.descriptors[rows], 0.0), axis=1) / divisor[:, None]
     )
     return jnp.where(counts > 0, fitness, -jnp.inf), descriptors, counts
+
+
+def reproducibility(pool: SamplePool, rows: jax.Array) -> jax.Array:
+    """The window reproducibility of ``rows``, float32 ``(X,)``.
+
+    ``r = -`` the mean over the descriptor dimensions of the (population) std of the samples
+    held (docs/methodology.md: Performance and reproducibility). A row with one sample has
+    ``r = 0``; an empty row ``-inf``.
+    """
+    counts = pool.count[rows]
+    held = (jnp.arange(pool.window) < counts[:, None])[..., None]  # (X, E, 1)
+    divisor = jnp.maximum(counts, 1).astype(jnp.float32)[:, None]
+    samples = pool.descriptors[rows]
+    mean = jnp.sum(jnp.where(held, samples, 0.0), axis=1) / divisor
+    variance = jnp.sum(jnp.where(held, (samples - mean[:, None]) ** 2, 0.0), axis=1) / divisor
+    spread = jnp.mean(jnp.sqrt(variance), axis=-1)
+    return jnp.where(counts > 0, -spread, -jnp.inf)

@@ -9,13 +9,15 @@ Extract-ME) or Deep-Grid's in-cell roulette (:func:`select_roulette`).
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import jax
 import jax.numpy as jnp
 
 from uqd_algos.containers import CellStore
 from uqd_envs.metrics import roulette_selector
 
-__all__ = ["SELECTIONS", "select_cells", "select_best", "select_roulette"]
+__all__ = ["SELECTIONS", "select_best", "select_cells", "select_member", "select_roulette"]
 
 
 def select_cells(key: jax.Array, store: CellStore, num: int) -> jax.Array:
@@ -29,11 +31,37 @@ def select_cells(key: jax.Array, store: CellStore, num: int) -> jax.Array:
     return indices[jax.random.randint(key, (num,), 0, count)]
 
 
-def select_best(key: jax.Array, store: CellStore, num: int) -> jax.Array:
-    """``num`` parents: uniform filled cells, then each cell's best slot. ``(num, G)``."""
+def select_best(
+    key: jax.Array,
+    store: CellStore,
+    num: int,
+    score: Callable[[CellStore], jax.Array] | None = None,
+) -> jax.Array:
+    """``num`` parents: uniform filled cells, then each cell's best slot. ``(num, G)``.
+
+    Args:
+        key: PRNG key.
+        store: The container.
+        num: Parents drawn.
+        score: The slots' ordering score ``(C, D)``; ``None`` takes the fitness (the top layer
+            of a container ordered by another score is its best slot by that score).
+    """
     cells = select_cells(key, store, num)
-    best = jnp.argmax(store.fitness[cells], axis=1)
+    values = store.fitness if score is None else score(store)
+    best = jnp.argmax(values[cells], axis=1)
     return store.genotypes[cells, best]
+
+
+def select_member(key: jax.Array, store: CellStore, num: int) -> jax.Array:
+    """``num`` parents: uniform filled cells, then a uniform filled slot of each. ``(num, G)``.
+
+    MOME-R's selection: a uniform member of a uniform front.
+    """
+    cell_key, slot_key = jax.random.split(key)
+    cells = select_cells(cell_key, store, num)
+    logits = jnp.where(store.occupancy[cells], 0.0, -jnp.inf)
+    slots = jax.random.categorical(slot_key, logits, axis=1)
+    return store.genotypes[cells, slots]
 
 
 def select_roulette(key: jax.Array, store: CellStore, num: int) -> jax.Array:
@@ -45,5 +73,9 @@ def select_roulette(key: jax.Array, store: CellStore, num: int) -> jax.Array:
     return store.genotypes[cells, slots]
 
 
-SELECTIONS = {"uniform-top": select_best, "roulette": select_roulette}
+SELECTIONS = {
+    "uniform-top": select_best,
+    "roulette": select_roulette,
+    "uniform-member": select_member,
+}
 """The parent selections by name: ``(key, store, num) -> genotypes (num, G)``."""

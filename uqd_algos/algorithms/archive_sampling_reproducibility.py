@@ -1,0 +1,100 @@
+"""Archive-sampling for performance and reproducibility: AS-Reprod, AS-Weighted, AS-Delta.
+
+See docs/methodology.md: Performance and reproducibility.
+
+Archive-sampling as the authors' newer code runs it (``D = 2``, ``N = 2``, each slot keeping the
+window of its last ``E = 500`` samples, every slot re-evaluated ``r = 1`` time per generation,
+``B = (S - C D r) // N``, an initial population of ``S // N``), with another order of the
+depth. A slot's fitness and descriptor are the means of its window, its reproducibility ``r = -``
+the mean over the descriptor dimensions of the std of the window's descriptors. The rules:
+
+* ``reprod`` (AS-Reprod): each cell keeps its ``D`` most reproducible solutions. The authors'
+  version ordered by a buffer of ``N``-sample reproducibilities, which costs ``2 S`` a generation;
+  ordering by the reproducibility of the raw window costs exactly ``S``;
+* ``weighted`` (AS-Weighted): the ``D`` largest ``f + w r``, ``w = (delta_f + rho) / (delta_r +
+  rho)``;
+* ``delta`` (AS-Delta): the Delta rule, one solution at a time, the re-evaluated slots first (cell
+  by cell, top slot first) and then the offspring in batch order; a solution that takes a slot
+  pushes its occupant down, and whatever falls past the last slot is dropped.
+
+The archive is emptied every generation and everything re-inserted, as in Archive-sampling; the
+empty slots are charged to the budget and not evaluated. The final archive and the parents are
+the top layer (each cell's first slot by the rule).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+from uqd_algos.compose import Composed, Composition
+from uqd_algos.modules.extraction import Extraction
+
+__all__ = ["ArchiveSamplingReproducibilityConfig"]
+
+_NAMES = {
+    "reprod": "archive-sampling-reprod",
+    "weighted": "archive-sampling-weighted",
+    "delta": "archive-sampling-delta",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class ArchiveSamplingReproducibilityConfig(Composed):
+    """Archive-sampling with a reproducibility-aware order of each cell's depth.
+
+    Attributes:
+        rule: ``"reprod"``, ``"weighted"`` or ``"delta"`` (see the module docstring).
+        depth: Slots per cell ``D``.
+        num_samples: Evaluations per offspring ``N``.
+        reevaluations: ``r``, evaluations of each stored slot per generation.
+        buffer_size: ``E``, samples each slot keeps.
+        preference: ``(delta_f, delta_r)``; ``None`` takes the task's.
+        rho: ``rho`` of the weighted rule's ``w``.
+        iso_sigma: Iso+LineDD isotropic std.
+        line_sigma: Iso+LineDD line std.
+    """
+
+    rule: Literal["reprod", "weighted", "delta"] = "weighted"
+    depth: int = 2
+    num_samples: int = 2
+    reevaluations: int = 1
+    buffer_size: int = 500
+    preference: tuple[float, float] | None = None
+    rho: float = 1e-4
+    iso_sigma: float = 0.005
+    line_sigma: float = 0.05
+
+    positive_fields = ("depth", "num_samples", "reevaluations", "buffer_size")
+
+    def __post_init__(self) -> None:
+        if self.rule not in _NAMES:
+            raise ValueError(f"rule must be one of {tuple(_NAMES)}, got {self.rule!r}")
+        super().__post_init__()
+        if self.buffer_size < self.num_samples:
+            raise ValueError(
+                f"buffer_size must be at least num_samples={self.num_samples}, "
+                f"got {self.buffer_size!r}"
+            )
+
+    @property
+    def name(self) -> str:
+        """The registry name of this rule."""
+        return _NAMES[self.rule]
+
+    @property
+    def composition(self) -> Composition:
+        """Extract every slot, ``N`` samples, sample windows, the rule's depth order."""
+        ordering = {"reprod": "reproducibility", "weighted": "weighted", "delta": "fitness"}
+        return self.modules(
+            samples=self.num_samples,
+            extraction=Extraction("all", samples=self.reevaluations),
+            depth=self.depth,
+            estimates="buffer",
+            buffer_size=self.buffer_size,
+            insertion="delta" if self.rule == "delta" else "top-k",
+            ordering=ordering[self.rule],
+            preference=self.preference,
+            rho=self.rho,
+            initial_population="sampling-size",
+        )
