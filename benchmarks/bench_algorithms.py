@@ -1,13 +1,14 @@
 """Time per generation of every algorithm on the Arm, and MAP-Elites and ME-LS beside QDax's.
 
-For each algorithm and sampling size (S = 1024 and 16384; Archive-sampling and PAS only where
-defined, S > 2048), the generations of one log segment are timed as the runner runs them: one
-compiled ``lax.scan`` of ``ask -> evaluate -> tell``, warm (compilation reported separately).
-Where QDax is installed, its ``MAPElites`` and ``MELS`` (``N = 32``) run at the same batch, on
-the same centroids, with the same Iso+LineDD variation and the noisy Arm scoring, under the same
-kind of ``lax.scan``. Targets: MAP-Elites at least 1.5x (S = 1024) and 3x (S = 16384) QDax's,
-ME-LS at least 3x QDax's MELS, Extract-MAP-Elites within 1.5x of Archive-sampling's time per
-generation at the same S.
+For each algorithm and sampling size (S = 1024 and 16384; Archive-sampling, PAS and the
+Archive-sampling trade-off variants only where defined, S > 2048; the algorithms that take a
+preference get the authors' Arm default, (1, 0)), the generations of one log segment are timed
+as the runner runs them: one compiled ``lax.scan`` of ``ask -> evaluate -> tell``, warm
+(compilation reported separately). Where QDax is installed, its ``MAPElites`` and ``MELS`` (``N
+= 32``) run at the same batch, on the same centroids, with the same Iso+LineDD variation and the
+noisy Arm scoring, under the same kind of ``lax.scan``. Targets: MAP-Elites at least 1.5x (S =
+1024) and 3x (S = 16384) QDax's, ME-LS at least 3x QDax's MELS, Extract-MAP-Elites within 1.5x
+of Archive-sampling's time per generation at the same S.
 
 Usage::
 
@@ -52,6 +53,9 @@ except ImportError:  # pragma: no cover - depends on the environment
 NUM_CELLS = 1024
 EXTRACT_VS_ARCHIVE = ("extract-map-elites", "archive-sampling")
 MELS_SAMPLES = 32  # ME-LS's N, as registered
+# (delta_f, delta_r) for the algorithms that take a preference: the authors' default for the Arm
+# noise tasks (arm-v0 declares none); the timings do not depend on it
+ARM_PREFERENCE = (1.0, 0.0)
 
 
 def _centroids():
@@ -76,7 +80,7 @@ def _timed_segment(segment, state, key, generations, repeats):
 def bench_ours(name: str, sampling_size: int, generations: int, repeats: int) -> dict:
     task = uqd_envs.make("arm-v0")
     config = uqd_algos.make_config(name)
-    problem = Problem(sampling_size, NUM_CELLS, 8, 2, (0.0, 1.0))
+    problem = Problem(sampling_size, NUM_CELLS, 8, 2, (0.0, 1.0), ARM_PREFERENCE)
     algorithm = config.build(problem)
     lookup = archive.cell_lookup(_centroids())
     keys = jax.random.split(jax.random.key(1), 4)

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
+import uqd_envs
 from uqd_algos import analysis, experiments
 from uqd_algos.analysis.statistics import pairwise_ranksums, pareto_front, quartiles
 from uqd_algos.cli import main
@@ -100,6 +101,21 @@ def test_summary_takes_the_final_rows_and_pools_v_max_over_the_task(store):
     np.testing.assert_array_equal(np.isnan(pool.reproducibility), np.isnan(stds))
     # (0 in the cells no run filled)
     np.testing.assert_allclose(pool.max_descriptor_std, np.max(np.nan_to_num(stds), axis=0))
+    # performance and reproducibility of the final archives
+    task = uqd_envs.make("arm-v0")
+    for run, record in zip(runs, records, strict=True):
+        arrays = run.arrays("genotypes", "fitness", "corrected_fitness", "descriptor_std")
+        filled = arrays["fitness"] > -np.inf
+        corrected = arrays["corrected_fitness"][arrays["corrected_fitness"] > -np.inf]
+        assert record["mean_corrected_fitness"] == pytest.approx(corrected.mean())
+        assert record["archive_reproducibility"] == pytest.approx(
+            -arrays["descriptor_std"][filled].mean()
+        )
+        # the Arm knows its spread: 0.01 on both descriptor dimensions, wherever the arm is
+        assert record["mean_true_spread"] == pytest.approx(0.01)
+        assert record["mean_true_spread"] == pytest.approx(
+            metrics.mean_true_spread(task, arrays["genotypes"], filled)
+        )
     # best-solution series: the main one for MAP-Elites, its own for Deep-Grid
     for record in records:
         if record["algorithm"] == "map-elites":
@@ -125,6 +141,7 @@ def test_report_writes_the_tables_and_figures(store, tmp_path):
         "reproducibility_arm-v0.png",
         "summary.csv",
         "summary.md",
+        "tradeoff_arm-v0.png",
         "vs_sampling_size_arm-v0.png",
         "wilcoxon.csv",
         "wilcoxon.md",

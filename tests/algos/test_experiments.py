@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 import uqd_algos
+import uqd_envs
 from tests.algos.registry import task_for
 from uqd_algos import experiments
 from uqd_algos.experiments import RunSpec, RunStore
@@ -118,6 +119,50 @@ def test_shipped_configs_expand_to_the_paper_grids():
     extract = experiments.expand(experiments.load_config(REPO / "configs" / "extract-qd.yaml"))
     assert len(extract.runs) == 6 * 3 and not extract.skipped  # S = 4096 > C D for AS and PAS
     assert {r.algorithm for r in extract.runs} >= {"extract-map-elites", "map-elites-low-spread"}
+    tradeoff = experiments.expand(experiments.load_config(REPO / "configs" / "tradeoff.yaml"))
+    # 9 tasks x (11 labels at S = 4096 + 8 at 1024, the AS variants being undefined there) x 10
+    # seeds, less the 5 (4096) and 3 (1024) labels that take a preference on the 3 tasks
+    # declaring none (no trade-off, Sphere, Rastrigin)
+    no_preference = {"direct-no-trade-off-v0", "sphere-v0", "rastrigin-v0"}
+    assert {t for t in uqd_envs.list_tasks() if uqd_envs.get_spec(t).preference is None} >= (
+        no_preference
+    )
+    assert len(tradeoff.runs) == (9 * (11 + 8) - 3 * (5 + 3)) * 10
+    undefined = {(s[2], s[1]) for s in tradeoff.skipped if s[0] not in no_preference}
+    assert undefined == {
+        (1024, f"archive-sampling-{rule}") for rule in ("reprod", "weighted", "delta")
+    }
+    assert {r.label for r in tradeoff.runs} >= {"mome-r", "mome-r-fit", "mome-r-reprod"}
+    assert {r.label for r in tradeoff.runs if r.task == "sphere-v0"} == {
+        "map-elites",
+        "map-elites-sampling",
+        "map-elites-sampling-reprod",
+        "archive-sampling-reprod",
+        "mome-r-fit",
+        "mome-r-reprod",
+    }
+    smoke = experiments.expand(experiments.load_config(REPO / "configs" / "tradeoff-smoke.yaml"))
+    assert len(smoke.runs) == 9 * 11 - 3 * 5
+    assert {(r.task, r.label) for r in smoke.runs} == {(r.task, r.label) for r in tradeoff.runs}
+
+
+def test_a_sweep_skips_an_algorithm_that_needs_a_preference_the_task_lacks(tmp_path):
+    (tmp_path / "a.yaml").write_text(
+        "sampling_sizes: [64]\ntasks: {arm-v0: {generations: 1}, arm-two-var-v0: "
+        "{generations: 1}}\nalgorithms: [map-elites-weighted, "
+        "{name: map-elites-weighted, label: own, params: {preference: [1.0, 0.1]}}]\n"
+    )
+    sweep = experiments.expand(experiments.load_config(tmp_path / "a.yaml"))
+    assert sorted((r.task, r.label) for r in sweep.runs) == [
+        ("arm-two-var-v0", "map-elites-weighted"),
+        ("arm-two-var-v0", "own"),
+        ("arm-v0", "own"),
+    ]
+    assert [s[0] for s in sweep.skipped] == ["arm-v0"]
+    assert (
+        "map-elites-weighted needs a preference, which arm-v0 does not declare"
+        in (sweep.skipped[0][3])
+    )
 
 
 def test_toml_and_yaml_configs_expand_alike(tmp_path):

@@ -4,6 +4,9 @@
   convergence (minutes), one point per (algorithm, sampling size) at the medians over
   replications, marker size growing with the sampling size, the Pareto front drawn
   (docs/methodology.md: Pareto plot).
+* :func:`tradeoff_plot`: mean corrected fitness against reproducibility of the final archives,
+  one point per (algorithm, sampling size) with quartile bars (the performance-reproducibility
+  papers' main figure).
 * :func:`metric_vs_sampling_size`: a metric against ``log2 S``, the median over replications
   with the quartile band, one line per algorithm (QD-Score loss, RS, FRS...).
 * :func:`archive_heatmaps`: archives over their CVT cells (each point of the descriptor box
@@ -20,7 +23,7 @@ import numpy as np
 
 from uqd_algos.analysis.statistics import group_values, pareto_front, quartiles
 
-__all__ = ["archive_heatmaps", "metric_vs_sampling_size", "pareto_plot"]
+__all__ = ["archive_heatmaps", "metric_vs_sampling_size", "pareto_plot", "tradeoff_plot"]
 
 
 def _pyplot():
@@ -93,6 +96,64 @@ def pareto_plot(
     axis.set_xlabel("time to convergence (minutes, median; algorithm clock, compilation excluded)")
     axis.set_ylabel(f"{quality_label} (% of the best median)")
     axis.set_title(f"{title or task}: Pareto front outlined")
+    axis.legend(fontsize=7, loc="best")
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+    return path
+
+
+def tradeoff_plot(
+    records: Sequence[Mapping[str, Any]], task: str, path: Path, *, title: str | None = None
+) -> Path:
+    """Performance against reproducibility of one task's final archives (methodology: Report).
+
+    One point per (algorithm, sampling size): the medians over replications of the archive's
+    reproducibility (minus its mean descriptor std over the ``M`` re-evaluations) on x and of
+    its mean corrected fitness on y, with the quartiles as bars. Up and to the right is better.
+    Runs with an empty archive (NaN) are left out.
+
+    Args:
+        records: Per-run summaries.
+        task: The task to plot.
+        path: The figure's file.
+        title: What the title calls the task (default: its id).
+    """
+    plt = _pyplot()
+    rows = [r for r in records if r["task"] == task]
+    fitness = group_values(rows, ("label", "sampling_size"), "mean_corrected_fitness")
+    reproducibility = group_values(rows, ("label", "sampling_size"), "archive_reproducibility")
+    labels = sorted({key[0] for key in fitness})
+    colours = _colours(labels)
+    sizes = sorted({key[1] for key in fitness})
+    figure, axis = plt.subplots(figsize=(7, 5))
+    for key in sorted(fitness):
+        x = np.asarray(reproducibility[key], float)
+        y = np.asarray(fitness[key], float)
+        kept = np.isfinite(x) & np.isfinite(y)
+        if not kept.any():
+            continue
+        (x_low, x_mid, x_high), (y_low, y_mid, y_high) = (
+            np.percentile(v[kept], [25, 50, 75]) for v in (x, y)
+        )
+        axis.errorbar(
+            x_mid,
+            y_mid,
+            xerr=[[x_mid - x_low], [x_high - x_mid]],
+            yerr=[[y_mid - y_low], [y_high - y_mid]],
+            fmt="o",
+            markersize=4 + 2 * sizes.index(key[1]),
+            color=colours[key[0]],
+            elinewidth=0.8,
+            zorder=3,
+        )
+    for label in labels:
+        axis.scatter([], [], color=colours[label], label=label)
+    for size in sizes:
+        axis.scatter([], [], s=(4 + 2 * sizes.index(size)) ** 2, color="0.6", label=f"S = {size}")
+    axis.set_xlabel("reproducibility: - mean descriptor std of the archive (median, quartiles)")
+    axis.set_ylabel("mean corrected fitness of the archive (median, quartiles)")
+    axis.set_title(f"{title or task}: performance against reproducibility")
     axis.legend(fontsize=7, loc="best")
     figure.tight_layout()
     figure.savefig(path, dpi=110)

@@ -12,6 +12,8 @@
   (the value the paper quotes when it calls a difference significant at every sampling size);
 * per task: ``pareto_<task>.png``, ``pareto_best_<task>.png`` (the paper's appendix
   best-solution Pareto plot: every algorithm scored on each cell's best solution),
+  ``tradeoff_<task>.png`` (mean corrected fitness against reproducibility of the final
+  archives: the performance-reproducibility papers' main figure),
   ``vs_sampling_size_<task>.png`` (QD-Score loss, RS and FRS against log2 S) and, for 2-D
   descriptors, archives of each algorithm at the largest sampling size, lowest seed:
   ``archives_<task>.png`` (corrected fitness), ``descriptor_std_<task>.png``,
@@ -321,6 +323,9 @@ def write_report(root: str | os.PathLike, out: str | os.PathLike) -> list[Path]:
                         quality_label="corrected QD-Score of the best solutions",
                     )
                 )
+            written.append(
+                plots.tradeoff_plot(mine, task, out / f"tradeoff_{name}.png", title=title)
+            )
             written.append(
                 plots.metric_vs_sampling_size(
                     mine,

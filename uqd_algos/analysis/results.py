@@ -56,6 +56,9 @@ SUMMARY_FIELDS = (
     "best_corrected_qd_score",
     "best_qd_score_loss",
     "best_time_to_convergence_s",
+    "mean_corrected_fitness",
+    "archive_reproducibility",
+    "mean_true_spread",
 )
 
 
@@ -250,9 +253,40 @@ def summarise(
                 "best_time_to_convergence_s": _convergence_or_nan(
                     rows["time_s"], rows["best_corrected_qd_score"], fraction
                 ),
+                **_tradeoff(run),
             }
         )
     return records
+
+
+def _tradeoff(run: RunRecord) -> dict[str, float]:
+    """The final archive's performance and reproducibility (docs/methodology.md: Report).
+
+    ``mean_corrected_fitness``: the mean corrected fitness of the corrected archive's filled
+    cells; ``archive_reproducibility``: minus the mean descriptor std of the archive's
+    re-evaluations over its filled cells; ``mean_true_spread``: the mean true descriptor spread
+    of the archive's solutions where the task knows it (NaN otherwise). NaN for an empty archive.
+    """
+    import uqd_envs
+    from uqd_envs import metrics
+
+    arrays = run.arrays("genotypes", "fitness", "corrected_fitness", "descriptor_std")
+    filled = arrays["fitness"] > -np.inf
+    corrected = arrays["corrected_fitness"]
+    corrected_filled = corrected > -np.inf
+    spread = np.nan
+    if filled.any() and uqd_envs.get_spec(run.spec.task).has_ground_truth:
+        task = uqd_envs.make(run.spec.task, **dict(run.spec.task_options))
+        spread = metrics.mean_true_spread(task, arrays["genotypes"], filled)
+    return {
+        "mean_corrected_fitness": (
+            float(np.mean(corrected[corrected_filled])) if corrected_filled.any() else np.nan
+        ),
+        "archive_reproducibility": (
+            -float(np.mean(arrays["descriptor_std"][filled])) if filled.any() else np.nan
+        ),
+        "mean_true_spread": float(spread),
+    }
 
 
 def _convergence_or_nan(times, values, fraction: float) -> float:

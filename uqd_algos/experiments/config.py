@@ -207,8 +207,10 @@ def expand(config: Mapping[str, Any]) -> Sweep:
             if merged[k] is not None
         }
         num_cells = extra.get("num_cells", 1024)
+        preference = uqd_envs.get_spec(task_id).preference
         for name, params, label in variants:
             config_object = uqd_algos.make_config(name, **params)  # raises for a bad name
+            refused = preference is None and getattr(config_object, "needs_task_preference", False)
             for size in sizes:
                 spec = RunSpec(
                     task=task_id,
@@ -220,6 +222,10 @@ def expand(config: Mapping[str, Any]) -> Sweep:
                     label=label,
                     **extra,
                 )
+                if refused:
+                    reason = f"{name} needs a preference, which {task_id} does not declare"
+                    skipped.append((task_id, spec.label, size, reason))
+                    continue
                 try:
                     config_object.budget(size, num_cells)
                 except ValueError as error:
