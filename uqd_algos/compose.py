@@ -522,9 +522,12 @@ def build(config: Any, problem: Problem) -> Algorithm:
             return variation.uniform_genotypes(
                 key, count, problem.genotype_size, problem.genotype_bounds
             )
-        select = selection.SELECTIONS.get(composition.selection, pareto.select_crowding)
-        if composition.selection == "uniform-top":
+        if composition.selection == "crowding":
+            select = pareto.select_crowding
+        elif composition.selection == "uniform-top":
             select = functools.partial(selection.select_best, score=top_score)
+        else:
+            select = selection.SELECTIONS[composition.selection]
         first_key, second_key, variation_key = jax.random.split(key, 3)
         return variation.isoline_variation(
             variation_key,

@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 import uqd_algos
 import uqd_envs
 from tests.algos.stores import numbered_candidates
+from uqd_algos.compose import Composition
 from uqd_algos.containers import empty_store, take_slots
 from uqd_algos.core import Problem
 from uqd_algos.modules import pareto
@@ -90,8 +91,17 @@ def test_a_full_front_keeps_its_members_or_its_largest_crowding_distances():
     # X = (1.5, 2): members 1 and 2 have 0.875 and 1.125, so the candidate is the one to leave
     crowded = _insert(full, [(1.5, 2.0)], overflow="crowding")
     assert _members(crowded) == [0.0, 1.0, 2.0, 3.0]
+    # X = (1.5, 2.5) ties member 1 at 0.75: on a tie the candidate leaves
+    tied = _insert(full, [(1.5, 2.5)], overflow="crowding")
+    assert _members(tied) == [0.0, 1.0, 2.0, 3.0]
     with pytest.raises(ValueError, match="overflow must be one of"):
         _insert(full, [(1.5, 2.5)], overflow="random")
+    with pytest.raises(ValueError, match="selection 'crowding' needs the pareto insertion"):
+        Composition(selection="crowding")
+    with pytest.raises(ValueError, match="overflow 'crowding' needs the pareto insertion"):
+        Composition(overflow="crowding")
+    with pytest.raises(ValueError, match="final must be one of"):
+        Composition(final="fit")
 
 
 @settings(max_examples=25, deadline=None)

@@ -36,9 +36,11 @@ def _pyplot():
 
 
 def _colours(labels: Sequence[str]) -> dict[str, Any]:
+    """One colour per label: tab10, or tab20 for more than 10 labels (repeating past 20)."""
     plt = _pyplot()
-    cycle = plt.get_cmap("tab10")
-    return {label: cycle(i % 10) for i, label in enumerate(labels)}
+    size = 10 if len(labels) <= 10 else 20
+    cycle = plt.get_cmap(f"tab{size}")
+    return {label: cycle(i % size) for i, label in enumerate(labels)}
 
 
 def pareto_plot(

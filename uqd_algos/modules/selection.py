@@ -4,7 +4,9 @@ See docs/methodology.md: Composing an algorithm.
 
 Every rule first draws cells uniformly among the filled ones (:func:`select_cells`), then a slot
 inside each: the best one (:func:`select_best`, the top layer; MAP-Elites, Archive-sampling,
-Extract-ME) or Deep-Grid's in-cell roulette (:func:`select_roulette`).
+Extract-ME), Deep-Grid's in-cell roulette (:func:`select_roulette`) or a uniform filled slot
+(:func:`select_member`, MOME-R; its biased variant draws by crowding distance,
+:func:`uqd_algos.modules.pareto.select_crowding`).
 """
 
 from __future__ import annotations
