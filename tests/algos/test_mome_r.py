@@ -107,20 +107,29 @@ def test_a_full_front_keeps_its_members_or_its_largest_crowding_distances():
 @settings(max_examples=25, deadline=None)
 @given(
     st.lists(
-        st.tuples(st.integers(-3, 3), st.integers(-3, 3)).map(lambda p: (p[0] / 2, p[1] / 2)),
+        st.tuples(st.integers(0, 2), st.integers(-3, 3), st.integers(-3, 3)).map(
+            lambda p: (p[0], p[1] / 2, p[2] / 2)
+        ),
         min_size=1,
         max_size=12,
     )
 )
 def test_one_candidate_at_a_time_gives_the_non_dominated_subset(points):
-    # with room for all, inserting in batch order gives the non-dominated points of the batch
-    new = _insert(_front(12), points)
-    expected = [
-        100.0 + i
-        for i, (f, r) in enumerate(points)
-        if not any(pareto.dominates(g, s, f, r) for g, s in points)
-    ]
-    assert _members(new) == expected
+    # with room for all, inserting in batch order gives each cell the non-dominated points of
+    # the batch's candidates for it
+    store = empty_store(3, 12, 1, 2, {"reproducibility": jnp.zeros((3, 12))})
+    f, r = [p[1] for p in points], [p[2] for p in points]
+    cells = jnp.asarray([p[0] for p in points], jnp.int32)
+    new = pareto.insert_pareto(store, cells, numbered_candidates(f, reproducibility=r))
+    for cell in range(3):
+        mine = [(i, g, s) for i, (c, g, s) in enumerate(points) if c == cell]
+        expected = [
+            100.0 + i
+            for i, g, s in mine
+            if not any(pareto.dominates(h, t, g, s) for _, h, t in mine)
+        ]
+        filled = np.asarray(new.occupancy[cell])
+        assert sorted(np.asarray(new.genotypes[cell, :, 0])[filled].tolist()) == expected
 
 
 def _final(store, projection, preference=None):

@@ -4,6 +4,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import uqd_algos
 import uqd_envs
@@ -56,7 +58,8 @@ def test_the_delta_rule_fills_empty_cells_and_drops_invalid_candidates():
     new = insertion.insert_delta(
         store, cells, _candidates([-5.0, jnp.nan, -jnp.inf], [-10.0, 0.0, 0.0]), 0.5, 0.1
     )
-    assert _winners(new) == [100.0, -1.0]  # any valid candidate takes an empty cell
+    assert _winners(new)[0] == 100.0  # any valid candidate takes an empty cell
+    assert float(new.fitness[1, 0]) == -np.inf  # the invalid ones leave theirs empty
     np.testing.assert_array_equal(new.counts[:, 0], [32, 0])
 
 
@@ -275,3 +278,66 @@ def test_archive_sampling_rules_budget_and_refusals():
         Composition(
             ordering="reproducibility", extraction=Extraction("all"), depth=2, insertion="top-k"
         )
+
+
+def _delta_reference(occupants, batch, delta_f, delta_r):
+    """The Delta rule's walk as a plain loop: ``occupants[c][k]`` is ``(id, f, r)`` or None."""
+    cells = [list(row) for row in occupants]
+    for i, (cell, f, r) in enumerate(batch):
+        carried = (100 + i, f, r)
+        for k, occupant in enumerate(cells[cell]):
+            if carried is None:
+                break
+            if occupant is None:
+                cells[cell][k], carried = carried, None
+                continue
+            _, f_c, r_c = occupant
+            _, f_x, r_x = carried
+            if (
+                f_x > f_c + delta_f
+                or (f_x >= f_c and r_x >= r_c)
+                or (f_x > f_c - delta_f and r_x >= r_c + delta_r)
+            ):
+                cells[cell][k], carried = carried, occupant
+    return cells
+
+
+quarters = st.integers(-8, 8).map(lambda v: v / 4)  # exact in float32
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    depth=st.integers(1, 3),
+    occupied=st.lists(st.one_of(st.none(), st.tuples(quarters, quarters)), min_size=9, max_size=9),
+    batch=st.lists(st.tuples(st.integers(0, 2), quarters, quarters), min_size=1, max_size=10),
+)
+def test_the_delta_walk_on_many_cells_is_the_sequential_loop(depth, occupied, batch):
+    # 3 cells of `depth` slots (a filled slot above an empty one, as the walk leaves them)
+    occupants = []
+    for cell in range(3):
+        row = sorted(occupied[3 * cell : 3 * cell + depth], key=lambda p: p is None)
+        occupants.append([None if p is None else (10 * cell + k, *p) for k, p in enumerate(row)])
+    store = empty_store(3, depth, 1, 2, {"reproducibility": jnp.zeros((3, depth))})
+    for cell, row in enumerate(occupants):
+        for k, slot in enumerate(row):
+            if slot is not None:
+                store = store._replace(
+                    genotypes=store.genotypes.at[cell, k, 0].set(slot[0]),
+                    fitness=store.fitness.at[cell, k].set(slot[1]),
+                    extra={
+                        "reproducibility": store.extra["reproducibility"].at[cell, k].set(slot[2])
+                    },
+                )
+    cells = jnp.asarray([c for c, _, _ in batch], jnp.int32)
+    candidates = _candidates([f for _, f, _ in batch], [r for _, _, r in batch])
+    new = insertion.insert_delta(store, cells, candidates, 0.5, 0.25)
+    expected = _delta_reference(occupants, batch, 0.5, 0.25)
+    for cell in range(3):
+        for k in range(depth):
+            slot = expected[cell][k]
+            if slot is None:
+                assert float(new.fitness[cell, k]) == -np.inf
+            else:
+                assert float(new.genotypes[cell, k, 0]) == slot[0], (cell, k, expected)
+                assert float(new.fitness[cell, k]) == slot[1]
+                assert float(new.extra["reproducibility"][cell, k]) == slot[2]

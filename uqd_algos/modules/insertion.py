@@ -15,15 +15,20 @@ included, moves with it:
 * :func:`insert_add_all`: Deep-Grid's rule: every valid newcomer is written, at most ``D`` per
   cell per batch, into the cell's empty slots first and then over randomly chosen occupants;
 * :func:`insert_low_spread`: MAP-Elites-Low-Spread's rule: the elitist rule among the
-  candidates whose descriptor spread is not larger than the elite's.
+  candidates whose descriptor spread is not larger than the elite's;
+* :func:`insert_delta`: the Delta rule of the performance-reproducibility paper, one candidate
+  at a time in batch order, walking the depth.
+
+:func:`in_batch_order` runs a rule that takes one candidate at a time (Delta, MOME-R's Pareto
+fronts) on every cell side by side: the candidates of different cells commute, so round ``k``
+inserts the ``k``-th candidate of each cell, and the result is the sequential loop's.
 """
 
 from __future__ import annotations
 
-import functools
 import itertools
 from collections.abc import Callable
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -32,7 +37,9 @@ from uqd_algos.containers import Candidates, CellStore, empty_like
 from uqd_envs import archive
 
 __all__ = [
+    "SlotKeys",
     "delta_rule",
+    "in_batch_order",
     "insert_add_all",
     "insert_delta",
     "insert_elitist",
@@ -243,16 +250,90 @@ def delta_rule(
     return jnp.isfinite(fitness) & (empty | gain | both | traded)
 
 
-def _at(x: jax.Array, *, cell, k: int) -> jax.Array:
-    return x[cell, k]
+class SlotKeys(NamedTuple):
+    """What the sequential rules compare, for every slot of every cell (a pytree).
+
+    Attributes:
+        ids: int32 ``(C, D)`` where each slot's solution comes from: ``c * D + k`` for the
+            slot ``(c, k)`` of the store before the batch, ``C * D + i`` for candidate ``i``,
+            ``-1`` when empty.
+        fitness: float32 ``(C, D)``; ``-inf`` when empty.
+        reproducibility: float32 ``(C, D)``.
+    """
+
+    ids: jax.Array
+    fitness: jax.Array
+    reproducibility: jax.Array
 
 
-def _set_at(x: jax.Array, value: jax.Array, *, cell, k: int) -> jax.Array:
-    return x.at[cell, k].set(value)
+def in_batch_order(
+    store: CellStore,
+    cells: jax.Array,
+    valid: jax.Array,
+    candidates: Candidates,
+    cell_step: Callable[[SlotKeys, SlotKeys], SlotKeys],
+) -> CellStore:
+    """Inserts candidates one at a time in batch order by a rule that looks at one cell.
+
+    A candidate changes only its own cell, so the candidates of different cells commute: round
+    ``k`` applies ``cell_step`` to the ``k``-th valid candidate of every cell at once, and the
+    rounds run up to the most candidates one cell receives. The result is that of the
+    sequential loop over the batch. The rule moves slot keys (:class:`SlotKeys`); the slots'
+    genotypes and other fields are gathered once at the end.
+
+    Args:
+        store: The store, with ``extra["reproducibility"]``.
+        cells: int32 ``(B,)``.
+        valid: bool ``(B,)`` the candidates inserted (the others are skipped).
+        candidates: The batch, with ``extra["reproducibility"]``.
+        cell_step: ``(cell (D,), candidate ()) -> cell (D,)``, the rule for one cell and one
+            candidate (``candidate.ids >= 0``).
+    """
+    num_cells, depth = store.fitness.shape
+    batch = cells.shape[0]
+    key = jnp.where(valid, cells, num_cells)
+    order = jnp.argsort(key, stable=True)  # cells grouped, batch order inside a cell
+    _, rank = _rank_in_cell(key, order)
+    rank = jnp.zeros(batch, jnp.int32).at[order].set(rank.astype(jnp.int32))
+    rounds = jnp.max(jnp.where(valid, rank + 1, 0), initial=0)
+    flat_ids = jnp.arange(num_cells * depth, dtype=jnp.int32).reshape(num_cells, depth)
+    slots = SlotKeys(
+        jnp.where(store.occupancy, flat_ids, -1),
+        store.fitness,
+        store.extra["reproducibility"],
+    )
+    step = jax.vmap(cell_step)
+
+    def one_round(k, slots):
+        picked = valid & (rank == k)
+        who = jnp.full(num_cells, batch, jnp.int32)
+        who = who.at[jnp.where(picked, cells, num_cells)].set(jnp.arange(batch), mode="drop")
+        active = who < batch
+        source = jnp.minimum(who, batch - 1)
+        candidate = SlotKeys(
+            jnp.where(active, num_cells * depth + who, -1),
+            jnp.where(active, candidates.fitness[source], -jnp.inf),
+            candidates.extra["reproducibility"][source],
+        )
+        return step(slots, candidate)
+
+    slots = jax.lax.fori_loop(0, rounds, one_round, slots)
+    # every field of every slot from where its solution came from (one row of empties last)
+    empty = empty_like(jax.tree_util.tree_map(lambda x: x[:1, :1], store))
+    sources = jax.tree_util.tree_map(
+        lambda old, new, none: jnp.concatenate(
+            [old.reshape((num_cells * depth, *old.shape[2:])), new, none.reshape(none.shape[1:])]
+        ),
+        store,
+        CellStore(*candidates),
+        empty,
+    )
+    index = jnp.where(slots.ids < 0, num_cells * depth + batch, slots.ids)
+    return jax.tree_util.tree_map(lambda x: x[index], sources)
 
 
-def _choose(flag: jax.Array, first, second):
-    """``first`` where ``flag``, else ``second`` (pytrees of one slot's fields)."""
+def _choose(flag: jax.Array, first: SlotKeys, second: SlotKeys) -> SlotKeys:
+    """``first`` where ``flag``, else ``second``."""
     return jax.tree_util.tree_map(lambda a, b: jnp.where(flag, a, b), first, second)
 
 
@@ -270,7 +351,8 @@ def insert_delta(
     down; whatever is left past the last slot is dropped. With ``D = 1`` this is ME-Delta. The
     result depends on the batch order (the rule is not transitive), so the same batch in the
     same order always gives the same store. The slots' and the candidates' reproducibility is
-    ``extra["reproducibility"]``.
+    ``extra["reproducibility"]``. The cells are processed side by side
+    (:func:`in_batch_order`).
 
     Args:
         store: The store.
@@ -280,32 +362,23 @@ def insert_delta(
         delta_r: The reproducibility preference ``delta_r``.
     """
     depth = store.depth
-    valid = _valid(store, cells, candidates)
-    cells = jnp.clip(cells, 0, store.num_cells - 1)
 
-    def walk(store: CellStore, item):
-        cell, ok, candidate = item
-        carried = tuple(candidate)
-        moving = ok
+    def walk(cell: SlotKeys, candidate: SlotKeys) -> SlotKeys:
+        carried, moving = candidate, candidate.ids >= 0
         for k in range(depth):
-            occupant = jax.tree_util.tree_map(functools.partial(_at, cell=cell, k=k), tuple(store))
+            occupant = jax.tree_util.tree_map(lambda x, k=k: x[k], cell)
             passes = moving & delta_rule(
-                carried[1],
-                carried[4]["reproducibility"],
-                occupant[1],
-                occupant[4]["reproducibility"],
+                carried.fitness,
+                carried.reproducibility,
+                occupant.fitness,
+                occupant.reproducibility,
                 delta_f,
                 delta_r,
             )
             placed = _choose(passes, carried, occupant)
-            store = CellStore(
-                *jax.tree_util.tree_map(
-                    functools.partial(_set_at, cell=cell, k=k), tuple(store), placed
-                )
-            )
+            cell = jax.tree_util.tree_map(lambda x, v, k=k: x.at[k].set(v), cell, placed)
             carried = _choose(passes, occupant, carried)
-            moving = jnp.where(passes, occupant[1] > -jnp.inf, moving)
-        return store, None
+            moving = jnp.where(passes, occupant.ids >= 0, moving)
+        return cell
 
-    store, _ = jax.lax.scan(walk, store, (cells, valid, tuple(candidates)))
-    return store
+    return in_batch_order(store, cells, _valid(store, cells, candidates), candidates, walk)

@@ -7,10 +7,10 @@ of which dominates another on ``(f, r)``, both maximised, ``r`` the store's
 ``extra["reproducibility"]``. ``a`` dominates ``b`` iff ``f_a >= f_b`` and ``r_a >= r_b`` with
 one of them strict; equal points do not dominate each other, so both stay.
 
-* :func:`insert_pareto`: one candidate at a time in batch order, the front becomes the
-  non-dominated members of the front and the candidate. A full front keeps its members
-  (``overflow="first"``, the authors' rule: old members win) or the ``P`` of the largest
-  crowding distance (``overflow="crowding"``, the biased variant).
+* :func:`insert_pareto`: one candidate at a time in batch order (the cells side by side), the
+  front becomes the non-dominated members of the front and the candidate. A full front keeps
+  its members (``overflow="first"``, the authors' rule: old members win) or the ``P`` of the
+  largest crowding distance (``overflow="crowding"``, the biased variant).
 * :func:`crowding_distances`: NSGA-II's crowding distance, range-normalised per objective,
   ``+inf`` at the two ends of the front.
 * :func:`select_crowding`: parents drawn from uniform filled cells, then in the front with
@@ -26,7 +26,8 @@ from typing import Literal
 import jax
 import jax.numpy as jnp
 
-from uqd_algos.containers import Candidates, CellStore, empty_like
+from uqd_algos.containers import Candidates, CellStore
+from uqd_algos.modules.insertion import SlotKeys, in_batch_order
 from uqd_algos.modules.selection import select_cells
 
 __all__ = [
@@ -95,7 +96,8 @@ def insert_pareto(
     (``P`` non-dominated members and the candidate): ``overflow="first"`` drops the candidate;
     ``overflow="crowding"`` drops the one of the ``P + 1`` with the smallest crowding distance
     (ties: the candidate, then the highest slot). A candidate with a non-finite fitness,
-    reproducibility or descriptor, or outside the cells, is dropped.
+    reproducibility or descriptor, or outside the cells, is dropped. The cells are processed
+    side by side (:func:`~uqd_algos.modules.insertion.in_batch_order`).
 
     Args:
         store: The store (``D = P``), with ``extra["reproducibility"]``.
@@ -113,48 +115,34 @@ def insert_pareto(
         & (cells >= 0)
         & (cells < store.num_cells)
     )
-    inside = jnp.clip(cells, 0, store.num_cells - 1)
-    empty_slot = jax.tree_util.tree_map(lambda x: x[0, 0], empty_like(store))
     slot_index = jnp.arange(size)
 
-    def step(store: CellStore, item):
-        cell, ok, candidate = item
-        front = jax.tree_util.tree_map(lambda x: x[cell], store)  # (P, ...)
-        filled = front.fitness > -jnp.inf
-        f, r = candidate.fitness, candidate.extra["reproducibility"]
-        front_r = front.extra["reproducibility"]
-        beaten = jnp.any(filled & dominates(front.fitness, front_r, f, r))
-        enters = ok & ~beaten
-        leaving = enters & filled & dominates(f, r, front.fitness, front_r)
+    def step(front: SlotKeys, candidate: SlotKeys) -> SlotKeys:
+        filled = front.ids >= 0
+        f, r = candidate.fitness, candidate.reproducibility
+        beaten = jnp.any(filled & dominates(front.fitness, front.reproducibility, f, r))
+        enters = (candidate.ids >= 0) & ~beaten
+        leaving = enters & filled & dominates(f, r, front.fitness, front.reproducibility)
         kept = filled & ~leaving
         room = jnp.any(~kept)
         target = jnp.argmin(kept)  # the lowest free slot
         if overflow == "crowding":
-            objectives = jnp.concatenate([_objectives(front), jnp.stack([f, r])[None]])
+            objectives = jnp.stack(
+                [jnp.append(front.fitness, f), jnp.append(front.reproducibility, r)], axis=-1
+            )
             distance = crowding_distances(objectives, jnp.append(kept, True))
             # the smallest distance leaves; ties: the candidate (last), then the highest slot
-            flipped = jnp.argmin(distance[::-1])
-            loser = size - flipped
+            loser = size - jnp.argmin(distance[::-1])
             target = jnp.where(room, target, jnp.minimum(loser, size - 1))
             enters = enters & (room | (loser < size))
         else:
             enters = enters & room
-        cleared = jax.tree_util.tree_map(
-            lambda x, e: jnp.where(_lift(leaving, x), e, x), front, empty_slot
-        )
+        empty = SlotKeys(jnp.int32(-1), jnp.float32(-jnp.inf), jnp.float32(jnp.nan))
+        cleared = jax.tree_util.tree_map(lambda x, e: jnp.where(leaving, e, x), front, empty)
         placed = enters & (slot_index == target)
-        updated = jax.tree_util.tree_map(
-            lambda x, c: jnp.where(_lift(placed, x), c, x), cleared, CellStore(*candidate)
-        )
-        return jax.tree_util.tree_map(lambda x, row: x.at[cell].set(row), store, updated), None
+        return jax.tree_util.tree_map(lambda x, c: jnp.where(placed, c, x), cleared, candidate)
 
-    store, _ = jax.lax.scan(step, store, (inside, valid, candidates))
-    return store
-
-
-def _lift(mask: jax.Array, x: jax.Array) -> jax.Array:
-    """``mask (P,)`` broadcast against ``x (P, ...)``."""
-    return mask.reshape(mask.shape + (1,) * (x.ndim - 1))
+    return in_batch_order(store, cells, valid, candidates, step)
 
 
 def select_crowding(key: jax.Array, store: CellStore, num: int) -> jax.Array:
