@@ -212,3 +212,13 @@ def test_on_the_linear_trade_off_the_reprod_projection_is_less_noisy_than_the_fi
     np.testing.assert_array_equal(
         result.archive.genotypes, _final(store, "preference", task.spec.preference).genotypes
     )
+
+
+def test_only_the_fitness_projection_does_without_a_reproducibility():
+    # a composition projected by fitness keeps no reproducibility, and its store has none
+    for final in ("fitness", "reproducibility", "preference"):
+        composition = Composition(samples=4, final=final, preference=(1.0, 1.0))
+        assert composition.reproducible == (final != "fitness")
+    bare = _front(2, [(0.5, -0.2), (0.7, -0.9)])._replace(extra=None)
+    scores = pareto.projection_scores(bare, "fitness")
+    np.testing.assert_array_equal(scores, np.float32([[0.5, 0.7]]))

@@ -180,16 +180,15 @@ def projection_scores(
     """
     if projection not in PROJECTIONS:
         raise ValueError(f"projection must be one of {PROJECTIONS}, got {projection!r}")
+    if projection == "preference" and preference is None:
+        raise ValueError("the 'preference' projection needs a preference (delta_f, delta_r)")
     filled = store.fitness > -jnp.inf
-    f = store.fitness
+    if projection == "fitness":  # (a store without reproducibility has this one only)
+        return store.fitness
     r = jnp.where(filled, store.extra["reproducibility"], 0.0)
-    if projection == "fitness":
-        value = f
-    elif projection == "reproducibility":
+    if projection == "reproducibility":
         value = r
     else:
-        if preference is None:
-            raise ValueError("the 'preference' projection needs a preference (delta_f, delta_r)")
         delta_f, delta_r = preference
-        value = delta_r * f + delta_f * r
+        value = delta_r * store.fitness + delta_f * r
     return jnp.where(filled, value, -jnp.inf)
