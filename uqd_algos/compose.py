@@ -171,6 +171,11 @@ class Composition:
                 "by it and the delta insertion need a fixed number of samples, and sample "
                 "buffers (estimates='buffer') when solutions are re-evaluated"
             )
+        if self.estimates == "buffer" and self.buffer_size < self.samples:
+            raise ValueError(
+                f"buffer_size must be at least num_samples (the {self.samples} samples of a new "
+                f"solution), got {self.buffer_size!r}"
+            )
         if self.selection == "crowding" and self.insertion != "pareto":
             raise ValueError(
                 f"selection 'crowding' needs the pareto insertion, got {self.insertion!r}"

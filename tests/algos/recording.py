@@ -16,9 +16,11 @@ def recording_evaluator(task, keys, samples: dict[bytes, list]):
         fitness, descriptors = task.evaluate(
             request.genotypes, jax.random.split(next(keys), request.genotypes.shape[0])
         )
+        genotypes = np.asarray(request.genotypes)  # (one transfer, not one per row)
+        sample_f, sample_d = np.asarray(fitness), np.asarray(descriptors)
         for row in np.flatnonzero(np.asarray(request.mask)):
-            record = samples.setdefault(np.asarray(request.genotypes[row]).tobytes(), [])
-            record.append((float(fitness[row]), np.asarray(descriptors[row])))
+            record = samples.setdefault(genotypes[row].tobytes(), [])
+            record.append((float(sample_f[row]), sample_d[row]))
         return jnp.where(request.mask, fitness, -jnp.inf), descriptors
 
     return evaluate
@@ -37,7 +39,8 @@ def check_sample_means(store, samples: dict[bytes, list], window: int | None = N
         The number of slots checked.
     """
     checked = 0
-    for cell, slot in zip(*np.nonzero(np.asarray(store.occupancy)), strict=True):
+    store = jax.tree_util.tree_map(np.asarray, store)  # (one transfer, not one per slot)
+    for cell, slot in zip(*np.nonzero(store.fitness > -np.inf), strict=True):
         history = samples[np.asarray(store.genotypes[cell, slot]).tobytes()]
         history = history[-window:] if window else history
         assert int(store.counts[cell, slot]) == len(history)

@@ -121,7 +121,7 @@ def _drive(name, generations, *, num_cells=16, sampling_size=96, seed=0):
 
     evaluate = recording_evaluator(task, keys, samples)
     request = algorithm.init_request(task.init_params(next(keys), algorithm.budget.init_batch_size))
-    state = algorithm.init(next(keys), lookup, request, *evaluate(request))
+    state = jax.jit(algorithm.init)(next(keys), lookup, request, *evaluate(request))
     infos, traces = [], []
 
     def counted(fn):

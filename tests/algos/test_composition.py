@@ -98,12 +98,12 @@ def test_a_sparse_container_gives_the_unused_extraction_budget_to_offspring():
     genotypes = jnp.full((3, 8), 0.5)
     request = algorithm.init_request(genotypes)  # 3 individuals, 2 rows each
     assert request.genotypes.shape == (6, 8)
-    state = algorithm.init(
+    state = jax.jit(algorithm.init)(
         jax.random.key(1), _lookup(), request, jnp.zeros(6), jnp.full((6, 2), 0.5)
     )
     occupied = int(state.store.occupancy.sum())
     assert occupied == 3  # the same cell, three slots deep
-    request = algorithm.ask(jax.random.key(2), state)
+    request = jax.jit(algorithm.ask)(jax.random.key(2), state)
     layout = request.info
     assert int(layout.offset) == occupied and int(layout.extracted.sum()) == occupied
     assert int(layout.offspring) == (64 - occupied) // 2  # 30 offspring, not 24
@@ -152,7 +152,7 @@ def test_extract_map_elites_keeps_the_means_of_the_last_e_samples():
     samples: dict[bytes, list] = {}
     evaluate = recording_evaluator(task, keys, samples)
     request = algorithm.init_request(task.init_params(next(keys), algorithm.budget.init_batch_size))
-    state = algorithm.init(next(keys), _lookup(), request, *evaluate(request))
+    state = jax.jit(algorithm.init)(next(keys), _lookup(), request, *evaluate(request))
     ask, tell = jax.jit(algorithm.ask), jax.jit(algorithm.tell)
     for _ in range(12):
         request = ask(next(keys), state)
@@ -224,9 +224,9 @@ def test_map_elites_low_spread_stores_centroids_means_and_spreads():
     samples: dict[bytes, list] = {}
     evaluate = recording_evaluator(task, keys, samples)
     request = algorithm.init_request(task.init_params(next(keys), algorithm.budget.init_batch_size))
-    state = algorithm.init(next(keys), lookup, request, *evaluate(request))
-    request = algorithm.ask(next(keys), state)
-    state = algorithm.tell(next(keys), state, request, *evaluate(request))
+    state = jax.jit(algorithm.init)(next(keys), lookup, request, *evaluate(request))
+    request = jax.jit(algorithm.ask)(next(keys), state)
+    state = jax.jit(algorithm.tell)(next(keys), state, request, *evaluate(request))
     store = state.store
     centroids = np.asarray(lookup.centroids)
     for cell in np.flatnonzero(np.asarray(store.occupancy[:, 0])):

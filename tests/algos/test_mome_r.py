@@ -104,6 +104,9 @@ def test_a_full_front_keeps_its_members_or_its_largest_crowding_distances():
         Composition(final="fit")
 
 
+_jitted_pareto = jax.jit(pareto.insert_pareto)
+
+
 @settings(max_examples=25, deadline=None)
 @given(
     st.lists(
@@ -118,9 +121,11 @@ def test_one_candidate_at_a_time_gives_the_non_dominated_subset(points):
     # with room for all, inserting in batch order gives each cell the non-dominated points of
     # the batch's candidates for it
     store = empty_store(3, 12, 1, 2, {"reproducibility": jnp.zeros((3, 12))})
-    f, r = [p[1] for p in points], [p[2] for p in points]
-    cells = jnp.asarray([p[0] for p in points], jnp.int32)
-    new = pareto.insert_pareto(store, cells, numbered_candidates(f, reproducibility=r))
+    # padded to 12 with invalid (NaN) candidates, which the rule skips: one compilation
+    padded = points + [(0, np.nan, 0.0)] * (12 - len(points))
+    f, r = [p[1] for p in padded], [p[2] for p in padded]
+    cells = jnp.asarray([p[0] for p in padded], jnp.int32)
+    new = _jitted_pareto(store, cells, numbered_candidates(f, reproducibility=r))
     for cell in range(3):
         mine = [(i, g, s) for i, (c, g, s) in enumerate(points) if c == cell]
         expected = [

@@ -1,5 +1,7 @@
 """ME-Sampling-Reprod, ME-Weighted and ME-Delta: their rules on hand-built cells, and runs."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -217,10 +219,11 @@ def _generations(name, count, preference=(0.02, 0.02)):
     # a uniform initial population, so that it fills many cells at once
     population = jax.random.uniform(next(keys), (algorithm.budget.init_batch_size, 3))
     request = algorithm.init_request(population)
-    state = algorithm.init(next(keys), _lookup(), request, *evaluate(request))
+    state = jax.jit(algorithm.init)(next(keys), _lookup(), request, *evaluate(request))
+    ask, tell = jax.jit(algorithm.ask), jax.jit(algorithm.tell)
     for _ in range(count):
-        request = algorithm.ask(next(keys), state)
-        state = algorithm.tell(next(keys), state, request, *evaluate(request))
+        request = ask(next(keys), state)
+        state = tell(next(keys), state, request, *evaluate(request))
     return algorithm, state, samples
 
 
@@ -303,6 +306,7 @@ def _delta_reference(occupants, batch, delta_f, delta_r):
 
 
 quarters = st.integers(-8, 8).map(lambda v: v / 4)  # exact in float32
+_jitted_delta = jax.jit(functools.partial(insertion.insert_delta, delta_f=0.5, delta_r=0.25))
 
 
 @settings(max_examples=30, deadline=None)
@@ -328,9 +332,11 @@ def test_the_delta_walk_on_many_cells_is_the_sequential_loop(depth, occupied, ba
                         "reproducibility": store.extra["reproducibility"].at[cell, k].set(slot[2])
                     },
                 )
-    cells = jnp.asarray([c for c, _, _ in batch], jnp.int32)
-    candidates = _candidates([f for _, f, _ in batch], [r for _, _, r in batch])
-    new = insertion.insert_delta(store, cells, candidates, 0.5, 0.25)
+    # padded to 10 with invalid (NaN) candidates, which the rule skips: one compilation a depth
+    padding = [(0, np.nan, 0.0)] * (10 - len(batch))
+    cells = jnp.asarray([c for c, _, _ in batch + padding], jnp.int32)
+    candidates = _candidates([f for _, f, _ in batch + padding], [r for *_, r in batch + padding])
+    new = _jitted_delta(store, cells, candidates)
     expected = _delta_reference(occupants, batch, 0.5, 0.25)
     for cell in range(3):
         for k in range(depth):

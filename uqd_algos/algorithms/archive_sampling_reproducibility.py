@@ -25,22 +25,17 @@ the top layer (each cell's first slot by the rule).
 from __future__ import annotations
 
 import dataclasses
-from typing import Literal
+from typing import ClassVar, Literal
 
+from uqd_algos.algorithms.reproducibility_rules import ReproducibilityRule
 from uqd_algos.compose import Composed, Composition
 from uqd_algos.modules.extraction import Extraction
 
 __all__ = ["ArchiveSamplingReproducibilityConfig"]
 
-_NAMES = {
-    "reprod": "archive-sampling-reprod",
-    "weighted": "archive-sampling-weighted",
-    "delta": "archive-sampling-delta",
-}
-
 
 @dataclasses.dataclass(frozen=True)
-class ArchiveSamplingReproducibilityConfig(Composed):
+class ArchiveSamplingReproducibilityConfig(ReproducibilityRule, Composed):
     """Archive-sampling with a reproducibility-aware order of each cell's depth.
 
     Attributes:
@@ -66,35 +61,26 @@ class ArchiveSamplingReproducibilityConfig(Composed):
     line_sigma: float = 0.05
 
     positive_fields = ("depth", "num_samples", "reevaluations", "buffer_size")
+    rule_names: ClassVar[dict[str, str]] = {
+        "reprod": "archive-sampling-reprod",
+        "weighted": "archive-sampling-weighted",
+        "delta": "archive-sampling-delta",
+    }
+    ordered_insertion = "top-k"
 
     def __post_init__(self) -> None:
-        if self.rule not in _NAMES:
-            raise ValueError(f"rule must be one of {tuple(_NAMES)}, got {self.rule!r}")
+        self.check_rule()
         super().__post_init__()
-        if self.buffer_size < self.num_samples:
-            raise ValueError(
-                f"buffer_size must be at least num_samples={self.num_samples}, "
-                f"got {self.buffer_size!r}"
-            )
-
-    @property
-    def name(self) -> str:
-        """The registry name of this rule."""
-        return _NAMES[self.rule]
 
     @property
     def composition(self) -> Composition:
         """Extract every slot, ``N`` samples, sample windows, the rule's depth order."""
-        ordering = {"reprod": "reproducibility", "weighted": "weighted", "delta": "fitness"}
         return self.modules(
             samples=self.num_samples,
             extraction=Extraction("all", samples=self.reevaluations),
             depth=self.depth,
             estimates="buffer",
             buffer_size=self.buffer_size,
-            insertion="delta" if self.rule == "delta" else "top-k",
-            ordering=ordering[self.rule],
-            preference=self.preference,
-            rho=self.rho,
             initial_population="sampling-size",
+            **self.rule_modules(),
         )

@@ -51,14 +51,6 @@ class ExtractMapElitesConfig(Composed):
     positive_fields = ("depth", "num_samples")
     name = "extract-map-elites"
 
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        if self.buffer_size < self.num_samples:
-            raise ValueError(
-                f"buffer_size must be at least num_samples={self.num_samples}, "
-                f"got {self.buffer_size!r}"
-            )
-
     @property
     def composition(self) -> Composition:
         """Rank-weighted extraction, ``N`` samples, sample buffers, top-k depth ``D``."""

@@ -19,21 +19,16 @@ its ``N`` descriptor samples; its fitness and descriptor are the means. The rule
 from __future__ import annotations
 
 import dataclasses
-from typing import Literal
+from typing import ClassVar, Literal
 
+from uqd_algos.algorithms.reproducibility_rules import ReproducibilityRule
 from uqd_algos.compose import Composed, Composition
 
 __all__ = ["MapElitesReproducibilityConfig"]
 
-_NAMES = {
-    "reprod": "map-elites-sampling-reprod",
-    "weighted": "map-elites-weighted",
-    "delta": "map-elites-delta",
-}
-
 
 @dataclasses.dataclass(frozen=True)
-class MapElitesReproducibilityConfig(Composed):
+class MapElitesReproducibilityConfig(ReproducibilityRule, Composed):
     """MAP-Elites-sampling with a reproducibility-aware rule for the cell's elite.
 
     Attributes:
@@ -53,25 +48,18 @@ class MapElitesReproducibilityConfig(Composed):
     line_sigma: float = 0.05
 
     positive_fields = ("num_samples",)
+    rule_names: ClassVar[dict[str, str]] = {
+        "reprod": "map-elites-sampling-reprod",
+        "weighted": "map-elites-weighted",
+        "delta": "map-elites-delta",
+    }
+    ordered_insertion = "elitist"
 
     def __post_init__(self) -> None:
-        if self.rule not in _NAMES:
-            raise ValueError(f"rule must be one of {tuple(_NAMES)}, got {self.rule!r}")
+        self.check_rule()
         super().__post_init__()
-
-    @property
-    def name(self) -> str:
-        """The registry name of this rule."""
-        return _NAMES[self.rule]
 
     @property
     def composition(self) -> Composition:
         """Uniform-top selection, ``N`` samples, no extraction, ``D = 1``, the rule's insertion."""
-        ordering = {"reprod": "reproducibility", "weighted": "weighted", "delta": "fitness"}
-        return self.modules(
-            samples=self.num_samples,
-            ordering=ordering[self.rule],
-            insertion="delta" if self.rule == "delta" else "elitist",
-            preference=self.preference,
-            rho=self.rho,
-        )
+        return self.modules(samples=self.num_samples, **self.rule_modules())
