@@ -125,7 +125,7 @@ class Composition:
 
     def __post_init__(self) -> None:
         choices = {
-            "selection": (*selection.SELECTIONS, "crowding"),
+            "selection": tuple(selection.SELECTIONS),
             "variation": ("isoline", "random"),
             "estimates": estimates.ESTIMATES,
             "insertion": INSERTIONS,
@@ -527,12 +527,9 @@ def build(config: Any, problem: Problem) -> Algorithm:
             return variation.uniform_genotypes(
                 key, count, problem.genotype_size, problem.genotype_bounds
             )
-        if composition.selection == "crowding":
-            select = pareto.select_crowding
-        elif composition.selection == "uniform-top":
-            select = functools.partial(selection.select_best, score=top_score)
-        else:
-            select = selection.SELECTIONS[composition.selection]
+        select = selection.SELECTIONS[composition.selection]
+        if composition.selection == "uniform-top":
+            select = functools.partial(select, score=top_score)
         first_key, second_key, variation_key = jax.random.split(key, 3)
         return variation.isoline_variation(
             variation_key,

@@ -13,7 +13,7 @@ from tests.algos.stores import numbered_candidates
 from uqd_algos.compose import Composition
 from uqd_algos.containers import empty_store, take_slots
 from uqd_algos.core import Problem
-from uqd_algos.modules import pareto
+from uqd_algos.modules import pareto, selection
 from uqd_envs import metrics
 
 
@@ -159,14 +159,14 @@ def test_the_final_archive_projects_each_front_by_preference_fitness_or_reproduc
 
 def test_parents_come_from_filled_slots_in_proportion_to_crowding():
     store = _front(6, [(0.0, 4.0), (1.0, 3.0), (2.0, 1.0), (4.0, 0.0)])
-    drawn = pareto.select_crowding(jax.random.key(0), store, 20000)[:, 0]
+    drawn = selection.select_crowding(jax.random.key(0), store, 20000)[:, 0]
     counts = np.bincount(np.asarray(drawn).astype(int), minlength=6)
     # the ends weigh as the largest finite distance, 1.5: (1.5, 1.25, 1.5, 1.5) / 5.75
     expected = np.asarray([1.5, 1.25, 1.5, 1.5, 0, 0]) / 5.75
     # 5 standard errors of a frequency of 20000 draws
     tolerance = 5 * np.sqrt(expected * (1 - expected) / 20000) + 1e-12
     np.testing.assert_array_less(np.abs(counts / 20000 - expected), tolerance)
-    uniform = uqd_algos.modules.selection.select_member(jax.random.key(1), store, 4000)[:, 0]
+    uniform = selection.select_member(jax.random.key(1), store, 4000)[:, 0]
     counts = np.bincount(np.asarray(uniform).astype(int), minlength=6)
     assert counts[4:].sum() == 0 and np.all(np.abs(counts[:4] / 4000 - 0.25) < 0.04)
 

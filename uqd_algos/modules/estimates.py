@@ -142,14 +142,26 @@ def means(pool: SamplePool, rows: jax.Array) -> tuple[jax.Array, jax.Array, jax.
     The means of the samples held; an empty row has fitness ``-inf``, and a failed sample
     (fitness ``-inf``) makes the fitness ``-inf`` until it falls out of the window.
     """
-    counts = pool.count[rows]
-    held = jnp.arange(pool.window) < counts[:, None]  # (X, E): a full ring holds them all
-    divisor = jnp.maximum(counts, 1).astype(jnp.float32)
+    counts, held, divisor = _held(pool, rows)
     fitness = jnp.sum(jnp.where(held, pool.fitness[rows], 0.0), axis=1) / divisor
-    descriptors = (
-        jnp.sum(jnp.where(held[..., None], pool.descriptors[rows], 0.0), axis=1) / divisor[:, None]
-    )
+    descriptors = _window_mean(pool.descriptors[rows], held, divisor)
     return jnp.where(counts > 0, fitness, -jnp.inf), descriptors, counts
+
+
+def _held(pool: SamplePool, rows: jax.Array):
+    """``(counts (X,), held (X, E), divisor (X,))`` of the rows' samples.
+
+    ``held``: the positions holding samples (a full ring holds them all); ``divisor``: the count
+    to divide by, at least 1.
+    """
+    counts = pool.count[rows]
+    held = jnp.arange(pool.window) < counts[:, None]
+    return counts, held, jnp.maximum(counts, 1).astype(jnp.float32)
+
+
+def _window_mean(values: jax.Array, held: jax.Array, divisor: jax.Array) -> jax.Array:
+    """``(X, E, d) -> (X, d)``: the mean over the held positions."""
+    return jnp.sum(jnp.where(held[..., None], values, 0.0), axis=1) / divisor[:, None]
 
 
 def reproducibility(pool: SamplePool, rows: jax.Array) -> jax.Array:
@@ -159,11 +171,9 @@ def reproducibility(pool: SamplePool, rows: jax.Array) -> jax.Array:
     held (docs/methodology.md: Performance and reproducibility). A row with one sample has
     ``r = 0``; an empty row ``-inf``.
     """
-    counts = pool.count[rows]
-    held = (jnp.arange(pool.window) < counts[:, None])[..., None]  # (X, E, 1)
-    divisor = jnp.maximum(counts, 1).astype(jnp.float32)[:, None]
+    counts, held, divisor = _held(pool, rows)
     samples = pool.descriptors[rows]
-    mean = jnp.sum(jnp.where(held, samples, 0.0), axis=1) / divisor
-    variance = jnp.sum(jnp.where(held, (samples - mean[:, None]) ** 2, 0.0), axis=1) / divisor
+    mean = _window_mean(samples, held, divisor)
+    variance = _window_mean((samples - mean[:, None]) ** 2, held, divisor)
     spread = jnp.mean(jnp.sqrt(variance), axis=-1)
     return jnp.where(counts > 0, -spread, -jnp.inf)

@@ -45,10 +45,12 @@ __all__ = [
     "insert_elitist",
     "insert_low_spread",
     "insert_top_depth",
+    "valid_candidates",
 ]
 
 
-def _valid(store: CellStore, cells, candidates: Candidates) -> jax.Array:
+def valid_candidates(store: CellStore, cells, candidates: Candidates) -> jax.Array:
+    """The candidates a rule may insert: finite fitness and descriptor, a cell of the store."""
     return (
         jnp.isfinite(candidates.fitness)
         & jnp.all(jnp.isfinite(candidates.descriptors), axis=-1)
@@ -130,7 +132,7 @@ def insert_top_depth(
     score = score or (lambda slots: slots.fitness)
     num_cells, depth = store.fitness.shape
     batch = candidates.fitness.shape[0]
-    valid = _valid(store, cells, candidates)
+    valid = valid_candidates(store, cells, candidates)
     ranking = jnp.where(valid, score(candidates), -jnp.inf)
     cells = jnp.where(valid, cells, num_cells)  # invalid candidates sort last, then drop
     index = jnp.arange(batch)
@@ -170,7 +172,7 @@ def insert_add_all(
         candidates: The batch and its estimates.
     """
     num_cells, depth = store.fitness.shape
-    valid = _valid(store, cells, candidates)
+    valid = valid_candidates(store, cells, candidates)
     cells = jnp.where(valid, cells, num_cells)
     order = jnp.argsort(cells, stable=True)  # cells grouped, batch order inside a cell
     sorted_cells, occurrence = _rank_in_cell(cells, order)
@@ -216,7 +218,7 @@ def insert_low_spread(
         fitness = jnp.where(eligible, candidates.fitness, -jnp.inf)
         return insert_elitist(store, cells, candidates._replace(fitness=fitness))
     elite = jnp.where(occupied, store.fitness[inside, 0], -jnp.inf)
-    passing = eligible & (candidates.fitness > elite) & _valid(store, cells, candidates)
+    passing = eligible & (candidates.fitness > elite) & valid_candidates(store, cells, candidates)
     order = jnp.where(passing, jnp.arange(cells.shape[0]), -1)
     last = jax.ops.segment_max(order, inside, num_segments=store.num_cells)
     winner = jnp.where(last >= 0, jnp.arange(store.num_cells), store.num_cells)
@@ -381,4 +383,6 @@ def insert_delta(
             moving = jnp.where(passes, occupant.ids >= 0, moving)
         return cell
 
-    return in_batch_order(store, cells, _valid(store, cells, candidates), candidates, walk)
+    return in_batch_order(
+        store, cells, valid_candidates(store, cells, candidates), candidates, walk
+    )

@@ -13,9 +13,8 @@ one of them strict; equal points do not dominate each other, so both stay.
   largest crowding distance (``overflow="crowding"``, the biased variant).
 * :func:`crowding_distances`: NSGA-II's crowding distance, range-normalised per objective,
   ``+inf`` at the two ends of the front.
-* :func:`select_crowding`: parents drawn from uniform filled cells, then in the front with
-  probability proportional to the crowding distance (the ends weigh as the largest finite
-  distance of their front; a front of at most two members is uniform).
+* :func:`~uqd_algos.modules.selection.select_crowding` draws MOME-R's parents by these
+  distances.
 * :func:`projection_scores`: the scores by which one member per cell forms the final archive.
 """
 
@@ -27,8 +26,7 @@ import jax
 import jax.numpy as jnp
 
 from uqd_algos.containers import Candidates, CellStore
-from uqd_algos.modules.insertion import SlotKeys, in_batch_order
-from uqd_algos.modules.selection import select_cells
+from uqd_algos.modules.insertion import SlotKeys, in_batch_order, valid_candidates
 
 __all__ = [
     "OVERFLOWS",
@@ -37,7 +35,6 @@ __all__ = [
     "dominates",
     "insert_pareto",
     "projection_scores",
-    "select_crowding",
 ]
 
 OVERFLOWS = ("first", "crowding")
@@ -80,10 +77,6 @@ def crowding_distances(objectives: jax.Array, members: jax.Array) -> jax.Array:
     return jnp.where(members, total, -jnp.inf)
 
 
-def _objectives(slots) -> jax.Array:
-    return jnp.stack([slots.fitness, slots.extra["reproducibility"]], axis=-1)
-
-
 def insert_pareto(
     store: CellStore,
     cells: jax.Array,
@@ -108,12 +101,8 @@ def insert_pareto(
     if overflow not in OVERFLOWS:
         raise ValueError(f"overflow must be one of {OVERFLOWS}, got {overflow!r}")
     size = store.depth
-    valid = (
-        jnp.isfinite(candidates.fitness)
-        & jnp.isfinite(candidates.extra["reproducibility"])
-        & jnp.all(jnp.isfinite(candidates.descriptors), axis=-1)
-        & (cells >= 0)
-        & (cells < store.num_cells)
+    valid = valid_candidates(store, cells, candidates) & jnp.isfinite(
+        candidates.extra["reproducibility"]
     )
     slot_index = jnp.arange(size)
 
@@ -145,27 +134,6 @@ def insert_pareto(
     return in_batch_order(store, cells, valid, candidates, step)
 
 
-def select_crowding(key: jax.Array, store: CellStore, num: int) -> jax.Array:
-    """``num`` parents: uniform filled cells, then a member drawn by crowding distance.
-
-    A member's weight is its crowding distance in its front; the two ends (``+inf``) weigh as
-    the largest finite distance of the front, and a front whose weights are all 0 or infinite
-    (at most two members) is drawn uniformly. ``(num, G)``.
-    """
-    cell_key, slot_key = jax.random.split(key)
-    cells = select_cells(cell_key, store, num)
-    fronts = jax.tree_util.tree_map(lambda x: x[cells], store)
-    filled = fronts.fitness > -jnp.inf
-    distance = jax.vmap(crowding_distances)(_objectives(fronts), filled)
-    finite = jnp.isfinite(distance)
-    largest = jnp.max(jnp.where(finite, distance, 0.0), axis=1, keepdims=True)
-    weight = jnp.where(filled, jnp.where(finite, distance, largest), 0.0)
-    weight = jnp.where(jnp.sum(weight, axis=1, keepdims=True) > 0, weight, filled)
-    logits = jnp.where(weight > 0, jnp.log(jnp.where(weight > 0, weight, 1.0)), -jnp.inf)
-    slots = jax.random.categorical(slot_key, logits, axis=1)
-    return store.genotypes[cells, slots]
-
-
 def projection_scores(
     store: CellStore,
     projection: Literal["preference", "fitness", "reproducibility"],
@@ -182,9 +150,9 @@ def projection_scores(
         raise ValueError(f"projection must be one of {PROJECTIONS}, got {projection!r}")
     if projection == "preference" and preference is None:
         raise ValueError("the 'preference' projection needs a preference (delta_f, delta_r)")
-    filled = store.fitness > -jnp.inf
     if projection == "fitness":  # (a store without reproducibility has this one only)
         return store.fitness
+    filled = store.fitness > -jnp.inf
     r = jnp.where(filled, store.extra["reproducibility"], 0.0)
     if projection == "reproducibility":
         value = r
