@@ -6,16 +6,21 @@ import shutil
 import tempfile
 
 # The suite is compile-bound: most tests compile a physics or algorithm program and run it
-# briefly. Two XLA settings halve the compile time at the price of slower programs, which these
+# briefly. Three XLA settings cut the compile time at the price of slower programs, which these
 # short runs do not feel: backend optimisation level 0 (a Brax episode compiles in half the
-# time), and the CPU backend's elemental emitters instead of its newer MLIR fusion emitters
-# (half again for an algorithm's generation on the Arm, a third to a half for an episode).
-# Set before JAX starts its backend, and inherited by the processes the tests start. Tests
-# compare results with stated tolerances or with another computation of the same settings,
-# never with figures from other ones. A developer's own XLA_FLAGS (for example the device
-# count of tests/envs/test_sharding.py's child) win.
+# time); the CPU backend's elemental emitters instead of its newer MLIR fusion emitters (half
+# again for an algorithm's generation on the Arm, a third to a half for an episode); and one
+# LLVM module per program instead of pieces compiled on a thread pool, since the xdist workers
+# already keep every core busy (5-8% less time for a compile-bound sample of the suite: the
+# conformance of two physics tasks, three algorithms' runs and the metrics tests, 77.6-77.9 s
+# -> 71.8-74.5 s on 2 cores). Set before JAX starts its backend, and inherited by the
+# processes the tests start. Tests compare results with stated tolerances or with another
+# computation of the same settings, never with figures from other ones. A developer's own
+# XLA_FLAGS (for example the device count of tests/envs/test_sharding.py's child) win.
 os.environ.setdefault(
-    "XLA_FLAGS", "--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false"
+    "XLA_FLAGS",
+    "--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false"
+    " --xla_cpu_parallel_codegen_split_count=1",
 )
 
 

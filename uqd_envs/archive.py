@@ -13,6 +13,7 @@ kernels). An archive's cells are the rows of its
 
 from __future__ import annotations
 
+import functools
 from typing import Any, NamedTuple
 
 import jax
@@ -394,9 +395,10 @@ def cvt_centroids(
     As QDax's ``compute_cvt_centroids`` (docs/methodology.md: CVT centroids): ``num_samples`` points
     drawn uniformly in ``[0, 1]^d``, k-means++ seeding, Lloyd iterations until the squared centre
     shift falls below ``tolerance`` times the mean data variance (sklearn's rule) or
-    ``max_iterations``, then rescaled to the box. It runs once per experiment, on the host (NumPy,
-    with SciPy's k-d tree for the assignments: about 2 s for the default 1024 cells and 50,000
-    samples on one CPU core). The same key gives the same centroids.
+    ``max_iterations``, then rescaled to the box. It runs on the host (NumPy, with SciPy's k-d tree
+    for the assignments: about 2 s for the default 1024 cells and 50,000 samples on one CPU
+    core), once per process for each key, cell count, dimension and setting: later calls rescale
+    the kept unit-box centroids. The same key gives the same centroids.
 
     Args:
         key: A single PRNG key.
@@ -429,11 +431,31 @@ def cvt_centroids(
         )
     if not float(tolerance) >= 0:
         raise ValueError(f"tolerance must be >= 0, got {tolerance!r}")
-    rng = np.random.default_rng(np.asarray(jax.random.key_data(key), dtype=np.uint32))
-    points = rng.random((num_samples, low.shape[0]))
-    centres = _kmeans_plus_plus(rng, points, num_cells)
-    unit = _lloyd(points, centres, max_iterations, float(tolerance))
+    seed = tuple(int(word) for word in np.asarray(jax.random.key_data(key), np.uint32).ravel())
+    unit = _unit_cvt(seed, num_cells, low.shape[0], num_samples, max_iterations, float(tolerance))
     return jnp.asarray(low + unit * (high - low), jnp.float32)
+
+
+@functools.lru_cache(maxsize=32)
+def _unit_cvt(
+    seed: tuple[int, ...],
+    num_cells: int,
+    dims: int,
+    num_samples: int,
+    max_iterations: int,
+    tolerance: float,
+) -> np.ndarray:
+    """The CVT centroids of ``[0, 1]^dims`` for a seed: read-only, computed once per process.
+
+    A pure function of its arguments, so the runs of one process that share a centroid seed (a
+    sweep's worker, a notebook) share one computation; the box only rescales the result.
+    """
+    rng = np.random.default_rng(np.asarray(seed, dtype=np.uint32))
+    points = rng.random((num_samples, dims))
+    centres = _kmeans_plus_plus(rng, points, num_cells)
+    unit = _lloyd(points, centres, max_iterations, tolerance)
+    unit.flags.writeable = False
+    return unit
 
 
 def grid_centroids(shape: tuple[int, ...], *, descriptor_bounds: tuple[Any, Any]) -> jax.Array:

@@ -71,7 +71,8 @@ def test_a_physics_blow_up_is_an_invalid_individual_only(ant):
 
 def test_reset_noise_matches_its_declared_distribution():
     env = brax_backend.make_env("ant", "spring", reset_noise_scale=0.1)
-    states = jax.vmap(env.reset)(jax.random.split(jax.random.key(0), 4000))
+    # one compiled program, not op-by-op dispatch of the reset over the batch
+    states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(0), 4000))
     dq = np.asarray(states.pipeline_state.q - env.sys.init_q)
     qd = np.asarray(states.pipeline_state.qd)
     assert dq.shape == (4000, 15) and qd.shape == (4000, 14)

@@ -24,6 +24,26 @@ def test_cvt_is_seeded_and_inside_the_box():
     assert len(np.unique(np.asarray(first), axis=0)) == 64
 
 
+def test_cvt_centroids_are_computed_once_per_process_and_stay_those_of_the_seed():
+    bounds = ((-2.0, 0.0), (2.0, 1.0))
+    first = archive.cvt_centroids(jax.random.key(5), 16, descriptor_bounds=bounds, num_samples=900)
+    calls = archive._unit_cvt.cache_info().hits
+    unit_box = archive.cvt_centroids(
+        jax.random.key(5), 16, descriptor_bounds=UNIT_BOX, num_samples=900
+    )
+    assert archive._unit_cvt.cache_info().hits == calls + 1  # another box: the same unit centroids
+    # what the cache holds is what a fresh computation gives, and it cannot be written to
+    seed = tuple(int(w) for w in np.asarray(jax.random.key_data(jax.random.key(5))))
+    fresh = archive._unit_cvt.__wrapped__(seed, 16, 2, 900, 300, 1e-4)
+    np.testing.assert_allclose(unit_box, fresh, rtol=1e-6)
+    np.testing.assert_allclose(
+        first, np.array([-2.0, 0.0]) + fresh * np.array([4.0, 1.0]), rtol=1e-6
+    )
+    kept = archive._unit_cvt(seed, 16, 2, 900, 300, 1e-4)
+    with pytest.raises(ValueError, match="read-only"):
+        kept[0, 0] = 7.0
+
+
 def test_cvt_cells_have_near_equal_areas():
     centroids = archive.cvt_centroids(
         jax.random.key(0), 64, descriptor_bounds=UNIT_BOX, num_samples=20_000

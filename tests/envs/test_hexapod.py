@@ -132,7 +132,8 @@ def test_fitness_of_a_short_episode_is_the_accumulated_error():
     system = brax_backend.load_system(hexapod.HEXAPOD_XML, "spring")
     pipe = brax_backend.pipeline_module("spring")
     table = hexapod_targets(genome[None])[0]
-    state = pipe.init(system, system.init_q, jnp.zeros(system.qd_size()))
+    # compiled: op by op, Brax's initialisation costs seconds
+    state = jax.jit(lambda: pipe.init(system, system.init_q, jnp.zeros(system.qd_size())))()
     physics = jax.jit(lambda s, a: pipe.step(system, s, a))
     expected = 0.0
     for step in range(steps):

@@ -56,7 +56,7 @@ def forced_gait():
     genome = constant_action_genome(action)
     env = brax_backend.make_env("walker2d", "spring", reset_noise_scale=0.0, debug=True)
     step = jax.jit(env.step)
-    state = env.reset(jax.random.key(0))
+    state = jax.jit(env.reset)(jax.random.key(0))  # compiled: op by op it costs seconds
     model = env.sys.mj_model
     foot_links = [model.geom_bodyid[model.geom(name).id] - 1 for name in FEET]
     alive, fitness, touching, steps = True, 0.0, np.zeros(2), 0
@@ -103,7 +103,8 @@ def test_feet_contact_fraction_matches_brax_collision_data(forced_gait):
 
 def test_reset_noise_matches_its_declared_distribution():
     env = brax_backend.make_env("walker2d", "spring", reset_noise_scale=0.005)
-    states = jax.vmap(env.reset)(jax.random.split(jax.random.key(0), 4000))
+    # one compiled program, not op-by-op dispatch of the reset over the batch
+    states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(0), 4000))
     dq = np.asarray(states.pipeline_state.q - env.sys.init_q)
     qd = np.asarray(states.pipeline_state.qd)
     assert dq.shape == (4000, 9) and qd.shape == (4000, 9)
