@@ -11,7 +11,7 @@ import pytest
 import uqd_algos
 import uqd_envs
 from tests.algos.recording import check_sample_means, recording_evaluator
-from tests.algos.registry import needs_preference, task_for
+from tests.algos.registry import SMALL_RUN, needs_preference, per_algorithm, task_for
 from uqd_algos.core import Problem
 from uqd_envs import archive
 
@@ -187,11 +187,12 @@ def test_sampling_variants_store_the_mean_of_n_samples():
 PRE_COMPOSITION = np.load(pathlib.Path(__file__).parent / "data" / "pre_composition_runs.npz")
 
 
-@pytest.mark.parametrize("name", uqd_algos.list_algorithms())
+@pytest.mark.parametrize("name", per_algorithm())
 def test_every_algorithm_runs_within_budget_and_is_deterministic(name):
-    kwargs = dict(log_every=2, num_reevals=8, num_cells=64, progress=False)
+    kwargs = dict(SMALL_RUN, progress=False)
+    size = kwargs.pop("sampling_size")
     task = task_for(name)
-    first = uqd_algos.run(name, task, 256, 3, jax.random.key(0), **kwargs)
+    first = uqd_algos.run(name, task, size, 3, jax.random.key(0), **kwargs)
     if f"{name}/fitness" in PRE_COMPOSITION:
         # the same run as before: bit-equal on the machine that recorded it (the arithmetic is
         # unchanged); 1e-6 relative leaves room for another CPU's instruction set
@@ -203,21 +204,22 @@ def test_every_algorithm_runs_within_budget_and_is_deterministic(name):
             np.testing.assert_allclose(
                 getattr(first.store, field), PRE_COMPOSITION[f"{name}/{field}"], rtol=1e-6
             )
-    again = uqd_algos.run(name, task, 256, 3, jax.random.key(0), **kwargs)
-    other = uqd_algos.run(name, task, 256, 3, jax.random.key(1), **kwargs)
+    again = uqd_algos.run(name, task, size, 3, jax.random.key(0), **kwargs)
+    other = uqd_algos.run(name, task, size, 3, jax.random.key(1), **kwargs)
     assert [row.generation for row in first.rows] == [0, 2, 3]
     evaluations = first.columns()["evaluations"]
-    assert 0 < evaluations[0] <= 256  # the initial population fits one generation's budget
+    assert 0 < evaluations[0] <= size  # the initial population fits one generation's budget
     assert np.all(np.diff(evaluations) > 0)
-    assert evaluations[-1] <= evaluations[0] + 3 * 256
+    assert evaluations[-1] <= evaluations[0] + 3 * size
     for a, b in ((first.columns(), again.columns()),):
         for column in a:
             if column not in ("time_s", "wall_s"):
                 np.testing.assert_array_equal(a[column], b[column])
     np.testing.assert_array_equal(first.store.genotypes, again.store.genotypes)
     assert not np.array_equal(first.store.genotypes, other.store.genotypes)
-    assert first.archive.fitness.shape == (64,) and first.corrected.fitness.shape == (64,)
-    assert first.dispersion.fitness.shape == (64,) and first.dispersion.dispersion == "std"
+    cells = (SMALL_RUN["num_cells"],)
+    assert first.archive.fitness.shape == cells and first.corrected.fitness.shape == cells
+    assert first.dispersion.fitness.shape == cells and first.dispersion.dispersion == "std"
 
 
 def test_deep_grid_logs_the_best_solution_series_beside_the_in_cell_one():

@@ -14,9 +14,8 @@ import jax
 import numpy as np
 import pytest
 
-import uqd_algos
 import uqd_envs
-from tests.algos.registry import task_for
+from tests.algos.registry import SMALL_RUN, per_algorithm, task_for
 from uqd_algos import experiments
 from uqd_algos.experiments import RunSpec, RunStore
 
@@ -227,11 +226,10 @@ def _same_outcome(a, b):
         np.testing.assert_array_equal(left[name], right[name], err_msg=name)
 
 
-@pytest.mark.parametrize("name", uqd_algos.list_algorithms())
+@pytest.mark.parametrize("name", per_algorithm())
 def test_a_run_resumed_from_a_stored_checkpoint_equals_the_uninterrupted_run(name, tmp_path):
-    spec = tiny_spec(name, task=task_for(name))
-    if name == "adaptive-sampling":
-        spec = tiny_spec(name, sampling_size=160, generations=4)
+    # at the sizes of the algorithm's runs in test_algorithms.py: its programs are compiled once
+    spec = tiny_spec(name, task=task_for(name), **SMALL_RUN)
     checkpoints = []
     whole = experiments.run_spec(spec, on_log=checkpoints.append)
     assert [c.generation for c in checkpoints] == [r.generation for r in whole.rows]

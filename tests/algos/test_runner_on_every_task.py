@@ -3,7 +3,8 @@
 Generated from the task registry: a task whose factory takes a ``backend`` option is run on each
 of :data:`uqd_envs._validation.BACKENDS`, the others on their one backend. Each pair runs one
 single-depth algorithm (MAP-Elites) and one deep one (Deep-Grid) for two generations on short
-episodes, through the same task object, so that the two share its compiled simulation.
+episodes, through the same task object, so that the two share its compiled simulation (and, on
+the default backend, with the task's conformance check: see :mod:`tests.envs.tasks`).
 """
 
 import jax
@@ -12,9 +13,9 @@ import pytest
 
 import uqd_algos
 import uqd_envs
+from tests.envs.tasks import SHORT_EPISODE, task_group
 from uqd_envs import _validation
 
-SHORT_EPISODE = 3
 SETTINGS = dict(log_every=1, num_reevals=2, num_cells=8, progress=False)
 SAMPLING_SIZE = 16
 GENERATIONS = 2
@@ -24,7 +25,10 @@ def _pairs():
     for task_id in uqd_envs.list_tasks():
         if "backend" in uqd_envs.registry.entry(task_id).option_names:
             for backend in _validation.BACKENDS:
-                yield pytest.param(task_id, backend, id=f"{task_id}-{backend}")
+                # on the default backend, in the worker of the task's conformance check, whose
+                # compiled episodes it shares
+                marks = task_group(task_id) if backend == _validation.BACKENDS[0] else []
+                yield pytest.param(task_id, backend, id=f"{task_id}-{backend}", marks=marks)
         else:
             yield pytest.param(task_id, None, id=task_id)
 

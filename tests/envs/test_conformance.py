@@ -7,19 +7,20 @@ import jax.numpy as jnp
 import pytest
 
 import uqd_envs
+from tests.envs.tasks import SHORT_EPISODE, task_group
 from uqd_envs import noise
 from uqd_envs.task import Task
 from uqd_envs.testing import check_task
 
-SHORT_EPISODE = 10  # physics tasks are checked on short episodes
 
-
-@pytest.mark.parametrize("task_id", uqd_envs.list_tasks())
+@pytest.mark.parametrize(
+    "task_id", [pytest.param(t, marks=task_group(t)) for t in uqd_envs.list_tasks()]
+)
 def test_every_registered_task_conforms(task_id):
     spec = uqd_envs.get_spec(task_id)
     if spec.episode_length is None:
         check_task(uqd_envs.make(task_id))
-    else:
+    else:  # on short episodes
         # a batch of one compiles to different kernels than a batch of 16: physics integrates
         # the float32 difference, so batch invariance holds to 1e-4 here instead of 1e-6
         task = uqd_envs.make(task_id, episode_length=SHORT_EPISODE)
