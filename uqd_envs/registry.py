@@ -40,20 +40,6 @@ class TaskEntry:
             p.name for p in parameters if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)
         )
 
-    @property
-    def default_options(self) -> dict[str, Any]:
-        """Every option with the value :meth:`Registry.make` gives it when not told one.
-
-        The registered options, over the factory's own keyword defaults.
-        """
-        parameters = list(inspect.signature(self.factory).parameters.values())[1:]
-        defaults = {
-            p.name: p.default
-            for p in parameters
-            if p.name in self.option_names and p.default is not inspect.Parameter.empty
-        }
-        return {**defaults, **self.options}
-
 
 class Registry:
     """A registry of uncertain QD tasks, keyed by versioned id.
@@ -140,11 +126,10 @@ class Registry:
 
         Returns:
             The task. A jittable task is pure, so making it again with the same options returns
-            the same object (an option set to its default counts as left out), whose compiled
-            programs (one per batch size, see :attr:`~uqd_envs.Task.stages_evaluation`) are
-            then compiled once per process rather than once per call (the last
-            :attr:`max_shared_tasks` are kept). A host-simulated task owns its simulator's state
-            and is built anew each time.
+            the same object, whose compiled programs (one per batch size, see
+            :attr:`~uqd_envs.Task.stages_evaluation`) are then compiled once per process
+            rather than once per call (the last :attr:`max_shared_tasks` are kept). A
+            host-simulated task owns its simulator's state and is built anew each time.
 
         Raises:
             ValueError: If the id is unknown or an override is not an option of the task; the
@@ -158,8 +143,8 @@ class Registry:
                 f"{list(entry.option_names)}"
             )
         options = {**entry.options, **overrides}
-        try:  # an option given its default value is the same task as one left out
-            key = (task_id, tuple(sorted({**entry.default_options, **options}.items())))
+        try:
+            key = (task_id, tuple(sorted(options.items())))
             hash(key)
         except TypeError:  # an unhashable option value: nothing to share it under
             key = None

@@ -38,7 +38,9 @@ def test_single_depth_and_deep_algorithms_run_on_every_task_and_backend(task_id,
     options = {}
     if uqd_envs.get_spec(task_id).episode_length is not None:
         options["episode_length"] = SHORT_EPISODE
-    if backend is not None:
+    # the default backend is left out: the task is then the one of the conformance check, made
+    # with the same options (test_conformance.py)
+    if backend not in (None, _validation.BACKENDS[0]):
         options["backend"] = backend
     task = uqd_envs.make(task_id, **options)
     assert task.spec.jittable == (backend != "mujoco")

@@ -109,16 +109,6 @@ def test_a_jittable_task_made_again_is_the_same_object_and_a_host_task_is_not():
     three_joints = registry.make("arm-shared-v0", num_joints=3)
     assert three_joints is not task
     assert registry.make("arm-shared-v0", num_joints=3) is three_joints
-    # an option given its default value (the factory's, or the registered one) is left out
-    assert registry.make("arm-shared-v0", num_joints=None) is task
-    registry.register(
-        dataclasses.replace(ARM_SPECS[1], id="arm-long-shared-v0"), make_arm, num_joints=20
-    )
-    long = registry.make("arm-long-shared-v0")
-    assert registry.make("arm-long-shared-v0", num_joints=20) is long
-    assert registry.make("arm-long-shared-v0", num_joints=8) is not long
-    walker = uqd_envs.make("walker-v0", episode_length=3)
-    assert uqd_envs.make("walker-v0", episode_length=3, backend="brax") is walker
     host = Registry()
     host.register(dataclasses.replace(ARM_SPECS[1], id="arm-host-v0"), _host_arm)
     assert not host.make("arm-host-v0").spec.jittable
