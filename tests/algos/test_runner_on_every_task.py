@@ -16,7 +16,9 @@ import uqd_envs
 from tests.envs.tasks import SHORT_EPISODE, task_group
 from uqd_envs import _validation
 
-SETTINGS = dict(log_every=1, num_reevals=2, num_cells=8, progress=False)
+# every request, initial population and re-evaluation is a batch of 16 (16 cells, M = 1), the
+# conformance check's batch: a physics task's runs then compile one simulation program
+SETTINGS = dict(log_every=1, num_reevals=1, num_cells=16, progress=False)
 SAMPLING_SIZE = 16
 GENERATIONS = 2
 

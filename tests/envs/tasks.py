@@ -20,7 +20,23 @@ def task_group(task_id: str) -> list:
     one-step task's tests share no program (the runner fuses the evaluation into the
     algorithm's generation), so they are left to the load balancing.
     """
+    group = physics_group(task_id)
+    return [] if group is None else [pytest.mark.xdist_group(group)]
+
+
+def physics_group(task_id: str) -> str | None:
+    """The name of the xdist group of a physics task's model (``None`` for a one-step task)."""
     if uqd_envs.get_spec(task_id).episode_length is None:
-        return []
-    factory = uqd_envs.registry.entry(task_id).factory
-    return [pytest.mark.xdist_group(f"physics-{factory.__name__}")]
+        return None
+    return f"physics-{uqd_envs.registry.entry(task_id).factory.__name__}"
+
+
+def unchecked_evaluation(task, params, keys):
+    """``task.evaluate`` of a staged task through its public stages, without its input checks.
+
+    For the tests that feed NaN genes to the simulation (``evaluate`` refuses them up front): the
+    simulation is the task's own compiled program, shared with its other tests.
+    """
+    simulated, simulation_keys, outcome_keys = task.simulation_inputs(params, keys)
+    fitness, descriptor = task.simulate_stage(simulated, simulation_keys)
+    return task.apply_outcome_noise(outcome_keys, params, fitness, descriptor)

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import uqd_envs
+from tests.envs.tasks import SHORT_EPISODE, physics_group, unchecked_evaluation
 from uqd_envs.backends import brax as brax_backend
 from uqd_envs.tasks.ant import ANT_POLICY
 
@@ -53,14 +54,17 @@ def test_control_cost_is_half_the_squared_action(ant):
 
 
 @pytest.mark.xdist_group("test_ant-ant")  # one computation of the fixture
+@pytest.mark.xdist_group(physics_group("ant-deterministic-v0"))
 def test_a_physics_blow_up_is_an_invalid_individual_only(ant):
-    params = ant.init_params(jax.random.key(1), 3)
-    keys = jax.random.split(jax.random.key(2), 3)
-    clean = jax.jit(ant.evaluate_fn)(params, keys)
-    broken = jax.jit(ant.evaluate_fn)(params.at[1].set(jnp.nan), keys)  # NaN actions: NaN state
+    # the conformance check's task and batch: its compiled episode is reused
+    assert ant is uqd_envs.make("ant-deterministic-v0", episode_length=SHORT_EPISODE)
+    params = ant.init_params(jax.random.key(1), 16)
+    keys = jax.random.split(jax.random.key(2), 16)
+    clean = unchecked_evaluation(ant, params, keys)
+    broken = unchecked_evaluation(ant, params.at[1].set(jnp.nan), keys)  # NaN actions: NaN state
     assert float(broken[0][1]) == -np.inf
     np.testing.assert_array_equal(broken[1][1], [0.0, 0.0])  # the box centre
-    others = np.asarray([0, 2])
+    others = np.delete(np.arange(16), 1)
     np.testing.assert_allclose(
         np.asarray(broken[0])[others], np.asarray(clean[0])[others], rtol=1e-6
     )

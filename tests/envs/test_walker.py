@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import uqd_envs
+from tests.envs.tasks import SHORT_EPISODE, physics_group, unchecked_evaluation
 from uqd_envs.backends import brax as brax_backend
 from uqd_envs.tasks.walker import FEET, WALKER_POLICY, foot_floor_distance
 
@@ -128,15 +129,16 @@ def test_the_noisy_walker_varies_with_the_key_and_repeats_with_it():
     assert len(np.unique(np.asarray(first[0]))) == 4  # the reset noise changes the return
 
 
+@pytest.mark.xdist_group(physics_group("walker-deterministic-v0"))
 def test_a_physics_blow_up_is_an_invalid_individual_only():
-    task = uqd_envs.make("walker-deterministic-v0", episode_length=10)
-    params = task.init_params(jax.random.key(1), 3)
-    keys = jax.random.split(jax.random.key(2), 3)
-    evaluate = jax.jit(task.evaluate_fn)
-    clean = evaluate(params, keys)
-    fitness, descriptor = evaluate(params.at[1].set(jnp.nan), keys)
+    # the conformance check's task and batch: its compiled episode is reused
+    task = uqd_envs.make("walker-deterministic-v0", episode_length=SHORT_EPISODE)
+    params = task.init_params(jax.random.key(1), 16)
+    keys = jax.random.split(jax.random.key(2), 16)
+    clean = unchecked_evaluation(task, params, keys)
+    fitness, descriptor = unchecked_evaluation(task, params.at[1].set(jnp.nan), keys)
     assert float(fitness[1]) == -np.inf
     np.testing.assert_array_equal(descriptor[1], [0.5, 0.5])  # the box centre
-    others = np.asarray([0, 2])
+    others = np.delete(np.arange(16), 1)
     np.testing.assert_allclose(np.asarray(fitness)[others], np.asarray(clean[0])[others])
     np.testing.assert_allclose(np.asarray(descriptor)[others], np.asarray(clean[1])[others])
