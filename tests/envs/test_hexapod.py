@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import uqd_envs
+from tests.envs.tasks import SHORT_EPISODE, physics_group, unchecked_evaluation
 from uqd_envs.backends import brax as brax_backend
 from uqd_envs.tasks import hexapod
 from uqd_envs.tasks.hexapod import hexapod_targets, orientation_error, yaw
@@ -175,17 +176,23 @@ def test_noise_is_additive_gaussian_around_the_deterministic_outcome():
     assert np.abs(descriptor_noise.mean(axis=0)).max() < 3 * 0.05 / math.sqrt(draws) + 1e-4
 
 
+@pytest.mark.xdist_group(physics_group("hexapod-deterministic-v0"))
 def test_a_physics_blow_up_is_an_invalid_individual_only():
-    task = uqd_envs.make("hexapod-deterministic-v0", episode_length=5)
-    params = jnp.stack([jnp.asarray(tripod_gait()), jnp.full(36, 0.6), jnp.full(36, 0.3)])
-    keys = jax.random.split(jax.random.key(2), 3)
-    evaluate = jax.jit(task.evaluate_fn)  # evaluate() itself refuses NaN genes up front
-    clean = evaluate(params, keys)
-    fitness, descriptor = evaluate(params.at[1].set(jnp.nan), keys)  # NaN targets and state
+    # the conformance check's task and batch: its compiled episode is reused
+    task = uqd_envs.make("hexapod-deterministic-v0", episode_length=SHORT_EPISODE)
+    gaits = jnp.stack([jnp.asarray(tripod_gait()), jnp.full(36, 0.6), jnp.full(36, 0.3)])
+    params = jnp.concatenate([gaits, task.init_params(jax.random.key(1), 13)])
+    keys = jax.random.split(jax.random.key(2), 16)
+    # (evaluate() itself refuses NaN genes up front)
+    clean = unchecked_evaluation(task, params, keys)
+    fitness, descriptor = unchecked_evaluation(task, params.at[1].set(jnp.nan), keys)  # NaN state
     assert float(fitness[1]) == -np.inf
     np.testing.assert_array_equal(descriptor[1], [0.0, 0.0])  # the box centre
-    np.testing.assert_allclose(np.asarray(fitness)[::2], np.asarray(clean[0])[::2], rtol=1e-6)
-    np.testing.assert_allclose(np.asarray(descriptor)[::2], np.asarray(clean[1])[::2], atol=1e-6)
+    others = np.delete(np.arange(16), 1)
+    np.testing.assert_allclose(np.asarray(fitness)[others], np.asarray(clean[0])[others], rtol=1e-6)
+    np.testing.assert_allclose(
+        np.asarray(descriptor)[others], np.asarray(clean[1])[others], atol=1e-6
+    )
 
 
 def test_bad_options():
