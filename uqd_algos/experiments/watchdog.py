@@ -69,14 +69,24 @@ def watch(roots: set[int], stdin_fd: int = 0, period_s: float = PERIOD_S) -> lis
             break  # the driver is gone
     table = _processes()
     killed = []
-    for pid, started in noted.items():
-        if table.get(pid, (0, ""))[1] == started:
+    # parents before their children: a parent that saw its child die first could exit on its own
+    # (or start another) before its own signal arrived
+    for pid in sorted(noted, key=lambda pid: _depth(pid, table)):
+        if table.get(pid, (0, ""))[1] == noted[pid]:
             try:
                 os.kill(pid, signal.SIGKILL)
                 killed.append(pid)
             except ProcessLookupError:
                 pass
     return killed
+
+
+def _depth(pid: int, table: dict[int, tuple[int, str]]) -> int:
+    """How many of ``pid``'s ancestors ``table`` lists (a root of the watched tree has fewest)."""
+    depth = 0
+    while pid in table and depth < len(table):
+        pid, depth = table[pid][0], depth + 1
+    return depth
 
 
 def descendants(pid: int) -> set[int]:
