@@ -1,4 +1,4 @@
-"""Registry-generated task tests: their short episodes, and one xdist worker per physics task."""
+"""Registry-generated task tests: their short episodes, and one xdist worker per physics model."""
 
 import pytest
 

@@ -10,7 +10,10 @@ from tests.envs.tasks import SHORT_EPISODE, physics_group, unchecked_evaluation
 from uqd_envs.backends import brax as brax_backend
 from uqd_envs.tasks.ant import ANT_POLICY
 
-EPISODE = 10
+EPISODE = SHORT_EPISODE
+# the fixture's tests, in the Ant's worker: one computation of the fixture, and the episodes
+# compiled by the Ant's conformance check
+ANT_GROUP = physics_group("ant-deterministic-v0")
 
 
 @pytest.fixture(scope="module")
@@ -36,7 +39,7 @@ def test_declared_spec():
     )
 
 
-@pytest.mark.xdist_group("test_ant-ant")  # one computation of the fixture
+@pytest.mark.xdist_group(ANT_GROUP)
 def test_a_still_policy_survives_every_step(ant):
     # zero genes: zero actions, no control cost, the ant stands: fitness = 1 per step
     fitness, descriptor = ant.evaluate(jnp.zeros((2, 296)), jax.random.split(jax.random.key(0), 2))
@@ -44,7 +47,7 @@ def test_a_still_policy_survives_every_step(ant):
     np.testing.assert_allclose(descriptor, np.zeros((2, 2)), atol=1e-6)
 
 
-@pytest.mark.xdist_group("test_ant-ant")  # one computation of the fixture
+@pytest.mark.xdist_group(ANT_GROUP)
 def test_control_cost_is_half_the_squared_action(ant):
     # biases only on the output layer: a constant action tanh(0.5) on all 8 joints
     params = jnp.zeros(296).at[-8:].set(0.5)
@@ -53,8 +56,7 @@ def test_control_cost_is_half_the_squared_action(ant):
     np.testing.assert_allclose(float(fitness[0]), EPISODE * per_step, rtol=1e-5)
 
 
-@pytest.mark.xdist_group("test_ant-ant")  # one computation of the fixture
-@pytest.mark.xdist_group(physics_group("ant-deterministic-v0"))
+@pytest.mark.xdist_group(ANT_GROUP)
 def test_a_physics_blow_up_is_an_invalid_individual_only(ant):
     # the conformance check's task and batch: its compiled episode is reused
     assert ant is uqd_envs.make("ant-deterministic-v0", episode_length=SHORT_EPISODE)
