@@ -254,6 +254,12 @@ class HexapodModel:
         return np.clip(states[:, self._q][:, :2], -BOX, BOX)
 
 
+_host_targets = jax.jit(hexapod_targets)
+""":func:`hexapod_targets` compiled for the MuJoCo backend's host loop: one program per batch
+size, shared by every Hexapod task of the process (op by op, each of its ~20 operations would be
+compiled for every new batch size and dispatched on every call)."""
+
+
 def _mujoco_simulate(spec: TaskSpec, threads):
     from uqd_envs.backends import mujoco as mujoco_backend
 
@@ -263,7 +269,8 @@ def _mujoco_simulate(spec: TaskSpec, threads):
 
     def simulate(params, keys):
         del keys  # deterministic simulation
-        table = np.asarray(hexapod_targets(jnp.asarray(params)), np.float64)  # (B, P, 18)
+        # (B, P, 18)
+        table = np.asarray(_host_targets(jnp.asarray(params, jnp.float32)), np.float64)
         start = hexapod.reset_qpos_qvel(None, 0.0)
         states = simulator.initial_states(*(np.tile(x, (len(table), 1)) for x in start))
         result = mujoco_backend.run_episodes(
