@@ -104,15 +104,19 @@ def test_deterministic_agreement_with_brax_mjx_over_a_short_horizon():
 
 
 def test_the_open_loop_hexapod_agrees_with_brax_mjx_over_five_seconds():
-    genomes = jax.random.uniform(jax.random.key(0), (8, 36))
-    keys = jax.random.split(jax.random.key(1), 8)
+    # 8 random gaits and, last, the zero-amplitude genome, which stands still on both backends
+    genomes = jnp.concatenate([jax.random.uniform(jax.random.key(0), (8, 36)), jnp.zeros((1, 36))])
+    keys = jax.random.split(jax.random.key(1), 9)
     host = uqd_envs.make("hexapod-deterministic-v0", backend="mujoco", threads=1)
     brax = uqd_envs.make("hexapod-deterministic-v0", pipeline="mjx")
-    gap = np.linalg.norm(
-        np.asarray(host.evaluate(genomes, keys)[1] - brax.evaluate(genomes, keys)[1]), axis=1
+    host_d, brax_d = (
+        np.asarray(host.evaluate(genomes, keys)[1]),
+        np.asarray(brax.evaluate(genomes, keys)[1]),
     )
+    gap = np.linalg.norm(host_d[:8] - brax_d[:8], axis=1)
     # measured: median 0.8 cm, worst 12 cm (gaits that slip differ most); stated: median < 3 cm
     assert np.median(gap) < 0.03
+    assert np.hypot(*host_d[8]) < 0.01 and np.hypot(*brax_d[8]) < 0.01
 
 
 def test_some_hexapod_genomes_walk_on_mujoco_c():

@@ -1,4 +1,8 @@
-"""The Brax pipeline option: MJX solver limits and the MJX pipeline on every physics task."""
+"""The Brax pipeline option: MJX solver limits and the MJX pipeline on every physics task.
+
+(The Hexapod's standing still on MJX is checked beside MuJoCo C's, in one MJX episode program,
+by ``test_mujoco_backend.py``'s open-loop agreement test.)
+"""
 
 import os
 
@@ -44,12 +48,6 @@ def test_the_walker_runs_on_mjx():
     assert ((np.asarray(descriptor) >= 0) & (np.asarray(descriptor) <= 1)).all()
     # the walker starts in the air and lands within 20 steps of 8 ms on some foot
     assert np.asarray(descriptor).max() > 0
-
-
-def test_the_hexapod_stands_still_on_mjx():
-    task = uqd_envs.make("hexapod-deterministic-v0", episode_length=25, pipeline="mjx")
-    _, descriptor = task.evaluate(jnp.zeros((1, 36)), jax.random.split(jax.random.key(0), 1))
-    assert np.hypot(*np.asarray(descriptor[0])) < 0.01
 
 
 def test_unsupported_hexapod_pipelines_are_refused():
