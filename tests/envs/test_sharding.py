@@ -7,6 +7,7 @@ side runs in a child process with two CPU devices and sends its outputs back as 
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -15,7 +16,10 @@ import pytest
 
 import uqd_algos
 import uqd_envs
+from tests.envs.tasks import SHORT_EPISODE
 from uqd_envs import metrics, sharding
+
+ROOT = Path(__file__).resolve().parents[2]
 
 CHILD = textwrap.dedent(
     """
@@ -45,8 +49,10 @@ CHILD = textwrap.dedent(
 def cases() -> dict:
     """The computations compared, as ``name -> (fitness, descriptor)``; run in both processes."""
     results = {}
-    arm, walker = uqd_envs.make("arm-v0"), uqd_envs.make("walker-v0", episode_length=3)
-    for task, batch in ((arm, 64), (arm, 5), (walker, 8)):
+    # the Walker at the conformance check's episode length and batch, whose program this
+    # process then shares with it
+    arm, walker = uqd_envs.make("arm-v0"), uqd_envs.make("walker-v0", episode_length=SHORT_EPISODE)
+    for task, batch in ((arm, 64), (arm, 5), (walker, 16)):
         params = task.init_params(jax.random.key(0), batch)
         keys = jax.random.split(jax.random.key(1), batch)
         results[f"{task.id}/evaluate/{batch}"] = task.evaluate(params, keys)
@@ -85,9 +91,12 @@ def cases() -> dict:
 @pytest.fixture(scope="module")
 def two_devices(tmp_path_factory):
     path = tmp_path_factory.mktemp("sharding") / "two.npz"
-    here = str(__import__("pathlib").Path(__file__).parent)
+    here = str(Path(__file__).parent)
     subprocess.run(
-        [sys.executable, "-c", CHILD.format(here=here, path=str(path))], check=True, timeout=600
+        [sys.executable, "-c", CHILD.format(here=here, path=str(path))],
+        cwd=ROOT,  # (for the tests package)
+        check=True,
+        timeout=600,
     )
     with np.load(path) as data:
         return dict(data)
@@ -96,7 +105,7 @@ def two_devices(tmp_path_factory):
 @pytest.mark.xdist_group("test_sharding-two_devices")  # one computation of the fixture
 def test_batches_are_sharded_over_both_devices_when_they_divide(two_devices):
     assert two_devices["arm-v0/evaluate/64/devices"] == 2
-    assert two_devices["walker-v0/evaluate/8/devices"] == 2
+    assert two_devices["walker-v0/evaluate/16/devices"] == 2
     assert two_devices["arm-v0/evaluate/5/devices"] == 1  # 5 rows: not split, still computed
     assert two_devices["unsharded/evaluate/64/devices"] == 1  # shards_on_cpu=False
 
