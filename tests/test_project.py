@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.envs.tasks import physics_group
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -156,6 +158,22 @@ def test_physics_benchmark_runs_at_smoke_scale(tmp_path):
     assert (record["task"], record["pipeline"], record["batch"]) == ("hexapod-v0", "spring", 4)
     assert record["uqd_episodes_per_s"] > 0 and record["qdax"] is None
     assert (tmp_path / "bench_physics.json").exists() and (tmp_path / "bench_physics.md").exists()
+
+
+# in the Walker's worker: its quick runs are the sizes of the Walker's runner test (batches of 16,
+# 10 steps), whose compiled programs they reuse
+@pytest.mark.xdist_group(physics_group("walker-v0"))
+def test_backend_benchmark_runs_at_smoke_scale(tmp_path):
+    payload = _benchmark("bench_backends").main(
+        ["--quick", "--tasks", "walker-v0", "--algorithms", "map-elites", "--out", str(tmp_path)]
+    )
+    records = payload["results"]
+    assert [r["backend"] for r in records] == ["brax-spring", "mujoco-1", "mujoco-2"]
+    for record in records:
+        for point in ("first", "evolved"):
+            assert record[point]["s_per_generation"] > 0
+            assert record[point]["evaluations"] == [16]  # MAP-Elites: S per generation
+    assert (tmp_path / "bench_backends.md").exists()
 
 
 def test_mujoco_benchmark_runs_at_smoke_scale(tmp_path):
