@@ -108,6 +108,17 @@ def test_shipped_configs_expand_to_the_paper_grids():
     assert {(r.task, r.algorithm, r.sampling_size) for r in smoke.runs} == {
         (r.task, r.algorithm, r.sampling_size * 128 // 1024) for r in paper.runs
     }
+    cpu = experiments.expand(experiments.load_config(REPO / "configs" / "paper-cpu.yaml"))
+    assert len(cpu.runs) == 4 * (5 * 4 + 2 * 2) * 3  # the same grid, three replications
+    assert {(r.task, r.algorithm, r.sampling_size) for r in cpu.runs} == {
+        (r.task, r.algorithm, r.sampling_size * 128 // 1024) for r in paper.runs
+    }
+    for run in cpu.runs:  # the physics tasks on MuJoCo C, one thread per run
+        options = dict(run.task_options)
+        if run.task == "arm-v0":
+            assert options == {}, run
+        else:
+            assert (options["backend"], options["threads"]) == ("mujoco", 1), run
     study = experiments.expand(experiments.load_config(REPO / "configs" / "parameters.yaml"))
     # per task and size: ME-sampling 4 values, Deep-Grid 3, DG-sampling 3; AS and PAS with
     # D = 1, 2, 4 are defined for S > 1024 D: 2 + 2 + 1 sizes each
