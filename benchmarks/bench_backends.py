@@ -83,8 +83,9 @@ def evolve(task_id, algorithm, sampling_size, generations, episode_length, num_c
     return checkpoints[-1], time.perf_counter() - start
 
 
-def timed(task, algorithm, sampling_size, start, timed_generations, num_cells, resume=None):
-    """Seconds and evaluations of each of the ``timed_generations`` generations after ``start``."""
+def timed(task, algorithm, sampling_size, timed_generations, num_cells, resume=None):
+    """Seconds and evaluations of the ``timed_generations`` generations after ``resume`` (or 0)."""
+    start = 0 if resume is None else resume.generation
     result = uqd_algos.run(
         algorithm,
         task,
@@ -202,14 +203,11 @@ def main(argv: list[str] | None = None) -> dict:
                         "algorithm": algorithm,
                         "sampling_size": sampling_size,
                         "backend": label,
-                        "first": timed(
-                            task, algorithm, sampling_size, 0, args.timed, args.num_cells
-                        ),
+                        "first": timed(task, algorithm, sampling_size, args.timed, args.num_cells),
                         "evolved": timed(
                             task,
                             algorithm,
                             sampling_size,
-                            args.evolve,
                             args.timed,
                             args.num_cells,
                             resume=checkpoint,
