@@ -5,6 +5,13 @@ of :data:`uqd_envs._validation.BACKENDS`, the others on their one backend. Each 
 single-depth algorithm (MAP-Elites) and one deep one (Deep-Grid) for two generations on short
 episodes, through the same task object, so that the two share its compiled simulation (and, on
 the default backend, with the task's conformance check: see :mod:`tests.envs.tasks`).
+
+Every task runs the staged loop, the physics tasks' default. The tasks without an episode (the
+Arm and its variants, the direct mappings, Sphere and Rastrigin) would fuse by default, which
+compiles each algorithm's whole segment once per task (two thirds of these runs' time); staged,
+they share the algorithms' ``ask`` and ``tell`` programs and compile only their own evaluation.
+The fused loop is run on the Arm by every algorithm in ``test_algorithms.py``, which also checks,
+for two of them, that both loops give the same run.
 """
 
 import jax
@@ -48,7 +55,7 @@ def test_single_depth_and_deep_algorithms_run_on_every_task_and_backend(task_id,
     assert task.spec.jittable == (backend != "mujoco")
     for name in ("map-elites", "deep-grid"):
         result = uqd_algos.run(
-            name, task, SAMPLING_SIZE, GENERATIONS, jax.random.key(0), **SETTINGS
+            name, task, SAMPLING_SIZE, GENERATIONS, jax.random.key(0), fused=False, **SETTINGS
         )
         assert [row.generation for row in result.rows] == [0, 1, 2]
         assert result.backend == task.spec.backends[0]

@@ -244,7 +244,11 @@ def test_results_do_not_depend_on_the_chunk_size_or_on_other_rows(centroids):
 def test_an_archive_that_fills_up_is_scored_by_one_compiled_program(centroids):
     from uqd_envs.metrics.reevaluation import _chunk_fn
 
-    task = uqd_envs.make("arm-v0")  # a fresh task object: its own compiled programs
+    # a task object of its own, with its own compiled programs (uqd_envs.make hands out the
+    # registry's shared one, which other tests of the worker may have scored other shapes with)
+    entry = uqd_envs.registry.entry("arm-v0")
+    task = entry.factory(entry.spec, **entry.options)
+    assert task is not uqd_envs.make("arm-v0")
     original = _single_evaluation_archive(task, centroids)
     filled = np.flatnonzero(np.asarray(original.occupancy))
     assert len(filled) > 40
