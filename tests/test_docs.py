@@ -15,7 +15,10 @@ from pathlib import Path
 
 import pytest
 
+import uqd_algos
 import uqd_envs
+from uqd_envs.catalog import register_builtin_tasks
+from uqd_envs.registry import Registry
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = sorted((ROOT / "docs").glob("*.md"))
@@ -33,6 +36,7 @@ def test_the_docs_have_the_promised_pages():
         "tasks.md",
         "metrics.md",
         "tutorial-pyribs.md",
+        "plugins.md",
         "ray.md",
     } <= names
     for path in DOCS:
@@ -45,7 +49,9 @@ def test_the_task_catalogue_is_generated_from_the_registry(capsys):
 
     assert main(["tasks", "--markdown"]) == 0
     assert capsys.readouterr().out == uqd_envs.registry.catalogue_markdown()
-    assert (ROOT / "docs" / "tasks.md").read_text() == uqd_envs.registry.catalogue_markdown(), (
+    # the built-in tasks only: an installed plugin's tasks are not ours to document
+    builtin = register_builtin_tasks(Registry()).catalogue_markdown()
+    assert (ROOT / "docs" / "tasks.md").read_text() == builtin, (
         "docs/tasks.md is stale: regenerate it with `uqd tasks --markdown > docs/tasks.md`"
     )
     for task_id in uqd_envs.list_tasks():
@@ -61,7 +67,7 @@ def test_the_task_catalogue_is_generated_from_the_registry(capsys):
         if snippets(p)
     ],
 )
-def test_every_snippet_of_a_page_runs(page, tmp_path, monkeypatch):
+def test_every_snippet_of_a_page_runs(page, tmp_path, monkeypatch, request):
     if page == "tutorial-pyribs.md":
         pytest.importorskip("ribs", reason="the tutorial needs pyribs, the 'adapters' extra")
     if page == "ray.md":
@@ -70,6 +76,12 @@ def test_every_snippet_of_a_page_runs(page, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
     namespace = {"__name__": "__docs__"}
+    # a page may register tasks and algorithms (plugins.md, tutorial-pyribs.md): only for itself
+    monkeypatch.setattr(uqd_envs.registry, "_registered", dict(uqd_envs.registry._registered))
+    algorithms = dict(uqd_algos.ALGORITHMS)
+    request.addfinalizer(
+        lambda: uqd_algos.ALGORITHMS.clear() or uqd_algos.ALGORITHMS.update(algorithms)
+    )
     ran = 0
     for number, (lang, code) in enumerate(snippets(ROOT / "docs" / page)):
         if lang == "python":

@@ -89,6 +89,7 @@ def write_run(result, out: Path, task_options=None) -> list[Path]:
     import pyarrow.parquet as pq
 
     from uqd_algos.experiments.store import result_arrays
+    from uqd_algos.external import config_record
     from uqd_envs import sharding
 
     out.mkdir(parents=True, exist_ok=True)
@@ -107,7 +108,7 @@ def write_run(result, out: Path, task_options=None) -> list[Path]:
         json.dumps(
             {
                 "algorithm": result.algorithm,
-                "config": dataclasses.asdict(result.config),
+                "config": config_record(result.config),
                 "task": result.task_id,
                 "backend": result.backend,
                 "task_options": dict(task_options or {}),
@@ -157,13 +158,14 @@ def _cmd_algorithms(args) -> int:
     from rich.table import Table
 
     import uqd_algos
+    from uqd_algos.external import config_record
 
     table = Table(title=f"uqd_algos algorithms (batch size at S = {args.sampling_size})")
     for column in ("name", "defaults", "batch", "evals / generation"):
         table.add_column(column)
     for name in uqd_algos.list_algorithms():
         config = uqd_algos.make_config(name)
-        defaults = ", ".join(f"{k}={v}" for k, v in dataclasses.asdict(config).items())
+        defaults = ", ".join(f"{k}={v}" for k, v in config_record(config).items())
         try:
             budget = config.budget(args.sampling_size, args.num_cells)
             batch, evals = str(budget.batch_size), str(budget.evaluations_per_generation)
@@ -406,6 +408,69 @@ def _cmd_reeval_study(args) -> int:
     return 0
 
 
+def _load_centroids(path: str) -> np.ndarray:
+    """Centroids saved with ``np.save`` (``.npy``) or as a headerless ``.csv``, ``(C, d)``."""
+    return np.load(path) if path.endswith(".npy") else np.loadtxt(path, delimiter=",", ndmin=2)
+
+
+def _cmd_score(args) -> int:
+    import jax
+
+    from uqd_envs import adapters, archive
+
+    task = _make_task(args)
+    spec = task.spec
+    path = Path(args.archive)
+    centroids = None
+    if path.suffix.lower() in (".csv", ".parquet"):  # pyribs' data: the cells are not in it
+        if args.centroids is not None:
+            centroids = _load_centroids(args.centroids)
+        else:
+            centroids = archive.cvt_centroids(
+                jax.random.key(args.centroid_seed),
+                args.num_cells,
+                descriptor_bounds=spec.descriptor_bounds,
+            )
+    arrays = adapters.load_archive(path, centroids=centroids)
+    genes, size = arrays.genotypes.shape[1], arrays.descriptors.shape[1]
+    if genes != spec.genotype_size or size != spec.descriptor_size:
+        raise ValueError(
+            f"{path} holds genotypes of {genes} genes and {size}-D descriptors; {spec.id} "
+            f"takes {spec.genotype_size} genes and {spec.descriptor_size}-D descriptors"
+        )
+    low, high = spec.genotype_bounds
+    filled = arrays.genotypes[arrays.occupancy]
+    if filled.size and (filled.min() < low - 1e-6 or filled.max() > high + 1e-6):
+        raise ValueError(
+            f"{path}: genotypes range over [{filled.min():g}, {filled.max():g}], outside "
+            f"{spec.id}'s genotype bounds [{low:g}, {high:g}]: was it built on this task?"
+        )
+    scores = adapters.score_archive(
+        task, arrays, key=jax.random.key(args.seed), num_reevals=args.num_reevals
+    )
+    record = {
+        "archive": str(path),
+        "task": spec.id,
+        "cells": int(arrays.fitness.shape[0]),
+        "num_reevals": args.num_reevals,
+        "seed": args.seed,
+        **{k: v for k, v in scores._asdict().items() if k != "reevaluation"},
+    }
+    if args.json:  # (an empty archive's max fitness, -inf, is null)
+        finite = {
+            k: None if isinstance(v, float) and not np.isfinite(v) else v for k, v in record.items()
+        }
+        print(json.dumps(finite, indent=2))
+        return 0
+    print(f"uqd score {path} on {spec.id}: {record['cells']} cells, M = {args.num_reevals}")
+    print("| metric | as stored | corrected |")
+    print("|---|---|---|")
+    for name in ("qd_score", "coverage", "max_fitness"):
+        print(f"| {name} | {record[name]:.6g} | {record['corrected_' + name]:.6g} |")
+    print(f"QD-Score loss: {100 * record['qd_score_loss']:.2f}%")
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="uqd", description="Uncertain Quality-Diversity")
     commands = parser.add_subparsers(dest="command", required=True)
@@ -542,6 +607,38 @@ def _parser() -> argparse.ArgumentParser:
     study.add_argument("--out", default="uqd-reeval-study", help="the output directory")
     devices(study)
     study.set_defaults(func=_cmd_reeval_study)
+
+    score = command("score", "the corrected metrics of an archive saved by another library")
+    score.add_argument(
+        "archive",
+        help="pyribs archive.data(return_type='pandas') as .csv/.parquet, a QDax repertoire's "
+        "directory (genotypes.npy, fitnesses.npy, descriptors.npy, centroids.npy) or our "
+        "archives.npz",
+    )
+    task_arguments(score)
+    score.add_argument(
+        "--num-reevals", type=_positive_int, default=512, help="M, re-evaluations per solution"
+    )
+    score.add_argument(
+        "--seed", type=_seed, default=0, help="seed of the re-evaluations, in [0, 2**32)"
+    )
+    score.add_argument("--json", action="store_true", help="print the scores as JSON")
+    score.add_argument(
+        "--centroids",
+        default=None,
+        help="pyribs files only: the cells' centroids (.npy or .csv); None: the CVT of "
+        "--num-cells and --centroid-seed",
+    )
+    score.add_argument(
+        "--num-cells", type=_positive_int, default=1024, help="pyribs files only: CVT cells"
+    )
+    score.add_argument(
+        "--centroid-seed",
+        type=_seed,
+        default=0,
+        help="pyribs files only: the CVT's seed (a sweep's centroid_seed)",
+    )
+    score.set_defaults(func=_cmd_score)
 
     demo = command("demo", "compare every algorithm on the noisy Arm")
     common(demo, sampling_size=4096, generations=100, log_every=50, out="uqd-demo")

@@ -47,8 +47,9 @@ import numpy as np
 
 from uqd_algos import executables
 from uqd_algos.algorithms import make_config
-from uqd_algos.containers import top_layer
+from uqd_algos.containers import CellStore, top_layer
 from uqd_algos.core import Algorithm, AlgorithmConfig, Problem, check_int
+from uqd_algos.external import ExternalConfig, HostProblem
 from uqd_algos.records import BudgetExceededError, Checkpoint, LogRow, RunResult
 from uqd_envs import _validation, archive, metrics, sharding
 from uqd_envs.task import Task
@@ -342,20 +343,6 @@ def _score(algorithm: Algorithm, task: Task, state, centroids, key, num_reevals)
     elites = (algorithm.final_archive or top_layer)(store)
     offset = task.spec.qd_offset
 
-    def best_solution(best_key):
-        """Each cell's best solution re-evaluated (the paper's appendix "best-solution")."""
-        result = metrics.reevaluate(
-            task,
-            elites.genotypes,
-            key=best_key,
-            centroids=centroids,
-            occupancy=elites.occupancy,
-            num_reevals=num_reevals,
-        )
-        plain = metrics.qd_metrics(elites.fitness, qd_offset=offset)
-        corrected = metrics.qd_metrics(result.corrected.fitness, qd_offset=offset)
-        return result, plain, corrected, metrics.qd_score_loss(plain.qd_score, corrected.qd_score)
-
     if algorithm.metric_selector is not None and store.depth > 1:
         # in-cell metrics (docs/methodology.md: In-cell corrected archive (Deep-Grid)): M slots per
         # cell drawn by the selector; the uncorrected side is the same statistic of the stored
@@ -374,10 +361,28 @@ def _score(algorithm: Algorithm, task: Task, state, centroids, key, num_reevals)
         plain = metrics.qd_metrics(result.uncorrected.fitness, qd_offset=offset)
         corrected = metrics.qd_metrics(result.corrected.fitness, qd_offset=offset)
         loss = metrics.qd_score_loss(plain.qd_score, corrected.qd_score)
-        _, *best = best_solution(best_key)
-        return _Scores(elites, result, plain, corrected, loss, *best)
+        best = _score_elites(task, elites, centroids, best_key, num_reevals)
+        return _Scores(
+            elites, result, plain, corrected, loss, best.plain, best.corrected, best.loss
+        )
     # one solution per cell: the best-solution metrics are the metrics
-    result, plain, corrected, loss = best_solution(key)
+    return _score_elites(task, elites, centroids, key, num_reevals)
+
+
+def _score_elites(task: Task, elites, centroids, key, num_reevals) -> _Scores:
+    """The metrics of a single-depth archive: one solution per cell, each re-evaluated."""
+    offset = task.spec.qd_offset
+    result = metrics.reevaluate(
+        task,
+        elites.genotypes,
+        key=key,
+        centroids=centroids,
+        occupancy=elites.occupancy,
+        num_reevals=num_reevals,
+    )
+    plain = metrics.qd_metrics(elites.fitness, qd_offset=offset)
+    corrected = metrics.qd_metrics(result.corrected.fitness, qd_offset=offset)
+    loss = metrics.qd_score_loss(plain.qd_score, corrected.qd_score)
     return _Scores(elites, result, plain, corrected, loss, plain, corrected, loss)
 
 
@@ -397,14 +402,20 @@ class _Setup(NamedTuple):
     sampling_size: int
 
 
-def _setup(algorithm, task, sampling_size, num_cells) -> _Setup:
-    """The run's task, config and built algorithm (a numpy integer size made an int)."""
+def _task(task) -> Task:
+    """The task of a run, from its id or itself."""
     if isinstance(task, str):  # the registry hands out one shared object per jittable task
         import uqd_envs
 
         task = uqd_envs.make(task)
     if not isinstance(task, Task):
         raise TypeError(f"task must be a task id or a uqd_envs Task, got {type(task).__name__}")
+    return task
+
+
+def _setup(algorithm, task, sampling_size, num_cells) -> _Setup:
+    """The run's task, config and built algorithm (a numpy integer size made an int)."""
+    task = _task(task)
     config = make_config(algorithm) if isinstance(algorithm, str) else algorithm
     if not isinstance(config, AlgorithmConfig):
         raise TypeError(
@@ -503,10 +514,17 @@ def state_template(
     A pytree of ``jax.ShapeDtypeStruct`` with the structure of the state :func:`run` carries for
     the same arguments, for restoring a :class:`Checkpoint` from plain arrays (see
     :mod:`uqd_algos.experiments`). It draws the run's centroids (their cell lookup has
-    data-dependent shapes), nothing else.
+    data-dependent shapes), nothing else. ``None`` for an external algorithm that keeps no
+    checkpointable state (a pyribs scheduler: see :mod:`uqd_algos.external`).
     """
     key = _validation.as_key("key", key)
     num_cells = _validation.as_positive_int("num_cells", num_cells)
+    if isinstance(algorithm, str):
+        algorithm = make_config(algorithm)
+    if isinstance(algorithm, ExternalConfig):
+        return _external_state_template(
+            algorithm, _task(task), sampling_size, key, num_cells, centroid_seed
+        )
     setup = _setup(algorithm, task, sampling_size, num_cells)
     task, built, spec = setup.task, setup.algorithm, setup.task.spec
     _, lookup = _centroids(_run_keys(key).centroids, centroid_seed, num_cells, spec)
@@ -577,6 +595,27 @@ def run(
     num_reevals = _validation.as_positive_int("num_reevals", num_reevals)
     num_cells = _validation.as_positive_int("num_cells", num_cells)
     key = _validation.as_key("key", key)
+    if isinstance(algorithm, str):
+        algorithm = make_config(algorithm)
+    if isinstance(algorithm, ExternalConfig):
+        if fused:
+            raise ValueError(f"fused=True needs one of our algorithms; {algorithm.name} is not")
+        if resume is not None and not isinstance(resume, Checkpoint):
+            raise TypeError(f"resume must be a Checkpoint, got {type(resume).__name__}")
+        return _run_external(
+            algorithm,
+            _task(task),
+            check_int("sampling_size", sampling_size, minimum=0),
+            generations,
+            key,
+            log_every=log_every,
+            num_reevals=num_reevals,
+            num_cells=num_cells,
+            centroid_seed=centroid_seed,
+            progress=progress,
+            on_log=on_log,
+            resume=resume,
+        )
     task, config, built, sampling_size = _setup(algorithm, task, sampling_size, num_cells)
     spec = task.spec
     if fused is None:
@@ -695,6 +734,205 @@ def run(
         corrected=result.corrected,
         dispersion=metrics.dispersion_archives(result),
         compile_s=compile_s + (staged.compile_s if staged is not None else 0.0),
+    )
+
+
+def _external_start(config: ExternalConfig, task: Task, sampling_size: int, keys, centroids):
+    """The external algorithm's optimizer for this run, and its problem."""
+    budget = config.budget(sampling_size)  # raises for an undefined size
+    seed = int(jax.random.bits(keys.init, dtype=jnp.uint32))
+    problem = HostProblem(
+        spec=task.spec,
+        centroids=np.asarray(centroids, np.float32),
+        seed=seed,
+        batch_size=budget.batch_size,
+        sampling_size=sampling_size,
+    )
+    return config.make_optimizer(problem), problem
+
+
+def _external_state_template(config, task, sampling_size, key, num_cells, centroid_seed):
+    """An external optimizer's state after an initial population of zeros (shapes only)."""
+    if not config.resumable:
+        return None
+    keys = _run_keys(key)
+    centroids, _ = _centroids(keys.centroids, centroid_seed, num_cells, task.spec)
+    optimizer, problem = _external_start(config, task, sampling_size, keys, centroids)
+    rows, spec = problem.batch_size, task.spec
+    optimizer.initialise(
+        np.zeros((rows, spec.genotype_size), np.float32),
+        np.full(rows, -np.inf, np.float32),
+        np.zeros((rows, spec.descriptor_size), np.float32),
+    )
+    return jax.tree_util.tree_map(
+        lambda leaf: jax.ShapeDtypeStruct(np.shape(leaf), leaf.dtype), optimizer.state()
+    )
+
+
+def _external_archive(optimizer, num_cells: int, name: str):
+    """The optimizer's archive as our single-depth archive and one-slot store."""
+    arrays = optimizer.archive()
+    if arrays.fitness.shape != (num_cells,):
+        raise ValueError(
+            f"{name}: its archive has {arrays.fitness.shape[0]} cells, the run {num_cells}"
+        )
+    filled = arrays.occupancy
+    genotypes = np.where(filled[:, None], arrays.genotypes, 0.0).astype(np.float32)
+    fitness = np.where(filled, arrays.fitness, -np.inf).astype(np.float32)
+    descriptors = np.where(filled[:, None], arrays.descriptors, 0.0).astype(np.float32)
+    elites = archive.Archive(jnp.asarray(genotypes), jnp.asarray(fitness), jnp.asarray(descriptors))
+    store = CellStore(
+        genotypes=elites.genotypes[:, None],
+        fitness=elites.fitness[:, None],
+        descriptors=elites.descriptors[:, None],
+        counts=jnp.asarray(filled, jnp.int32)[:, None],
+    )
+    return elites, store
+
+
+def _run_external(
+    config: ExternalConfig,
+    task: Task,
+    sampling_size: int,
+    generations: int,
+    key,
+    *,
+    log_every: int,
+    num_reevals: int,
+    num_cells: int,
+    centroid_seed: int | None,
+    progress: bool,
+    on_log: Callable[[Checkpoint], None] | None,
+    resume: Checkpoint | None,
+) -> RunResult:
+    """:func:`run` for an external algorithm (see :mod:`uqd_algos.external`).
+
+    The same keys as our algorithms' runs where they mean the same: the centroids, the initial
+    population and the metrics; generation ``g``'s evaluations take one key each from
+    ``fold_in(loop key, g)``. The optimizer's seed is drawn from the run's init key.
+    """
+    spec = task.spec
+    keys = _run_keys(key)
+    centroids, _ = _centroids(keys.centroids, centroid_seed, num_cells, spec)
+    optimizer, problem = _external_start(config, task, sampling_size, keys, centroids)
+    if resume is not None and not (config.resumable and hasattr(optimizer, "load_state")):
+        raise ValueError(
+            f"resume: {config.name} ({config.library or 'external'}) keeps no checkpointable "
+            "state; run it again from generation 0"
+        )
+    if resume is not None and not 0 <= resume.generation <= generations:
+        raise ValueError(
+            f"resume: the checkpoint is at generation {resume.generation}, outside this run's "
+            f"0..{generations}"
+        )
+    compile_s = 0.0
+    evaluations: dict[int, Callable] = {}
+    rows: list[LogRow] = []
+
+    def evaluate(genotypes: np.ndarray, eval_key) -> tuple[np.ndarray, np.ndarray]:
+        """The rows' outcomes, one key each, compiled ahead of the clock (per row count)."""
+        nonlocal compile_s
+        count = genotypes.shape[0]
+        mask = np.ones(count, bool)
+        if count not in evaluations:
+            evaluations[count], seconds = _compiled_evaluation(task, genotypes, mask, eval_key)
+            compile_s += seconds
+        start = time.perf_counter()
+        fitness, descriptors = evaluations[count](jnp.asarray(genotypes), mask, eval_key)
+        outcome = np.asarray(fitness), np.asarray(descriptors)
+        return outcome, time.perf_counter() - start
+
+    def state():
+        return optimizer.state() if config.resumable else None
+
+    def log(generation: int) -> _Scores:
+        elites, store = _external_archive(optimizer, num_cells, config.name)
+        scored = _score_elites(
+            task, elites, centroids, jax.random.fold_in(keys.metrics, generation), num_reevals
+        )
+        rows.append(
+            LogRow(
+                generation=generation,
+                evaluations=used_total,
+                time_s=clock,
+                wall_s=clock + compile_s,
+                qd_score=float(scored.plain.qd_score),
+                coverage=float(scored.plain.coverage),
+                max_fitness=float(scored.plain.max_fitness),
+                corrected_qd_score=float(scored.corrected.qd_score),
+                corrected_coverage=float(scored.corrected.coverage),
+                corrected_max_fitness=float(scored.corrected.max_fitness),
+                qd_score_loss=float(scored.loss),
+                best_qd_score=float(scored.plain.qd_score),
+                best_corrected_qd_score=float(scored.corrected.qd_score),
+                best_qd_score_loss=float(scored.loss),
+            )
+        )
+        if on_log is not None:
+            on_log(Checkpoint(generation, clock, state(), tuple(rows), wall_s=clock + compile_s))
+        return scored, store
+
+    if resume is None:
+        population = np.asarray(task.init_params(keys.population, problem.batch_size))
+        (fitness, descriptors), clock = evaluate(population, jax.random.fold_in(keys.loop, 0))
+        start = time.perf_counter()
+        optimizer.initialise(population, fitness, descriptors)
+        clock += time.perf_counter() - start
+        used_total, done = population.shape[0], 0
+        scored, store = log(0)
+    else:
+        optimizer.load_state(resume.state)
+        clock, done = float(resume.time_s), resume.generation
+        rows.extend(resume.rows)
+        used_total = rows[-1].evaluations
+        if resume.wall_s is not None:
+            compile_s = float(resume.wall_s) - clock
+        scored = None
+    with _Progress(progress, f"{config.name} on {spec.id}", generations, done) as advance:
+        while done < generations:
+            start = time.perf_counter()
+            genotypes = np.asarray(optimizer.ask(), np.float32)
+            clock += time.perf_counter() - start
+            if genotypes.ndim != 2 or genotypes.shape[1] != spec.genotype_size:
+                raise ValueError(
+                    f"{config.name}: ask() must return genotypes of shape (n, "
+                    f"{spec.genotype_size}), got {genotypes.shape}"
+                )
+            if genotypes.shape[0] > sampling_size:
+                raise BudgetExceededError(
+                    f"{config.name}: generation {done + 1} asked for {genotypes.shape[0]} "
+                    f"evaluations > sampling_size {sampling_size}"
+                )
+            eval_key = jax.random.fold_in(keys.loop, done + 1)
+            (fitness, descriptors), seconds = evaluate(genotypes, eval_key)
+            start = time.perf_counter()
+            optimizer.tell(genotypes, fitness, descriptors)
+            clock += seconds + time.perf_counter() - start
+            used_total += genotypes.shape[0]
+            done += 1
+            advance(1)
+            if done % log_every == 0 or done == generations:
+                scored, store = log(done)
+    if scored is None:  # resumed at the end: score the archive again
+        elites, store = _external_archive(optimizer, num_cells, config.name)
+        scored = _score_elites(
+            task, elites, centroids, jax.random.fold_in(keys.metrics, done), num_reevals
+        )
+    compile_s += float(getattr(optimizer, "compile_s", 0.0))
+    return RunResult(
+        algorithm=config.name,
+        config=config,
+        task_id=spec.id,
+        backend=spec.backends[0],
+        sampling_size=sampling_size,
+        generations=generations,
+        rows=tuple(rows),
+        centroids=np.asarray(centroids),
+        store=store,
+        archive=scored.elites,
+        corrected=scored.result.corrected,
+        dispersion=metrics.dispersion_archives(scored.result),
+        compile_s=compile_s,
     )
 
 

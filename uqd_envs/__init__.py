@@ -23,7 +23,7 @@ if sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
     # headless rgb_array rendering of the Gymnasium environments (read when mujoco is imported)
     os.environ.setdefault("MUJOCO_GL", "egl")
 
-from uqd_envs import archive, compiled, metrics, noise, policies, sharding
+from uqd_envs import archive, compiled, metrics, noise, plugins, policies, sharding
 from uqd_envs.catalog import register_builtin_tasks
 from uqd_envs.registry import Registry, TaskFactory
 from uqd_envs.spec import TaskSpec
@@ -42,6 +42,7 @@ __all__ = [
     "make",
     "metrics",
     "noise",
+    "plugins",
     "policies",
     "register",
     "registry",
@@ -50,8 +51,9 @@ __all__ = [
 
 __version__ = "0.1.0"
 
-registry: Registry = register_builtin_tasks(Registry())
-"""The default registry, filled by :mod:`uqd_envs.catalog`."""
+registry: Registry = register_builtin_tasks(Registry(entry_point_group=plugins.TASKS_GROUP))
+"""The default registry, filled by :mod:`uqd_envs.catalog` and the installed packages' plugins
+(:mod:`uqd_envs.plugins`)."""
 
 from uqd_envs.gymnasium_envs import register_gymnasium_envs  # noqa: E402
 

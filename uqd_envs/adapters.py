@@ -38,6 +38,7 @@ __all__ = [
     "flatten_dense_params",
     "from_pyribs",
     "from_qdax",
+    "load_archive",
     "score_archive",
 ]
 
@@ -231,6 +232,133 @@ class ArchiveScores(NamedTuple):
     corrected_max_fitness: float
     qd_score_loss: float
     reevaluation: Any
+
+
+_QDAX_FILES = ("genotypes.npy", "fitnesses.npy", "descriptors.npy", "centroids.npy")
+
+
+def _numbered(columns, prefix: str) -> list[str]:
+    """The columns ``prefix_0, prefix_1, ...`` in index order."""
+    found = [c for c in columns if re.fullmatch(rf"{prefix}_\d+", str(c))]
+    return sorted(found, key=lambda c: int(str(c).rsplit("_", 1)[1]))
+
+
+def load_archive(path: Any, *, centroids: Any = None) -> ArchiveArrays:
+    """An archive saved by another library (or by us), as :class:`ArchiveArrays`.
+
+    The formats, told apart by the path:
+
+    * ``.csv`` or ``.parquet``: pyribs' ``archive.data(return_type="pandas")`` saved with
+      ``to_csv``/``to_parquet`` (columns ``solution_*``, ``objective``, ``measures_*``,
+      ``index``). Its cells' centroids are not in the file: give them as ``centroids``.
+    * a directory (or a path prefix) with ``genotypes.npy``, ``fitnesses.npy``,
+      ``descriptors.npy`` and ``centroids.npy``: a QDax repertoire, in the layout of QDax's
+      ``MapElitesRepertoire.save`` (QDax 0.5 has no ``save``: ``np.save`` each of the four
+      arrays, genotypes flattened to ``(C, G)``, under those names). Empty cells hold ``-inf``.
+    * ``.npz``: our own archives (``archives.npz`` of ``uqd run --out``, a store's
+      ``result.npz``): ``centroids``, ``genotypes``, ``fitness``, ``descriptors``.
+
+    Args:
+        path: The file, directory or prefix.
+        centroids: ``(C, d)`` centroids of a pyribs archive's cells (ignored for the formats
+            that hold their own).
+
+    Raises:
+        FileNotFoundError: If nothing is saved at ``path``.
+        ValueError: For a file that is not one of the formats, or a pyribs file without
+            ``centroids`` or with cell indices beyond them.
+    """
+    from pathlib import Path
+
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix in (".csv", ".parquet"):
+        import pandas as pd
+
+        if not path.is_file():
+            raise FileNotFoundError(f"no archive at {str(path)!r}")
+        frame = pd.read_csv(path) if suffix == ".csv" else pd.read_parquet(path)
+        solution, measures = (
+            _numbered(frame.columns, "solution"),
+            _numbered(frame.columns, "measures"),
+        )
+        missing = [c for c in ("objective", "index") if c not in frame.columns]
+        if missing or not solution or not measures:
+            raise ValueError(
+                f"{path}: not a pyribs archive's data (columns solution_*, objective, "
+                f"measures_*, index); missing {missing or 'solution_* or measures_*'}"
+            )
+        if centroids is None:
+            raise ValueError(
+                f"{path}: a pyribs archive's data holds no centroids: give those of its cells "
+                "(np.save of archive.centroids, or the CVT it was built on)"
+            )
+        centroids = np.asarray(centroids, np.float32)
+        if centroids.ndim != 2 or centroids.shape[1] != len(measures):
+            raise ValueError(
+                f"centroids must be (C, {len(measures)}) for {path}'s {len(measures)} measures, "
+                f"got shape {centroids.shape}"
+            )
+        index = frame["index"].to_numpy(np.int64)
+        if index.size and (index.min() < 0 or index.max() >= len(centroids)):
+            raise ValueError(
+                f"{path}: cell indices reach {int(index.max())}, beyond the {len(centroids)} "
+                "centroids given: are they the archive's?"
+            )
+        return _cells(
+            len(centroids),
+            index,
+            frame[solution].to_numpy(np.float32),
+            frame["objective"].to_numpy(np.float32),
+            frame[measures].to_numpy(np.float32),
+            centroids,
+            len(solution),
+        )
+    if suffix == ".npz":
+        if not path.is_file():
+            raise FileNotFoundError(f"no archive at {str(path)!r}")
+        with np.load(path) as saved:
+            missing = [
+                k for k in ("centroids", "genotypes", "fitness", "descriptors") if k not in saved
+            ]
+            if missing:
+                raise ValueError(f"{path}: not one of our archives (no {missing})")
+            genotypes, fitness = saved["genotypes"], saved["fitness"]
+            descriptors, own = saved["descriptors"], saved["centroids"]
+        return _from_arrays(path, genotypes, fitness, descriptors, own)
+    prefix = f"{path}{'/' if path.is_dir() else ''}"
+    files = [Path(prefix + name) for name in _QDAX_FILES]
+    if not all(f.is_file() for f in files):
+        if not path.exists() and not any(f.exists() for f in files):
+            raise FileNotFoundError(f"no archive at {str(path)!r}")
+        raise ValueError(
+            f"{path}: not a pyribs .csv/.parquet, one of our .npz archives, or a QDax "
+            f"repertoire ({', '.join(_QDAX_FILES)}); found {[f.name for f in files if f.is_file()]}"
+        )
+    genotypes, fitness, descriptors, own = (np.load(f) for f in files)
+    return _from_arrays(path, genotypes.reshape(len(genotypes), -1), fitness, descriptors, own)
+
+
+def _from_arrays(path, genotypes, fitness, descriptors, centroids) -> ArchiveArrays:
+    """A saved full-size archive (one row per cell, ``-inf`` fitness where empty)."""
+    fitness = np.asarray(fitness, np.float32).reshape(-1)
+    cells = fitness.shape[0]
+    genotypes = np.asarray(genotypes, np.float32)
+    if genotypes.ndim != 2 or genotypes.shape[0] != cells or len(centroids) != cells:
+        raise ValueError(
+            f"{path}: genotypes {genotypes.shape}, fitness {fitness.shape} and centroids "
+            f"{np.shape(centroids)} must have one row per cell"
+        )
+    filled = np.flatnonzero(fitness > -np.inf)
+    return _cells(
+        cells,
+        filled,
+        genotypes[filled],
+        fitness[filled],
+        np.asarray(descriptors, np.float32).reshape(cells, -1)[filled],
+        centroids,
+        genotypes.shape[1],
+    )
 
 
 def score_archive(

@@ -15,6 +15,7 @@ from collections.abc import Callable, Iterator, Mapping
 from types import MappingProxyType
 from typing import Any
 
+from uqd_envs import plugins
 from uqd_envs.spec import TaskSpec
 from uqd_envs.task import Task
 
@@ -51,8 +52,17 @@ class Registry:
 
     max_shared_tasks = 16
 
-    def __init__(self) -> None:
-        self._entries: dict[str, TaskEntry] = {}
+    def __init__(self, entry_point_group: str | None = None) -> None:
+        """A registry, empty but for the plugins of ``entry_point_group``.
+
+        Args:
+            entry_point_group: Entry points that add tasks (see :mod:`uqd_envs.plugins`),
+                loaded the first time the registry is consulted; ``None`` (a registry of one's
+                own) loads none. The default registry loads ``"uqdbench.tasks"``.
+        """
+        self._registered: dict[str, TaskEntry] = {}
+        self._entry_point_group = entry_point_group
+        self._plugins_loaded = entry_point_group is None
         # (task id, options) -> (entry, task): the jittable tasks made, most recent last
         self._made: collections.OrderedDict[tuple, tuple[TaskEntry, Task]] = (
             collections.OrderedDict()
@@ -74,7 +84,7 @@ class Registry:
             raise TypeError(f"spec must be a TaskSpec, got {type(spec).__name__}")
         if not callable(factory):
             raise TypeError(f"factory must be callable, got {type(factory).__name__}")
-        if spec.id in self._entries:
+        if spec.id in self._registered:
             raise ValueError(f"task id {spec.id!r} is already registered")
         entry = TaskEntry(spec, factory, MappingProxyType(dict(options)))
         unknown = sorted(set(options) - set(entry.option_names))
@@ -83,12 +93,43 @@ class Registry:
                 f"options {unknown} are not keywords of {getattr(factory, '__name__', factory)}; "
                 f"accepted: {list(entry.option_names)}"
             )
-        self._entries[spec.id] = entry
+        self._registered[spec.id] = entry
+
+    @property
+    def _entries(self) -> dict[str, TaskEntry]:
+        """The registered entries, the plugins' included (loaded on first use)."""
+        if not self._plugins_loaded:
+            self.load_plugins()
+        return self._registered
+
+    def load_plugins(self) -> list[str]:
+        """Loads the installed packages' tasks (once), as the first lookup does.
+
+        See :mod:`uqd_envs.plugins`. Returns the names of the entry points loaded. Each entry
+        point's object is called with this registry and registers its tasks. One
+        that raises is skipped with a :class:`~uqd_envs.plugins.PluginWarning`, and the tasks it
+        registered before raising are removed.
+        """
+        if self._plugins_loaded:
+            return []
+        self._plugins_loaded = True  # before loading: a plugin may consult the registry
+
+        def install(name: str, register_tasks: Any) -> None:
+            if not callable(register_tasks):
+                raise TypeError(
+                    f"a {self._entry_point_group} entry point must name a callable "
+                    f"register_tasks(registry), got {type(register_tasks).__name__}"
+                )
+            register_tasks(self)
+
+        return plugins.load_entry_points(
+            self._entry_point_group, install, lambda: set(self._registered), self.unregister
+        )
 
     def unregister(self, task_id: str) -> TaskEntry:
         """Removes a task and returns its entry (``ValueError`` if it is not registered)."""
         entry = self.entry(task_id)
-        del self._entries[task_id]
+        del self._registered[task_id]
         for key in [key for key in self._made if key[0] == task_id]:
             del self._made[key]
         return entry

@@ -174,6 +174,7 @@ def test_every_flag_of_every_command_has_a_help_line_with_its_default():
         "sweep",
         "report",
         "reeval-study",
+        "score",
         "demo",
     }
     for name, sub in commands.choices.items():

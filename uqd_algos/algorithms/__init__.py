@@ -48,6 +48,7 @@ from uqd_algos.algorithms.map_elites_reproducibility import MapElitesReproducibi
 from uqd_algos.algorithms.mome_reproducibility import MomeReproducibilityConfig
 from uqd_algos.algorithms.parallel_adaptive_sampling import ParallelAdaptiveSamplingConfig
 from uqd_algos.core import AlgorithmConfig
+from uqd_envs import plugins
 
 __all__ = [
     "ALGORITHMS",
@@ -63,6 +64,7 @@ __all__ = [
     "ParallelAdaptiveSamplingConfig",
     "list_algorithms",
     "make_config",
+    "register",
 ]
 
 ALGORITHMS: dict[str, AlgorithmConfig] = {
@@ -87,8 +89,79 @@ ALGORITHMS: dict[str, AlgorithmConfig] = {
 """The registered algorithms with their published defaults (docs/methodology.md: Algorithms)."""
 
 
+_plugins_loaded = False
+
+
+def _load_plugins() -> None:
+    """Registers the algorithms of the installed packages' entry points, once per process."""
+    global _plugins_loaded
+    if _plugins_loaded:
+        return
+    _plugins_loaded = True  # before loading: a plugin may list the registry
+
+    def install(name: str, provided: Any) -> None:
+        from uqd_algos.external import ExternalConfig
+
+        config = provided
+        if isinstance(provided, type) or (
+            callable(provided) and not isinstance(provided, AlgorithmConfig | ExternalConfig)
+        ):
+            config = provided()  # a config class with defaults, or a function making one
+        register(name, config)
+
+    plugins.load_entry_points(
+        plugins.ALGORITHMS_GROUP, install, lambda: set(ALGORITHMS), ALGORITHMS.pop
+    )
+
+
+def register(name: str, config: AlgorithmConfig) -> None:
+    """Registers an algorithm under ``name``, for :func:`make_config`, ``uqd`` and sweep configs.
+
+    The in-process twin of the ``uqdbench.algorithms`` entry points (:mod:`uqd_envs.plugins`),
+    beside :func:`uqd_envs.register` for tasks. A sweep's workers are separate processes: an
+    algorithm registered in the driver's process only is unknown there, so a package's entry
+    point is the way to give a sweep an algorithm of one's own.
+
+    Args:
+        name: The registry name; ``config.name`` must be the same (results are recorded under
+            it).
+        config: An :class:`~uqd_algos.AlgorithmConfig` (a frozen dataclass with ``name``,
+            ``budget`` and ``build``, as the built-in ones are) or a foreign algorithm's
+            (:mod:`uqd_algos.external`).
+
+    Raises:
+        TypeError: If ``name`` is not a string or ``config`` is not an algorithm config.
+        ValueError: If the name is empty, taken, or not the config's own name.
+    """
+    if not isinstance(name, str):
+        raise TypeError(f"name must be a str, got {type(name).__name__}")
+    if not name or name != name.strip() or "/" in name:
+        raise ValueError(f"name must be a non-empty name without slashes or padding, got {name!r}")
+    from uqd_algos.external import ExternalConfig
+
+    if isinstance(config, type) or not isinstance(config, AlgorithmConfig | ExternalConfig):
+        raise TypeError(
+            "config must be an algorithm config (with name, budget(sampling_size, num_cells) "
+            f"and build(problem)), got {type(config).__name__}"
+        )
+    _load_plugins()
+    if name in ALGORITHMS:
+        raise ValueError(f"algorithm {name!r} is already registered")
+    if config.name != name:
+        raise ValueError(
+            f"config.name is {config.name!r}, not the name {name!r} it is registered under"
+        )
+    ALGORITHMS[name] = config
+
+
 def list_algorithms() -> tuple[str, ...]:
-    """The registered algorithm names: the paper's seven and Adaptive-sampling, then the newer."""
+    """The registered algorithm names: the built-in ones, then the registered and plugins'.
+
+    The built-in ones come in the order of :data:`ALGORITHMS` (the paper's seven and
+    Adaptive-sampling, then the newer), then those of :func:`register` and of the installed
+    packages' ``uqdbench.algorithms`` entry points.
+    """
+    _load_plugins()
     return tuple(ALGORITHMS)
 
 
@@ -102,11 +175,16 @@ def make_config(name: str, **overrides: Any) -> AlgorithmConfig:
     """
     if not isinstance(name, str):
         raise TypeError(f"algorithm must be a str, got {type(name).__name__}")
+    _load_plugins()
     if name not in ALGORITHMS:
         close = difflib.get_close_matches(name, list(ALGORITHMS), n=3, cutoff=0.5)
         hint = f"; did you mean {', '.join(map(repr, close))}?" if close else ""
         raise ValueError(f"unknown algorithm {name!r}{hint} (known: {', '.join(ALGORITHMS)})")
     default = ALGORITHMS[name]
+    if not overrides:
+        return default
+    if not dataclasses.is_dataclass(default):
+        raise ValueError(f"algorithm {name!r} takes no parameters (its config is not a dataclass)")
     fields = {f.name for f in dataclasses.fields(default)}
     unknown = sorted(set(overrides) - fields)
     if unknown:

@@ -4,7 +4,8 @@
 
 * ``summary.csv``: one row per finished run (:data:`~uqd_algos.analysis.SUMMARY_FIELDS`);
 * ``summary.md``: per task, backend, algorithm and sampling size, the median and quartiles
-  over replications of the corrected QD-Score, QD-Score loss, time to convergence, RS and FRS;
+  over replications of the corrected QD-Score, QD-Score loss, time to convergence, RS and FRS,
+  and the algorithms' rank by median corrected QD-Score;
 * ``wilcoxon.csv`` and ``wilcoxon.md``: the pairwise rank-sum tests of every (task, backend,
   sampling size, metric) family, with Bonferroni-corrected p-values;
 * ``wilcoxon_general.csv`` and ``wilcoxon_general.md``: the "general" p-value of each pair
@@ -156,16 +157,28 @@ def _summary_markdown(records: Sequence[dict]) -> str:
                 "differ: its runs are compared within each backend, never pooled across them.",
                 "",
             ]
-    header = ["task", "backend", "algorithm", "S", "runs", *COMPARED_METRICS]
+    lines += [
+        "`rank`: the algorithm's place by median corrected QD-Score among those run on the same "
+        "task, backend and sampling size (1: the highest; `wilcoxon.md` says which differences "
+        "are significant).",
+        "",
+    ]
+    header = ["task", "backend", "algorithm", "S", "runs", *COMPARED_METRICS, "rank"]
     lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     fields = ("task", "backend", "label", "sampling_size")
-    for key in sorted({tuple(r[f] for f in fields) for r in records}):
+    medians = {}
+    for key in {tuple(r[f] for f in fields) for r in records}:
+        values = [r["corrected_qd_score"] for r in records if tuple(r[f] for f in fields) == key]
+        medians[key] = quartiles(values)[1]
+    for key in sorted(medians):
         rows = [r for r in records if tuple(r[f] for f in fields) == key]
         task, backend, label, size = key
         cells = [task, backend, label, str(size), str(len(rows))]
         for metric in COMPARED_METRICS:
             q1, median, q3 = quartiles([r[metric] for r in rows])
             cells.append(f"{_format(median)} [{_format(q1)}, {_format(q3)}]")
+        rivals = [m for k, m in medians.items() if (k[0], k[1], k[3]) == (task, backend, size)]
+        cells.append(str(1 + sum(m > medians[key] for m in rivals)))  # ties share a place
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 

@@ -24,6 +24,7 @@ from uqd_algos.experiments.store import (
 )
 from uqd_algos.experiments.sweep import (
     EXECUTORS,
+    RestartWarning,
     SweepOutcome,
     compilation_cache,
     execute_run,
@@ -35,6 +36,7 @@ from uqd_algos.experiments.sweep import (
 __all__ = [
     "EXECUTORS",
     "DamagedFileWarning",
+    "RestartWarning",
     "ResultStore",
     "RunSpec",
     "RunStore",

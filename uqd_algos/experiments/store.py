@@ -360,6 +360,14 @@ class RunStore:
         _write_npz(self.path / "checkpoint.npz", arrays)
         _write_parquet(self.path / "rows.parquet", columns)
 
+    def discard_checkpoint(self) -> bool:
+        """Removes the checkpoint and the rows of an unfinished run; whether there was one."""
+        path = self.path / "checkpoint.npz"
+        existed = path.exists()
+        path.unlink(missing_ok=True)
+        (self.path / "rows.parquet").unlink(missing_ok=True)
+        return existed
+
     def load_checkpoint(self, template: Any):
         """The last checkpoint, restored into the structure of ``template``, or ``None``.
 

@@ -26,6 +26,7 @@ import contextlib
 import dataclasses
 import os
 import traceback
+import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -37,6 +38,7 @@ from uqd_algos.experiments.store import ResultStore, RunStore, remove_temporarie
 __all__ = [
     "COMPILATION_CACHE",
     "EXECUTORS",
+    "RestartWarning",
     "SweepOutcome",
     "compilation_cache",
     "execute_run",
@@ -46,6 +48,11 @@ __all__ = [
 ]
 
 EXECUTORS = ("local", "ray")
+
+
+class RestartWarning(UserWarning):
+    """An unfinished run restarts from generation 0 instead of resuming from its checkpoint."""
+
 
 LOCAL_RAY = {"address": "local", "_node_ip_address": "127.0.0.1", "include_dashboard": False}
 """How a sweep starts a local Ray instance: its own (``address="local"``: never a cluster that
@@ -115,7 +122,19 @@ def execute_run(spec: RunSpec, root: str | os.PathLike, *, progress: bool = Fals
         return "skipped"
     remove_temporaries(store.path)  # left by a killed write; no one else writes here
     store.write_spec(spec)
-    checkpoint = store.load_checkpoint(state_template(spec))
+    template = state_template(spec)
+    if template is None:  # an external algorithm whose state only a pickle could save
+        checkpoint = None
+        if store.discard_checkpoint():
+            config = spec.make_config()
+            warnings.warn(
+                f"run {spec.run_id}: {config.library or 'external'} algorithm {config.name!r} "
+                "keeps no checkpointable state; the run restarts from generation 0",
+                RestartWarning,
+                stacklevel=2,
+            )
+    else:
+        checkpoint = store.load_checkpoint(template)
     result = run_spec(spec, progress=progress, on_log=store.save_checkpoint, resume=checkpoint)
     store.write_result(result)
     return "finished" if checkpoint is None else "resumed"

@@ -1,0 +1,173 @@
+"""``uqd score``: archives saved by pyribs, QDax and ourselves, scored from the command line."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import uqd_algos
+import uqd_envs
+from uqd_algos.cli import main, write_run
+from uqd_envs import adapters, archive
+
+CELLS, M = 32, 8
+
+
+@pytest.fixture(scope="module")
+def arm():
+    """The noisy Arm, its CVT of 32 cells (seed 0) and 64 evaluated random solutions."""
+    task = uqd_envs.make("arm-v0")
+    centroids = np.asarray(
+        archive.cvt_centroids(
+            jax.random.key(0), CELLS, descriptor_bounds=task.spec.descriptor_bounds
+        )
+    )
+    params = task.init_params(jax.random.key(1), 64)
+    fitness, descriptors = task.evaluate(params, jax.random.split(jax.random.key(2), 64))
+    return task, centroids, np.asarray(params), np.asarray(fitness), np.asarray(descriptors)
+
+
+def _score(capsys, *argv) -> tuple[int, str, str]:
+    status = main(["score", *map(str, argv)])
+    out, err = capsys.readouterr()
+    return status, out, err
+
+
+def _expected(task, arrays, seed=0):
+    scores = adapters.score_archive(task, arrays, key=jax.random.key(seed), num_reevals=M)
+    return {k: v for k, v in scores._asdict().items() if k != "reevaluation"}
+
+
+def _assert_scores(out: str, expected: dict) -> None:
+    record = json.loads(out)
+    for name, value in expected.items():
+        assert record[name] == pytest.approx(value, rel=1e-6, abs=1e-9), name
+
+
+@pytest.fixture(scope="module")
+def pyribs_archive(arm):
+    ribs = pytest.importorskip("ribs", reason="pyribs is in the test extra ('.[adapters]')")
+    task, centroids, params, fitness, descriptors = arm
+    saved = ribs.archives.CVTArchive(
+        solution_dim=8,
+        centroids=centroids,
+        ranges=list(zip(*task.spec.descriptor_bounds, strict=True)),
+    )
+    saved.add(params, fitness, descriptors)
+    return saved
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".parquet"])
+def test_a_pyribs_archive_scores_as_the_adapter_scores_it(
+    arm, pyribs_archive, suffix, tmp_path, capsys
+):
+    task, centroids = arm[:2]
+    frame = pyribs_archive.data(return_type="pandas")
+    path = tmp_path / f"archive{suffix}"
+    frame.to_csv(path, index=False) if suffix == ".csv" else frame.to_parquet(path)
+    expected = _expected(task, adapters.from_pyribs(pyribs_archive))
+    assert 0 < expected["coverage"] < 1
+    # the cells: the CVT a sweep draws (--num-cells, --centroid-seed), or saved centroids
+    status, out, err = _score(capsys, path, "--num-cells", CELLS, "--num-reevals", M, "--json")
+    assert status == 0, err
+    _assert_scores(out, expected)
+    np.save(tmp_path / "centroids.npy", centroids)
+    status, out, err = _score(
+        capsys, path, "--centroids", tmp_path / "centroids.npy", "--num-reevals", M, "--json"
+    )
+    assert status == 0, err
+    _assert_scores(out, expected)
+    # another seed re-evaluates with other keys
+    status, out, _ = _score(
+        capsys, path, "--num-cells", CELLS, "--num-reevals", M, "--seed", 5, "--json"
+    )
+    assert json.loads(out)["corrected_qd_score"] != expected["corrected_qd_score"]
+    # the table
+    status, out, _ = _score(capsys, path, "--num-cells", CELLS, "--num-reevals", M)
+    assert status == 0 and "| qd_score |" in out and "QD-Score loss:" in out
+    # cells that do not fit: fewer centroids than the archive's cell indices
+    status, _, err = _score(capsys, path, "--num-cells", 4, "--num-reevals", M)
+    assert status == 2 and "cell indices reach" in err
+
+
+def test_a_qdax_repertoire_saved_in_its_layout_scores_as_the_adapter_scores_it(
+    arm, tmp_path, capsys
+):
+    pytest.importorskip("qdax", reason="QDax is in the test extra ('.[adapters]')")
+    from qdax.core.containers.mapelites_repertoire import MapElitesRepertoire
+
+    task, centroids, params, fitness, descriptors = arm
+    repertoire = MapElitesRepertoire.init(
+        jnp.asarray(params), jnp.asarray(fitness), jnp.asarray(descriptors), jnp.asarray(centroids)
+    )
+    directory = tmp_path / "repertoire"
+    directory.mkdir()
+    for name, values in (
+        ("genotypes", repertoire.genotypes),
+        ("fitnesses", repertoire.fitnesses),
+        ("descriptors", repertoire.descriptors),
+        ("centroids", repertoire.centroids),
+    ):
+        np.save(directory / f"{name}.npy", np.asarray(values))
+    status, out, err = _score(capsys, directory, "--num-reevals", M, "--json")
+    assert status == 0, err
+    _assert_scores(out, _expected(task, adapters.from_qdax(repertoire)))
+
+
+def test_our_own_archives_score_with_the_run_s_qd_score(tmp_path, capsys):
+    result = uqd_algos.run(
+        "map-elites",
+        "arm-v0",
+        64,
+        2,
+        jax.random.key(0),
+        log_every=2,
+        num_reevals=M,
+        num_cells=CELLS,
+        progress=False,
+    )
+    write_run(result, tmp_path / "run")
+    status, out, err = _score(
+        capsys, tmp_path / "run" / "archives.npz", "--num-reevals", M, "--json"
+    )
+    assert status == 0, err
+    record = json.loads(out)
+    assert record["qd_score"] == pytest.approx(result.final.qd_score, rel=1e-6)
+    assert record["coverage"] == pytest.approx(result.final.coverage)
+    assert record["cells"] == CELLS
+
+
+def test_an_archive_that_does_not_fit_the_task_is_refused_with_the_reason(
+    arm, pyribs_archive, tmp_path, capsys
+):
+    path = tmp_path / "archive.csv"
+    pyribs_archive.data(return_type="pandas").to_csv(path, index=False)
+    status, _, err = _score(capsys, path, "--task", "direct-deceptive-v0", "--num-cells", CELLS)
+    assert status == 2 and "genotypes of 8 genes" in err and "takes 3 genes" in err
+    # the same genes and descriptor size, another descriptor box: the centroids lie outside
+    _, centroids, params, fitness, descriptors = arm
+    np.savez(
+        tmp_path / "wide.npz",
+        centroids=centroids * 10,
+        genotypes=params[:CELLS],
+        fitness=fitness[:CELLS],
+        descriptors=descriptors[:CELLS],
+    )
+    status, _, err = _score(capsys, tmp_path / "wide.npz")
+    assert status == 2 and "must lie in arm-v0's descriptor box" in err
+    np.savez(
+        tmp_path / "bounds.npz",
+        centroids=centroids,
+        genotypes=params[:CELLS] + 2,
+        fitness=fitness[:CELLS],
+        descriptors=descriptors[:CELLS],
+    )
+    status, _, err = _score(capsys, tmp_path / "bounds.npz")
+    assert status == 2 and "outside arm-v0's genotype bounds" in err
+    status, _, err = _score(capsys, tmp_path / "missing.npz")
+    assert status == 2 and "no archive at" in err
+    (tmp_path / "other.csv").write_text("a,b\n1,2\n")
+    status, _, err = _score(capsys, tmp_path / "other.csv")
+    assert status == 2 and "not a pyribs archive's data" in err
