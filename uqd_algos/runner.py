@@ -369,6 +369,47 @@ def _score(algorithm: Algorithm, task: Task, state, centroids, key, num_reevals)
     return _score_elites(task, elites, centroids, key, num_reevals)
 
 
+def _log_row(generation: int, evaluations: int, time_s: float, wall_s: float, scored) -> LogRow:
+    """The log row of a scored archive (see :class:`LogRow`)."""
+    return LogRow(
+        generation=generation,
+        evaluations=evaluations,
+        time_s=time_s,
+        wall_s=wall_s,
+        qd_score=float(scored.plain.qd_score),
+        coverage=float(scored.plain.coverage),
+        max_fitness=float(scored.plain.max_fitness),
+        corrected_qd_score=float(scored.corrected.qd_score),
+        corrected_coverage=float(scored.corrected.coverage),
+        corrected_max_fitness=float(scored.corrected.max_fitness),
+        qd_score_loss=float(scored.loss),
+        best_qd_score=float(scored.best_plain.qd_score),
+        best_corrected_qd_score=float(scored.best_corrected.qd_score),
+        best_qd_score_loss=float(scored.best_loss),
+    )
+
+
+def _run_result(
+    name, config, spec, sampling_size, generations, rows, centroids, *, store, scored, compile_s
+) -> RunResult:
+    """The :class:`RunResult` of a run, from its facts, final store and scores."""
+    return RunResult(
+        algorithm=name,
+        config=config,
+        task_id=spec.id,
+        backend=spec.backends[0],
+        sampling_size=sampling_size,
+        generations=generations,
+        rows=tuple(rows),
+        centroids=np.asarray(centroids),
+        store=store,
+        archive=scored.elites,
+        corrected=scored.result.corrected,
+        dispersion=metrics.dispersion_archives(scored.result),
+        compile_s=compile_s,
+    )
+
+
 def _score_elites(task: Task, elites, centroids, key, num_reevals) -> _Scores:
     """The metrics of a single-depth archive: one solution per cell, each re-evaluated."""
     offset = task.spec.qd_offset
@@ -642,25 +683,7 @@ def run(
         scored = _score(
             built, task, state, centroids, jax.random.fold_in(keys.metrics, generation), num_reevals
         )
-        plain, corrected, loss = scored.plain, scored.corrected, scored.loss
-        rows.append(
-            LogRow(
-                generation=generation,
-                evaluations=int(state.evaluations),
-                time_s=clock,
-                wall_s=wall(),
-                qd_score=float(plain.qd_score),
-                coverage=float(plain.coverage),
-                max_fitness=float(plain.max_fitness),
-                corrected_qd_score=float(corrected.qd_score),
-                corrected_coverage=float(corrected.coverage),
-                corrected_max_fitness=float(corrected.max_fitness),
-                qd_score_loss=float(loss),
-                best_qd_score=float(scored.best_plain.qd_score),
-                best_corrected_qd_score=float(scored.best_corrected.qd_score),
-                best_qd_score_loss=float(scored.best_loss),
-            )
-        )
+        rows.append(_log_row(generation, int(state.evaluations), clock, wall(), scored))
         if on_log is not None:
             on_log(Checkpoint(generation, clock, state, tuple(rows), wall_s=wall()))
         return scored
@@ -719,21 +742,18 @@ def run(
         scored = _score(
             built, task, state, centroids, jax.random.fold_in(keys.metrics, done), num_reevals
         )
-    elites, result = scored.elites, scored.result
-    return RunResult(
-        algorithm=built.name,
-        config=config,
-        task_id=spec.id,
-        backend=spec.backends[0],
-        sampling_size=sampling_size,
-        generations=generations,
-        rows=tuple(rows),
-        centroids=np.asarray(centroids),
+    compile_s += staged.compile_s if staged is not None else 0.0
+    return _run_result(
+        built.name,
+        config,
+        spec,
+        sampling_size,
+        generations,
+        rows,
+        centroids,
         store=state.store,
-        archive=elites,
-        corrected=result.corrected,
-        dispersion=metrics.dispersion_archives(result),
-        compile_s=compile_s + (staged.compile_s if staged is not None else 0.0),
+        scored=scored,
+        compile_s=compile_s,
     )
 
 
@@ -850,24 +870,7 @@ def _run_external(
         scored = _score_elites(
             task, elites, centroids, jax.random.fold_in(keys.metrics, generation), num_reevals
         )
-        rows.append(
-            LogRow(
-                generation=generation,
-                evaluations=used_total,
-                time_s=clock,
-                wall_s=clock + compile_s,
-                qd_score=float(scored.plain.qd_score),
-                coverage=float(scored.plain.coverage),
-                max_fitness=float(scored.plain.max_fitness),
-                corrected_qd_score=float(scored.corrected.qd_score),
-                corrected_coverage=float(scored.corrected.coverage),
-                corrected_max_fitness=float(scored.corrected.max_fitness),
-                qd_score_loss=float(scored.loss),
-                best_qd_score=float(scored.plain.qd_score),
-                best_corrected_qd_score=float(scored.corrected.qd_score),
-                best_qd_score_loss=float(scored.loss),
-            )
-        )
+        rows.append(_log_row(generation, used_total, clock, clock + compile_s, scored))
         if on_log is not None:
             on_log(Checkpoint(generation, clock, state(), tuple(rows), wall_s=clock + compile_s))
         return scored, store
@@ -919,19 +922,16 @@ def _run_external(
             task, elites, centroids, jax.random.fold_in(keys.metrics, done), num_reevals
         )
     compile_s += float(getattr(optimizer, "compile_s", 0.0))
-    return RunResult(
-        algorithm=config.name,
-        config=config,
-        task_id=spec.id,
-        backend=spec.backends[0],
-        sampling_size=sampling_size,
-        generations=generations,
-        rows=tuple(rows),
-        centroids=np.asarray(centroids),
+    return _run_result(
+        config.name,
+        config,
+        spec,
+        sampling_size,
+        generations,
+        rows,
+        centroids,
         store=store,
-        archive=scored.elites,
-        corrected=scored.result.corrected,
-        dispersion=metrics.dispersion_archives(scored.result),
+        scored=scored,
         compile_s=compile_s,
     )
 
