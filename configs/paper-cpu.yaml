@@ -11,7 +11,12 @@
 # policies (benchmarks/bench_backends.py: MAP-Elites at S = 1024 on MuJoCo C, 1 thread, 100
 # steps) and 147 for the Hexapod (benchmarks/results/bench_mujoco.md), 49,000 core-seconds in
 # all with about 12 s per run of starting and compiling (configs/smoke.yaml's measured
-# overhead); the Arm's runs take seconds each.
+# overhead); the Arm's runs take seconds each. A timed slice, the physics tasks' MAP-Elites
+# and Archive-sampling runs at S = 512 (6 of the 288 runs, --workers 2), took 5.6 min against
+# the 8.4 min this estimate gives them (hexapod 161 s a run, walker 85 s, ant 75 s): 50
+# generations leave the policies close to random, which fall (and stop) earlier than the evolved
+# ones the rates were measured on, and Archive-sampling uses less than S while its archive
+# fills. So 7 hours is an upper bound: at the slice's ratio the grid takes about 5.
 #   uqd sweep configs/paper-cpu.yaml --out results/paper-cpu --workers 2
 #   uqd report results/paper-cpu --out results/paper-cpu-report
 name: paper-cpu
