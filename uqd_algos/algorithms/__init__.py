@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from uqd_algos.algorithms.adaptive_sampling import AdaptiveSamplingConfig
 from uqd_algos.algorithms.archive_sampling import ArchiveSamplingConfig
@@ -49,6 +49,9 @@ from uqd_algos.algorithms.mome_reproducibility import MomeReproducibilityConfig
 from uqd_algos.algorithms.parallel_adaptive_sampling import ParallelAdaptiveSamplingConfig
 from uqd_algos.core import AlgorithmConfig
 from uqd_envs import plugins
+
+if TYPE_CHECKING:
+    from uqd_algos.external import ExternalConfig
 
 __all__ = [
     "ALGORITHMS",
@@ -114,7 +117,7 @@ def _load_plugins() -> None:
     )
 
 
-def register(name: str, config: AlgorithmConfig) -> None:
+def register(name: str, config: AlgorithmConfig | ExternalConfig) -> None:
     """Registers an algorithm under ``name``, for :func:`make_config`, ``uqd`` and sweep configs.
 
     The in-process twin of the ``uqdbench.algorithms`` entry points (:mod:`uqd_envs.plugins`),
