@@ -215,3 +215,17 @@ def test_trade_off_metrics_from_the_ground_truth():
         metrics.mean_true_spread(task, genotypes, filled[:3])
     with pytest.raises(ValueError, match="has no ground truth"):
         metrics.mean_true_spread(uqd_envs.make("arm-multimodal-fit-v0"), genotypes)
+
+
+def test_trade_off_metrics_compile_once_per_archive_size_whatever_is_filled():
+    # a report scores hundreds of archives of one size with different filled counts; task
+    # objects of their own, whose ground-truth programs no other test has compiled
+    entry = uqd_envs.registry.entry("arm-two-var-v0")
+    task, reference = (entry.factory(entry.spec, **entry.options) for _ in range(2))
+    genotypes = np.asarray(task.init_params(jax.random.key(0), 12))
+    for filled in (1, 5, 12):
+        occupancy = np.arange(12) < filled
+        alone = metrics.mean_true_spread(reference, genotypes[:filled])
+        assert metrics.mean_true_spread(task, genotypes, occupancy) == pytest.approx(alone)
+    assert task._ground_truth._cache_size() == 1
+    assert reference._ground_truth._cache_size() == 3

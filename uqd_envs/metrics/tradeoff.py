@@ -44,7 +44,9 @@ def _true_spreads(task: Task, genotypes: Any, occupancy: Any | None) -> np.ndarr
             )
     if not filled.any():
         return np.zeros(0, np.float32)
-    return np.asarray(task.ground_truth(genotypes[filled]).spread)
+    # every row, then the filled ones: one compiled program per archive size, not one per
+    # number of filled cells (a report scores hundreds of archives of one size)
+    return np.asarray(task.ground_truth(genotypes).spread)[filled]
 
 
 def mean_true_spread(task: Task, genotypes: Any, occupancy: Any | None = None) -> float:
