@@ -153,15 +153,6 @@ class ExternalConfig:
         )
 
 
-def _as_rows(name: str, genotypes: Any, genotype_size: int) -> np.ndarray:
-    rows = np.asarray(genotypes, dtype=np.float32)
-    if rows.ndim != 2 or rows.shape[1] != genotype_size:
-        raise ValueError(
-            f"{name}: ask() must return genotypes of shape (n, {genotype_size}), got {rows.shape}"
-        )
-    return rows
-
-
 def _check_centroids(name: str, arrays: ArchiveArrays, problem: HostProblem) -> ArchiveArrays:
     if arrays.centroids.shape != problem.centroids.shape or not np.allclose(
         arrays.centroids, problem.centroids, atol=1e-6
@@ -191,7 +182,7 @@ class _PyribsOptimizer:
         self._scheduler.archive.add(genotypes, fitness, descriptors)
 
     def ask(self) -> np.ndarray:
-        return _as_rows(self._name, self._scheduler.ask(), self._problem.spec.genotype_size)
+        return np.asarray(self._scheduler.ask(), np.float32)  # (the runner checks its shape)
 
     def tell(self, genotypes, fitness, descriptors) -> None:
         self._scheduler.tell(fitness, descriptors)
@@ -280,7 +271,7 @@ class _QDaxOptimizer:
         repertoire, emitter_state, generation = self._state
         key = jax.random.fold_in(self._key, int(generation) + 1)
         genotypes, self._pending = self._ask(repertoire, emitter_state, key)
-        rows = _as_rows(self._name, genotypes, self._problem.spec.genotype_size)
+        rows = np.asarray(genotypes, np.float32)
         return np.repeat(rows, self._samples, axis=0) if self._samples > 1 else rows
 
     def tell(self, genotypes, fitness, descriptors) -> None:

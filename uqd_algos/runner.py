@@ -636,13 +636,18 @@ def run(
     num_reevals = _validation.as_positive_int("num_reevals", num_reevals)
     num_cells = _validation.as_positive_int("num_cells", num_cells)
     key = _validation.as_key("key", key)
+    if resume is not None and not isinstance(resume, Checkpoint):
+        raise TypeError(f"resume must be a Checkpoint, got {type(resume).__name__}")
+    if resume is not None and not 0 <= resume.generation <= generations:
+        raise ValueError(
+            f"resume: the checkpoint is at generation {resume.generation}, outside this run's "
+            f"0..{generations}"
+        )
     if isinstance(algorithm, str):
         algorithm = make_config(algorithm)
     if isinstance(algorithm, ExternalConfig):
         if fused:
             raise ValueError(f"fused=True needs one of our algorithms; {algorithm.name} is not")
-        if resume is not None and not isinstance(resume, Checkpoint):
-            raise TypeError(f"resume must be a Checkpoint, got {type(resume).__name__}")
         return _run_external(
             algorithm,
             _task(task),
@@ -665,13 +670,6 @@ def run(
         raise TypeError(f"fused must be a bool or None, got {type(fused).__name__}")
     elif fused and not spec.jittable:
         raise ValueError(f"fused=True needs a jittable task; {spec.id} simulates on the host")
-    if resume is not None and not isinstance(resume, Checkpoint):
-        raise TypeError(f"resume must be a Checkpoint, got {type(resume).__name__}")
-    if resume is not None and not 0 <= resume.generation <= generations:
-        raise ValueError(
-            f"resume: the checkpoint is at generation {resume.generation}, outside this run's "
-            f"0..{generations}"
-        )
 
     keys = _run_keys(key)
     centroids, lookup = _centroids(keys.centroids, centroid_seed, num_cells, spec)
@@ -840,12 +838,8 @@ def _run_external(
             f"resume: {config.name} ({config.library or 'external'}) keeps no checkpointable "
             "state; run it again from generation 0"
         )
-    if resume is not None and not 0 <= resume.generation <= generations:
-        raise ValueError(
-            f"resume: the checkpoint is at generation {resume.generation}, outside this run's "
-            f"0..{generations}"
-        )
-    compile_s = 0.0
+    compile_s = 0.0  # this process's, as for our algorithms
+    carried_compile_s = 0.0  # the compilation seconds of the process a resumed run began in
     evaluations: dict[int, Callable] = {}
     rows: list[LogRow] = []
 
@@ -870,9 +864,10 @@ def _run_external(
         scored = _score_elites(
             task, elites, centroids, jax.random.fold_in(keys.metrics, generation), num_reevals
         )
-        rows.append(_log_row(generation, used_total, clock, clock + compile_s, scored))
+        wall_s = clock + compile_s + carried_compile_s
+        rows.append(_log_row(generation, used_total, clock, wall_s, scored))
         if on_log is not None:
-            on_log(Checkpoint(generation, clock, state(), tuple(rows), wall_s=clock + compile_s))
+            on_log(Checkpoint(generation, clock, state(), tuple(rows), wall_s=wall_s))
         return scored, store
 
     if resume is None:
@@ -889,7 +884,7 @@ def _run_external(
         rows.extend(resume.rows)
         used_total = rows[-1].evaluations
         if resume.wall_s is not None:
-            compile_s = float(resume.wall_s) - clock
+            carried_compile_s = float(resume.wall_s) - clock
         scored = None
     with _Progress(progress, f"{config.name} on {spec.id}", generations, done) as advance:
         while done < generations:
@@ -921,7 +916,6 @@ def _run_external(
         scored = _score_elites(
             task, elites, centroids, jax.random.fold_in(keys.metrics, done), num_reevals
         )
-    compile_s += float(getattr(optimizer, "compile_s", 0.0))
     return _run_result(
         config.name,
         config,
