@@ -197,16 +197,7 @@ def from_qdax(repertoire: Any, *, policy: MLPPolicy | None = None) -> ArchiveArr
         raise ValueError("the repertoire's genotypes must be one (C, G) array or Dense params")
     genotypes = np.asarray(jax.tree_util.tree_leaves(genotypes)[0], np.float32)
     genotypes = genotypes.reshape(len(centroids), -1)
-    filled = np.flatnonzero(fitness > -np.inf)
-    return _cells(
-        len(centroids),
-        filled,
-        genotypes[filled],
-        fitness[filled],
-        np.asarray(repertoire.descriptors).reshape(len(centroids), -1)[filled],
-        centroids,
-        genotypes.shape[1],
-    )
+    return _full_size("the repertoire", genotypes, fitness, repertoire.descriptors, centroids)
 
 
 class ArchiveScores(NamedTuple):
@@ -325,7 +316,7 @@ def load_archive(path: Any, *, centroids: Any = None) -> ArchiveArrays:
                 raise ValueError(f"{path}: not one of our archives (no {missing})")
             genotypes, fitness = saved["genotypes"], saved["fitness"]
             descriptors, own = saved["descriptors"], saved["centroids"]
-        return _from_arrays(path, genotypes, fitness, descriptors, own)
+        return _full_size(path, genotypes, fitness, descriptors, own)
     prefix = f"{path}{'/' if path.is_dir() else ''}"
     files = [Path(prefix + name) for name in _QDAX_FILES]
     if not all(f.is_file() for f in files):
@@ -336,17 +327,17 @@ def load_archive(path: Any, *, centroids: Any = None) -> ArchiveArrays:
             f"repertoire ({', '.join(_QDAX_FILES)}); found {[f.name for f in files if f.is_file()]}"
         )
     genotypes, fitness, descriptors, own = (np.load(f) for f in files)
-    return _from_arrays(path, genotypes.reshape(len(genotypes), -1), fitness, descriptors, own)
+    return _full_size(path, genotypes.reshape(len(genotypes), -1), fitness, descriptors, own)
 
 
-def _from_arrays(path, genotypes, fitness, descriptors, centroids) -> ArchiveArrays:
-    """A saved full-size archive (one row per cell, ``-inf`` fitness where empty)."""
+def _full_size(source, genotypes, fitness, descriptors, centroids) -> ArchiveArrays:
+    """An archive given one row per cell (``-inf`` fitness where empty), such as QDax's."""
     fitness = np.asarray(fitness, np.float32).reshape(-1)
     cells = fitness.shape[0]
     genotypes = np.asarray(genotypes, np.float32)
     if genotypes.ndim != 2 or genotypes.shape[0] != cells or len(centroids) != cells:
         raise ValueError(
-            f"{path}: genotypes {genotypes.shape}, fitness {fitness.shape} and centroids "
+            f"{source}: genotypes {genotypes.shape}, fitness {fitness.shape} and centroids "
             f"{np.shape(centroids)} must have one row per cell"
         )
     filled = np.flatnonzero(fitness > -np.inf)
