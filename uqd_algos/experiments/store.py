@@ -386,8 +386,7 @@ class RunStore:
             wall_s = float(arrays["wall_s"]) if "wall_s" in arrays else time_s
         except _DAMAGE as error:  # a damaged checkpoint: the run starts again
             _warn_damaged(path, error, f"run {self.run_id} starts again from generation 0")
-            path.unlink(missing_ok=True)
-            (self.path / "rows.parquet").unlink(missing_ok=True)
+            self.discard_checkpoint()
             return None
         _write_parquet(self.path / "rows.parquet", columns)
         return Checkpoint(
