@@ -166,12 +166,14 @@ def _summary_markdown(records: Sequence[dict]) -> str:
     header = ["task", "backend", "algorithm", "S", "runs", *COMPARED_METRICS, "rank"]
     lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     fields = ("task", "backend", "label", "sampling_size")
-    medians = {}
-    for key in {tuple(r[f] for f in fields) for r in records}:
-        values = [r["corrected_qd_score"] for r in records if tuple(r[f] for f in fields) == key]
-        medians[key] = quartiles(values)[1]
-    for key in sorted(medians):
-        rows = [r for r in records if tuple(r[f] for f in fields) == key]
+    groups: dict[tuple, list[dict]] = {}
+    for record in records:
+        groups.setdefault(tuple(record[f] for f in fields), []).append(record)
+    medians = {
+        k: quartiles([r["corrected_qd_score"] for r in rows])[1] for k, rows in groups.items()
+    }
+    for key in sorted(groups):
+        rows = groups[key]
         task, backend, label, size = key
         cells = [task, backend, label, str(size), str(len(rows))]
         for metric in COMPARED_METRICS:
