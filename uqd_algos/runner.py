@@ -49,7 +49,7 @@ from uqd_algos import executables
 from uqd_algos.algorithms import make_config
 from uqd_algos.containers import CellStore, top_layer
 from uqd_algos.core import Algorithm, AlgorithmConfig, Problem, check_int
-from uqd_algos.external import ExternalConfig, HostProblem
+from uqd_algos.external import ExternalConfig, HostOptimizer, HostProblem
 from uqd_algos.records import BudgetExceededError, Checkpoint, LogRow, RunResult
 from uqd_envs import _validation, archive, metrics, sharding
 from uqd_envs.task import Task
@@ -766,7 +766,13 @@ def _external_start(config: ExternalConfig, task: Task, sampling_size: int, keys
         batch_size=budget.batch_size,
         sampling_size=sampling_size,
     )
-    return config.make_optimizer(problem), problem
+    optimizer = config.make_optimizer(problem)
+    if not isinstance(optimizer, HostOptimizer):
+        raise TypeError(
+            f"{config.name}: make_optimizer must return an optimizer with initialise, ask, tell "
+            f"and archive (uqd_algos.external.HostOptimizer), got {type(optimizer).__name__}"
+        )
+    return optimizer, problem
 
 
 def _external_state_template(config, task, sampling_size, key, num_cells, centroid_seed):

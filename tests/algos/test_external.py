@@ -116,6 +116,9 @@ def test_an_external_archive_on_other_cells_is_refused():
         uqd_algos.run(config, "arm-v0", SIZE, 2, jax.random.key(0), **SETTINGS)
     with pytest.raises(TypeError, match="make_optimizer must be callable"):
         external.ExternalConfig("x", make_optimizer=None)
+    nothing = external.ExternalConfig("nothing", make_optimizer=lambda problem: object())
+    with pytest.raises(TypeError, match="nothing: make_optimizer must return an optimizer"):
+        uqd_algos.run(nothing, "arm-v0", SIZE, 2, jax.random.key(0), **SETTINGS)
 
 
 class _KilledError(Exception):
