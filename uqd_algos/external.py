@@ -1,5 +1,7 @@
 """Other libraries' algorithms under our runner: pyribs schedulers and QDax algorithms.
 
+The protocol is defined in docs/methodology.md, "Other libraries' algorithms".
+
 A foreign QD algorithm runs exactly like ours (docs/tutorial-pyribs.md): :func:`uqd_algos.run`
 (and so ``uqd run``, ``uqd sweep`` and ``uqd report``) gives it the same per-generation
 sampling-size budget, one key per evaluation, the same log points with the corrected metrics
