@@ -34,6 +34,7 @@ __all__ = [
     "pipeline_module",
     "rollout",
     "rollout_open_loop",
+    "rollout_system",
     "shards_on_cpu",
 ]
 
@@ -113,18 +114,30 @@ def pipeline_module(pipeline: str):
         return importlib.import_module(f"brax.{pipeline}.pipeline")
 
 
-def load_system(path: str | os.PathLike, pipeline: str):
+def load_system(
+    path: str | os.PathLike, pipeline: str, *, edit_model: Callable[[Any], None] | None = None
+):
     """A Brax ``System`` from one of our MJCF files.
 
     Our models declare solver settings that suit MJX (the Hexapod: 4 iterations, 8 line-search
     steps), so they are kept as they are on every pipeline.
+
+    Args:
+        path: The MJCF file.
+        pipeline: The Brax pipeline the system is for.
+        edit_model: Changes the compiled ``MjModel`` in place before Brax reads it (the
+            closed-loop Hexapod's actuator force limits), as the MuJoCo backend changes its own.
 
     Raises:
         ValueError: If ``pipeline`` is not one of :data:`PIPELINES`.
     """
     _check_pipeline(pipeline)
     with _quiet():
-        return _brax_mjcf().load(os.fspath(path))
+        mjcf = _brax_mjcf()
+        model = mjcf.load_mjmodel(os.fspath(path))
+        if edit_model is not None:
+            edit_model(model)
+        return mjcf.load_model(model)
 
 
 def make_env(name: str, pipeline: str, **kwargs: Any):
@@ -212,6 +225,63 @@ def rollout(
     return jax.vmap(episode)(params, keys)
 
 
+def rollout_system(
+    system,
+    pipeline: str,
+    controls: jax.Array,
+    keys: jax.Array | None,
+    *,
+    episode_length: int,
+    substeps: int,
+    reset_fn: Callable[[jax.Array | None], tuple[jax.Array, jax.Array]],
+    controller: Callable[[Any, Any, jax.Array], jax.Array],
+    reward_fn: Callable[[Any], jax.Array],
+    descriptor_fn: Callable[[Any], jax.Array],
+) -> tuple[jax.Array, jax.Array]:
+    """Episodes of a batch of controllers on one of our systems, without an early end.
+
+    At control step ``s`` individual ``i`` sends ``controller(controls[i], state, s)`` to the
+    actuators for ``substeps`` physics steps.
+
+    Args:
+        system: A Brax ``System`` (see :func:`load_system`).
+        pipeline: The Brax pipeline that steps it.
+        controls: ``(B, ...)`` what the controller reads of each individual (a table of
+            targets, MLP layers).
+        keys: ``(B,)`` typed reset keys, or ``None`` where the reset draws nothing.
+        episode_length: Control steps.
+        substeps: Physics steps per control step.
+        reset_fn: ``key -> (q, qd)`` the initial generalized coordinates and velocities.
+        controller: ``(individual's controls, pipeline_state, step index) -> (A,)`` actions.
+        reward_fn: ``pipeline_state -> ()`` the per-step reward.
+        descriptor_fn: ``pipeline_state -> (d,)`` the quantity whose final value is the
+            descriptor.
+
+    Returns:
+        ``fitness (B,)`` (the sum of the rewards) and ``descriptor (B, d)``; NaN where the physics
+        blew up.
+    """
+    pipe = pipeline_module(pipeline)
+
+    def episode(individual, key):
+        state = pipe.init(system, *reset_fn(key))
+
+        def step(carry, index):
+            state, total = carry
+            action = controller(individual, state, index)
+            state = jax.lax.fori_loop(0, substeps, lambda _, s: pipe.step(system, s, action), state)
+            return (state, total + reward_fn(state)), None
+
+        (state, total), _ = jax.lax.scan(
+            step, (state, jnp.float32(0.0)), jnp.arange(episode_length)
+        )
+        return total, descriptor_fn(state)
+
+    if keys is None:
+        return jax.vmap(lambda individual: episode(individual, None))(controls)
+    return jax.vmap(episode)(controls, keys)
+
+
 def rollout_open_loop(
     system,
     pipeline: str,
@@ -226,7 +296,8 @@ def rollout_open_loop(
     """Episodes of a batch of periodic open-loop controllers from the system's initial state.
 
     At control step ``s`` every individual sends the actuator targets
-    ``targets[i, (s * samples_per_step) % P]`` for ``substeps`` physics steps.
+    ``targets[i, (s * samples_per_step) % P]`` for ``substeps`` physics steps (see
+    :func:`rollout_system`).
 
     Args:
         system: A Brax ``System`` (see :func:`load_system`).
@@ -244,26 +315,16 @@ def rollout_open_loop(
         ``fitness (B,)`` (the sum of the rewards) and ``descriptor (B, d)``; NaN where the physics
         blew up.
     """
-    pipe = pipeline_module(pipeline)
     period = targets.shape[1]
-    q0 = system.init_q
-    qd0 = jnp.zeros(system.qd_size())
-
-    def episode(table):
-        state = pipe.init(system, q0, qd0)
-
-        def physics(_, state, action):
-            return pipe.step(system, state, action)
-
-        def step(carry, index):
-            state, total = carry
-            action = table[(index * samples_per_step) % period]
-            state = jax.lax.fori_loop(0, substeps, lambda i, s: physics(i, s, action), state)
-            return (state, total + reward_fn(state)), None
-
-        (state, total), _ = jax.lax.scan(
-            step, (state, jnp.float32(0.0)), jnp.arange(episode_length)
-        )
-        return total, descriptor_fn(state)
-
-    return jax.vmap(episode)(targets)
+    return rollout_system(
+        system,
+        pipeline,
+        targets,
+        None,
+        episode_length=episode_length,
+        substeps=substeps,
+        reset_fn=lambda _: (system.init_q, jnp.zeros(system.qd_size())),
+        controller=lambda table, _, index: table[(index * samples_per_step) % period],
+        reward_fn=reward_fn,
+        descriptor_fn=descriptor_fn,
+    )
