@@ -16,6 +16,8 @@
 | ``sphere-v0``, ``rastrigin-v0`` | ``f += 0.05 N(0,1)``, ``d += 0.01 N(0,I)`` |
 | ``hexapod-v0`` | ``f += 0.05 N(0,1)``, ``d += 0.05 N(0,I)``; deterministic simulation |
 | ``hexapod-deterministic-v0`` | none |
+| ``hexapod-closed-loop-v0`` | reset joint angles ``q += U(+-0.05)`` rad |
+| ``hexapod-closed-loop-deterministic-v0`` | none |
 | ``walker-v0`` | reset ``q += U(+-0.005)``, ``qd = U(+-0.005)`` |
 | ``walker-deterministic-v0`` | none |
 | ``ant-v0`` | reset ``q += U(+-0.1)``, ``qd = 0.1 N(0,1)`` |
@@ -40,7 +42,7 @@ from uqd_envs.registry import Registry
 from uqd_envs.spec import TaskSpec
 from uqd_envs.tasks.ant import ant_bounds, make_ant
 from uqd_envs.tasks.arm import make_arm
-from uqd_envs.tasks.hexapod import hexapod_bounds, make_hexapod
+from uqd_envs.tasks.hexapod import hexapod_bounds, make_hexapod, make_hexapod_closed_loop
 from uqd_envs.tasks.synthetic import make_direct_mapping, make_optimisation, optimisation_bounds
 from uqd_envs.tasks.walker import make_walker, walker_bounds
 
@@ -265,6 +267,25 @@ def _hexapod_spec(task_id: str, noise_model: noise.NoiseModel, description: str)
     )
 
 
+def _hexapod_closed_loop_spec(task_id: str, *, deterministic: bool, description: str) -> TaskSpec:
+    return TaskSpec(
+        id=task_id,
+        genotype_size=554,
+        genotype_bounds=(-5.0, 5.0),
+        init_bounds=(-5.0, 5.0),
+        init_sampler="mlp-lecun-uniform",
+        descriptor_size=2,
+        descriptor_bounds=((-2.0, -2.0), (2.0, 2.0)),
+        noise=noise.NoNoise(),  # the uncertainty is the simulator's reset noise
+        deterministic_simulation=deterministic,
+        control_dt=0.02,
+        backends=("brax-spring",),
+        jittable=True,
+        description=description,
+        **hexapod_bounds(250),
+    )
+
+
 def _walker_spec(task_id: str, *, deterministic: bool, description: str) -> TaskSpec:
     return TaskSpec(
         id=task_id,
@@ -318,6 +339,23 @@ PHYSICS_SPECS: tuple[tuple[TaskSpec, object], ...] = (
     (
         _hexapod_spec("hexapod-deterministic-v0", noise.NoNoise(), "Hexapod without noise"),
         make_hexapod,
+    ),
+    (
+        _hexapod_closed_loop_spec(
+            "hexapod-closed-loop-v0",
+            deterministic=False,
+            description="Hexapod (our MJCF), MLP 48-8-18 scaled to the joint ranges, accumulated "
+            "orientation error, final xy; reset noise on the joint angles q += U(+-0.05)",
+        ),
+        make_hexapod_closed_loop,
+    ),
+    (
+        _hexapod_closed_loop_spec(
+            "hexapod-closed-loop-deterministic-v0",
+            deterministic=True,
+            description="closed-loop Hexapod without reset noise",
+        ),
+        make_hexapod_closed_loop,
     ),
     (
         _walker_spec(

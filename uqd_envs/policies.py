@@ -11,6 +11,7 @@ The initial population has lecun-uniform weights (``U(+-sqrt(3 / fan_in))``) and
 |---|---|---|
 | Walker | 17 -> 8 -> 6 | 198 |
 | Ant | 27 -> 8 -> 8 | 296 |
+| closed-loop Hexapod | 48 -> 8 -> 18 (outputs scaled to the joint ranges) | 554 |
 """
 
 from __future__ import annotations
@@ -89,8 +90,15 @@ class MLPPolicy:
             x = jnp.tanh(x) if index == len(layers) - 1 else jax.nn.relu(x)
         return x
 
-    def batch_on_host(self, params: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+    def batch_on_host(
+        self, params: np.ndarray, action_scale: np.ndarray | None = None
+    ) -> Callable[[np.ndarray], np.ndarray]:
         """The batched policy of ``(B, G)`` genotypes as a numpy function (host backends).
+
+        Args:
+            params: ``(B, G)`` genotypes.
+            action_scale: ``(n_last,)`` factors of the tanh outputs, in float32 (as on Brax),
+                or ``None``.
 
         Returns:
             ``act(observations, rows=None) -> actions``: the actions ``(n, n_last)`` of the
@@ -106,6 +114,7 @@ class MLPPolicy:
             offset += fan_out
 
         gathered: dict[str, Any] = {"rows": None, "layers": layers}
+        scale = None if action_scale is None else np.asarray(action_scale, np.float32)
 
         def act(observations: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
             x = np.asarray(observations, np.float32)
@@ -122,7 +131,10 @@ class MLPPolicy:
                 np.maximum(x, 0.0, out=x)
             x = np.matmul(x[:, None, :], last_weights)[:, 0]
             x += last_biases
-            return np.tanh(x, out=x)
+            np.tanh(x, out=x)
+            if scale is not None:
+                x *= scale
+            return x
 
         return act
 

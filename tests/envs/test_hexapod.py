@@ -200,3 +200,89 @@ def test_bad_options():
         uqd_envs.make("hexapod-v0", pipeline="euler")
     with pytest.raises(ValueError, match="episode_length must be a positive int"):
         uqd_envs.make("hexapod-v0", episode_length=-3)
+
+
+def test_closed_loop_declared_spec_and_policy_layout():
+    spec = uqd_envs.get_spec("hexapod-closed-loop-v0")
+    assert spec.genotype_size == hexapod.CLOSED_LOOP_POLICY.num_params == 554
+    assert hexapod.CLOSED_LOOP_POLICY.layer_sizes == (48, 8, 18)
+    assert (spec.episode_length, spec.control_dt, spec.qd_offset) == (250, 0.02, 900.0)
+    assert spec.descriptor_bounds == ((-2.0, -2.0), (2.0, 2.0))
+    assert not spec.deterministic_simulation and not spec.has_outcome_only_noise
+    assert uqd_envs.get_spec("hexapod-closed-loop-deterministic-v0").is_deterministic
+    # the tanh outputs are scaled to the joint ranges of the model (hip, then the two lifts)
+    model = mujoco.MjModel.from_xml_path(str(hexapod.HEXAPOD_XML))
+    np.testing.assert_allclose(model.actuator_ctrlrange[:, 1], hexapod.JOINT_HALF_RANGES, 1e-6)
+    np.testing.assert_allclose(model.actuator_ctrlrange[:, 0], -hexapod.JOINT_HALF_RANGES, 1e-6)
+
+
+def test_closed_loop_actuators_are_force_limited_on_both_backends_and_random_policies_run():
+    host = hexapod.HexapodClosedLoopModel().model
+    assert host.actuator_forcelimited.all()
+    np.testing.assert_array_equal(host.actuator_forcerange, np.tile([-50.0, 50.0], (18, 1)))
+    system = brax_backend.load_system(
+        hexapod.HEXAPOD_XML, "spring", edit_model=hexapod.limit_actuator_forces
+    )
+    np.testing.assert_array_equal(system.actuator.force_range, np.tile([-50.0, 50.0], (18, 1)))
+    # the open-loop task keeps the model it was calibrated on
+    assert not hexapod.HexapodModel().model.actuator_forcelimited.any()
+    # without the limit MuJoCo C blew up on 64 of 64 random policies within 5 s; with it, none
+    task = uqd_envs.make("hexapod-closed-loop-v0", backend="mujoco")
+    params = task.init_params(jax.random.key(0), 16)
+    fitness, descriptor = task.evaluate(params, jax.random.split(jax.random.key(1), 16))
+    assert np.isfinite(np.asarray(fitness)).all()
+    assert np.hypot(*np.asarray(descriptor).T).max() > 0.3  # and some of them go places
+
+
+def test_euler_angles_are_the_intrinsic_xyz_decomposition():
+    from scipy.spatial.transform import Rotation
+
+    rotations = Rotation.random(200, random_state=0)
+    angles = rotations.as_euler("XYZ")  # intrinsic x-y'-z''
+    x, y, z, w = rotations.as_quat().T
+    quaternion = np.stack([w, x, y, z], axis=1)
+    np.testing.assert_allclose(hexapod.euler_angles(quaternion), angles, atol=1e-9)
+    np.testing.assert_allclose(hexapod.euler_angles(quaternion)[:, 2], yaw(quaternion), 0, 1e-12)
+    np.testing.assert_allclose(
+        np.asarray(hexapod.euler_angles(jnp.asarray(quaternion, jnp.float32))), angles, atol=1e-5
+    )
+
+
+@pytest.mark.parametrize("backend", ["mujoco", "brax"])
+def test_closed_loop_reset_noise_is_uniform_on_the_joints_only(backend):
+    model = hexapod.HexapodClosedLoopModel()
+    if backend == "mujoco":
+        rngs = [np.random.default_rng(seed) for seed in range(2000)]
+        starts = [model.reset_qpos_qvel(rng, 0.05) for rng in rngs]
+        qpos, qvel = (np.stack(x) for x in zip(*starts, strict=True))
+    else:
+        keys = jax.random.split(jax.random.key(0), 2000)
+        init_q = jnp.asarray(model.init_q, jnp.float32)
+        qpos, qvel = jax.vmap(lambda k: hexapod.closed_loop_reset(init_q, k, 0.05))(keys)
+        qpos, qvel = np.asarray(qpos, np.float64), np.asarray(qvel)
+        rest, rest_v = hexapod.closed_loop_reset(init_q, None, 0.05)
+        np.testing.assert_array_equal(rest, init_q)
+        assert rest_v.shape == (24,) and not np.asarray(rest_v).any()
+    assert qvel.shape == (2000, 24) and not qvel.any()
+    np.testing.assert_allclose(qpos[:, :7], np.tile(model.init_q[:7], (2000, 1)), atol=1e-7)
+    joints = qpos[:, 7:] - model.init_q[7:]
+    assert np.abs(joints).max() <= 0.05 + 1e-7
+    # U(+-0.05): variance 0.05^2 / 3 on every joint (2000 draws: within 10%, > 3 sd)
+    np.testing.assert_allclose(joints.var(axis=0), 0.05**2 / 3, rtol=0.1)
+    np.testing.assert_allclose(joints.mean(axis=0), 0.0, atol=0.003)
+
+
+def test_closed_loop_observation_layout():
+    model = hexapod.HexapodClosedLoopModel()
+    qpos, _ = model.reset_qpos_qvel(np.random.default_rng(0), 0.05)
+    qpos = qpos[None]
+    quaternion = np.array([0.9, 0.1, -0.3, 0.2])
+    qpos[0, 3:7] = quaternion / np.linalg.norm(quaternion)  # a tilted, turned base
+    states = np.zeros((1, 1 + 25 + 24))
+    states[0, 1:26], states[0, 26:] = qpos[0], np.arange(24.0)
+    observation = model.observe(states)[0]
+    assert observation.shape == (48,)
+    np.testing.assert_array_equal(observation[:3], qpos[0, :3])
+    np.testing.assert_array_equal(observation[3:6], hexapod.euler_angles(qpos[0, 3:7]))
+    np.testing.assert_array_equal(observation[6:24], qpos[0, 7:])
+    np.testing.assert_array_equal(observation[24:], np.arange(24.0))

@@ -119,6 +119,26 @@ def test_the_open_loop_hexapod_agrees_with_brax_mjx_over_five_seconds():
     assert np.hypot(*host_d[8]) < 0.01 and np.hypot(*brax_d[8]) < 0.01
 
 
+def test_the_closed_loop_hexapod_agrees_with_brax_mjx_over_five_control_steps():
+    # the same observation, policy, action scaling, force limits and dynamics on both backends.
+    # Measured over 16 random policies: 8e-6 apart (fitness) after one control step; after
+    # five, median 3e-5 and worst 0.02 (fitness), median 2e-7 m and worst 1e-4 m (xy): the
+    # closed loop amplifies the backends' float differences. (The reset noise is drawn alike on
+    # both, tests/envs/test_hexapod.py, so the noisy task agrees as well.)
+    host = uqd_envs.make(
+        "hexapod-closed-loop-deterministic-v0", episode_length=5, backend="mujoco", threads=1
+    )
+    brax = uqd_envs.make("hexapod-closed-loop-deterministic-v0", episode_length=5, pipeline="mjx")
+    params = host.init_params(jax.random.key(0), 16)
+    keys = jax.random.split(jax.random.key(1), 16)
+    (host_f, host_d), (brax_f, brax_d) = host.evaluate(params, keys), brax.evaluate(params, keys)
+    fitness_gap = np.abs(np.asarray(host_f) - np.asarray(brax_f))
+    position_gap = np.abs(np.asarray(host_d) - np.asarray(brax_d)).max(axis=1)
+    assert np.median(fitness_gap) < 1e-3 and fitness_gap.max() < 0.1
+    assert np.median(position_gap) < 1e-5 and position_gap.max() < 1e-2
+    assert np.ptp(np.asarray(host_f)) > 0.1  # the policies differ, and so do their outcomes
+
+
 def test_some_hexapod_genomes_walk_on_mujoco_c():
     task = uqd_envs.make("hexapod-deterministic-v0", backend="mujoco")
     genomes = jax.random.uniform(jax.random.key(3), (256, 36))

@@ -64,6 +64,7 @@ def mujoco_policy_simulate(
     threads: int | None,
     descriptor_fn: Callable[[np.ndarray, np.ndarray], np.ndarray],
     average_descriptor: bool = False,
+    action_scale: np.ndarray | None = None,
 ):
     """The MuJoCo-backend ``simulate(params, keys)`` of a closed-loop MLP task.
 
@@ -76,6 +77,8 @@ def mujoco_policy_simulate(
         threads: Simulation threads.
         descriptor_fn: The per-step state descriptor (see ``run_episodes``).
         average_descriptor: Average it over the unmasked steps.
+        action_scale: ``(nu,)`` float32 factors of the policy's outputs (the controls are
+            ``action_scale * tanh(...)``); ``None`` sends the outputs as they are.
     """
     from uqd_envs.backends import mujoco as mujoco_backend
 
@@ -85,7 +88,7 @@ def mujoco_policy_simulate(
         seeds = mujoco_backend.seeds_from_keys(keys) if keys is not None else [0] * len(params)
         starts = [physics.reset_qpos_qvel(np.random.default_rng(s), noise_scale) for s in seeds]
         states = simulator.initial_states(*(np.stack(part) for part in zip(*starts, strict=True)))
-        act = policy.batch_on_host(np.asarray(params))
+        act = policy.batch_on_host(np.asarray(params), action_scale)
         result = mujoco_backend.run_episodes(
             simulator,
             states,

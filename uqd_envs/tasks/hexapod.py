@@ -28,6 +28,17 @@ lies in ``[-pi L, 0]`` and the QD offset is ``3.6 L`` (900 for 250 steps, as the
 
 Unlike the authors' code, the episode never terminates early: with a negative per-step reward,
 masking the steps after a fall would reward falling.
+
+**Closed loop** (``hexapod-closed-loop-v0``, the Extract-QD and trade-off papers' Hexapod): the
+same model, reward, descriptor and episode, driven by an MLP 48 -> 8 (ReLU) -> 18 (tanh) of 554
+genes (:data:`CLOSED_LOOP_POLICY`) whose outputs are scaled to the joint ranges (hip +-22.5
+degrees, the others +-45 degrees; the authors' Brax-v1 actuators read them as degrees, so their
+targets stayed within +-1 degree). The observation (:func:`closed_loop_observation`, 48 values)
+is the base position, its x-y'-z'' Euler angles, the 18 joint angles, the base linear and
+angular velocities and the 18 joint velocities. Its actuators are limited to +-50 N m
+(:func:`limit_actuator_forces`). The uncertainty is the reset noise: each joint
+angle starts at ``U(+-0.05)`` rad (velocities zero); the deterministic variant starts at rest.
+There is no outcome noise.
 """
 
 from __future__ import annotations
@@ -40,18 +51,27 @@ import jax.numpy as jnp
 import numpy as np
 
 from uqd_envs.backends import brax as brax_backend
+from uqd_envs.policies import MLPPolicy
 from uqd_envs.spec import TaskSpec
 from uqd_envs.task import Task
-from uqd_envs.tasks._physics import resolve_options
+from uqd_envs.tasks._physics import mujoco_policy_simulate, resolve_options
 
 __all__ = [
+    "CLOSED_LOOP_POLICY",
     "HEXAPOD_XML",
+    "HexapodClosedLoopModel",
     "HexapodModel",
+    "JOINT_HALF_RANGES",
     "NUM_GENES",
     "PERIOD_SAMPLES",
+    "closed_loop_observation",
+    "closed_loop_reset",
+    "euler_angles",
     "hexapod_bounds",
     "hexapod_targets",
+    "limit_actuator_forces",
     "make_hexapod",
+    "make_hexapod_closed_loop",
     "orientation_error",
     "yaw",
 ]
@@ -69,6 +89,26 @@ ERROR_OFFSET_PER_STEP = 3.6  # > pi, so every filled cell adds a positive amount
 # Brax's positional pipeline blows up on this model (NaN within 5 s, even at 1 ms steps) and the
 # generalized pipeline's contacts let it slide tens of metres in 5 s: both are refused.
 HEXAPOD_PIPELINES = ("spring", "mjx")
+CLOSED_LOOP_POLICY = MLPPolicy((48, 8, 18))
+JOINT_HALF_RANGES = np.tile(np.array([math.pi / 8, math.pi / 4, math.pi / 4], np.float32), NUM_LEGS)
+"""``(18,)`` float32: the half ranges of the joints in actuator order (per leg: hip, second,
+third), by which the closed-loop policy's tanh outputs are scaled."""
+CLOSED_LOOP_RESET_NOISE = 0.05  # rad, U(+-0.05) on each joint angle
+CLOSED_LOOP_FORCE_LIMIT = 50.0
+"""N m: the closed-loop Hexapod's actuator force limit (see :func:`limit_actuator_forces`)."""
+
+
+def limit_actuator_forces(model) -> None:
+    """Limits every actuator of a compiled Hexapod ``MjModel`` to ``+-50`` N m (in place).
+
+    The closed-loop policies' targets may jump across a joint's whole range from one 20 ms
+    control step to the next, which drives the position servos (kp 200 N m / rad) at up to 314
+    N m: MuJoCo's and MJX's Euler integration then blow up on every random policy (64 of 64
+    measured on each, NaN within 5 s). With the limit none does, and a leg still holds several
+    times the robot's weight. The open-loop task keeps the unlimited model it was calibrated on.
+    """
+    model.actuator_forcelimited[:] = 1
+    model.actuator_forcerange[:] = (-CLOSED_LOOP_FORCE_LIMIT, CLOSED_LOOP_FORCE_LIMIT)
 
 
 def hexapod_bounds(episode_length: int) -> dict:
@@ -108,6 +148,28 @@ def orientation_error(position: jax.Array, quaternion: jax.Array) -> jax.Array:
     xp = _xp(position)
     heading = _wrap(2.0 * xp.arctan2(position[..., 1], position[..., 0]))
     return xp.abs(_wrap(yaw(quaternion) - heading))
+
+
+def euler_angles(quaternion):
+    """The x-y'-z'' Euler angles ``(..., 3)`` of quaternions ``(..., 4)`` (w, x, y, z).
+
+    The rotation is ``R_x(a) R_y(b) R_z(c)``; ``c`` is :func:`yaw`. Works on numpy arrays too.
+    """
+    xp = _xp(quaternion)
+    w, x, y, z = (quaternion[..., i] for i in range(4))
+    roll = xp.arctan2(2.0 * (w * x - y * z), w * w - x * x - y * y + z * z)
+    pitch = xp.arcsin(xp.clip(2.0 * (x * z + w * y), -1.0, 1.0))
+    return xp.stack([roll, pitch, yaw(quaternion)], axis=-1)
+
+
+def closed_loop_observation(q, qd):
+    """The closed-loop policy's 48 inputs from ``q (..., 25)`` and ``qd (..., 24)``.
+
+    The base position, its Euler angles, the joint angles, then ``qd`` (base linear and angular
+    velocities, joint velocities). Works on numpy arrays too.
+    """
+    xp = _xp(q)
+    return xp.concatenate([q[..., :3], euler_angles(q[..., 3:7]), q[..., 7:], qd], axis=-1)
 
 
 def _smoothing_kernel() -> jax.Array:
@@ -288,3 +350,121 @@ def _mujoco_simulate(spec: TaskSpec, threads):
         return result.fitness.astype(np.float32), result.descriptor.astype(np.float32)
 
     return simulate
+
+
+def closed_loop_reset(init_q: jax.Array, key: jax.Array | None, noise_scale: float):
+    """The closed-loop Hexapod's initial ``(q, qd)`` on Brax: ``U(+-noise_scale)`` on the joints.
+
+    Args:
+        init_q: ``(25,)`` the rest pose (base position and orientation, then 18 joint angles).
+        key: The individual's reset key; ``None`` (the deterministic variant) starts at rest.
+        noise_scale: Half-width of the uniform noise on each joint angle (rad).
+    """
+    if key is None:
+        return init_q, jnp.zeros(init_q.shape[0] - 1)
+    joints = jax.random.uniform(key, (init_q.shape[0] - 7,), minval=-1.0, maxval=1.0)
+    return init_q.at[7:].add(noise_scale * joints), jnp.zeros(init_q.shape[0] - 1)
+
+
+class HexapodClosedLoopModel(HexapodModel):
+    """The closed-loop Hexapod on MuJoCo C: joint reset noise and the policy's 48 observations.
+
+    Shared by the MuJoCo backend and the Gymnasium environment.
+    """
+
+    action_scale = JOINT_HALF_RANGES
+
+    def __init__(self) -> None:
+        super().__init__()
+        limit_actuator_forces(self.model)
+
+    def reset_qpos_qvel(self, rng: np.random.Generator, noise_scale: float):
+        """The rest pose with ``U(+-noise_scale)`` added to the 18 joint angles; zero velocity."""
+        qpos = self.init_q.copy()
+        qpos[7:] += rng.uniform(-noise_scale, noise_scale, self.model.nq - 7)
+        return qpos, np.zeros(self.model.nv)
+
+    def observe(self, states: np.ndarray) -> np.ndarray:
+        """``(B, 48)``: see :func:`closed_loop_observation`."""
+        return closed_loop_observation(states[:, self._q], states[:, self._v])
+
+
+def make_hexapod_closed_loop(
+    spec: TaskSpec,
+    *,
+    episode_length: int | None = None,
+    pipeline: str = "spring",
+    backend: str = "brax",
+    threads: int | None = None,
+) -> Task:
+    """Builds a closed-loop Hexapod task (an MLP policy, reset noise on the joints).
+
+    Args:
+        spec: The registered spec.
+        episode_length: Control steps of 0.02 s (default ``spec.episode_length``, 250); the
+            fitness bounds and the QD offset follow it.
+        pipeline: Brax pipeline: ``"spring"`` (default) or ``"mjx"``.
+        backend: ``"brax"`` (default) or ``"mujoco"`` (MuJoCo C on the host; the reset noise is
+            drawn by ``numpy.random.default_rng(seed)`` from the individual's key, as the
+            Gymnasium environment ``UncertainHexapodClosedLoop-v0`` draws it).
+        threads: MuJoCo backend only: simulation threads (default: every CPU).
+
+    Raises:
+        ValueError: For another pipeline or backend.
+    """
+    if pipeline not in HEXAPOD_PIPELINES:
+        raise ValueError(
+            f"pipeline: the Hexapod supports the pipelines {HEXAPOD_PIPELINES}, got {pipeline!r}"
+        )
+    spec, options, on_mujoco = resolve_options(
+        spec,
+        episode_length=episode_length,
+        pipeline=pipeline,
+        backend=backend,
+        threads=threads,
+        bounds=hexapod_bounds,
+    )
+    noise_scale = 0.0 if spec.deterministic_simulation else CLOSED_LOOP_RESET_NOISE
+    policy = CLOSED_LOOP_POLICY
+    if on_mujoco:
+        hexapod = HexapodClosedLoopModel()
+        simulate = mujoco_policy_simulate(
+            hexapod,
+            policy,
+            spec=spec,
+            noise_scale=noise_scale,
+            threads=threads,
+            descriptor_fn=hexapod.position,
+            action_scale=JOINT_HALF_RANGES,
+        )
+        return Task(spec, simulate, init_fn=policy.init, options=options)
+    system = brax_backend.load_system(HEXAPOD_XML, pipeline, edit_model=limit_actuator_forces)
+    scale = jnp.asarray(JOINT_HALF_RANGES)
+
+    def reset(key):
+        return closed_loop_reset(system.init_q, key, noise_scale)
+
+    def simulate(params, keys):
+        fitness, position = brax_backend.rollout_system(
+            system,
+            pipeline,
+            jax.vmap(policy.unflatten)(params),
+            keys,
+            episode_length=spec.episode_length,
+            substeps=SUBSTEPS,
+            reset_fn=reset,
+            controller=lambda layers, s, _: (
+                scale * policy.apply_layers(layers, closed_loop_observation(s.q, s.qd))
+            ),
+            reward_fn=lambda s: -orientation_error(s.q[:2], s.q[3:7]),
+            descriptor_fn=lambda s: s.q[:2],
+        )
+        return fitness, jnp.clip(position, -BOX, BOX)
+
+    return Task(
+        spec,
+        simulate,
+        init_fn=policy.init,
+        options=options,
+        shards_on_cpu=brax_backend.shards_on_cpu(pipeline),
+    )
