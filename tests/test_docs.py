@@ -38,6 +38,7 @@ def test_the_docs_have_the_promised_pages():
         "tutorial-pyribs.md",
         "plugins.md",
         "ray.md",
+        "gymnasium.md",
     } <= names
     for path in DOCS:
         languages = {lang for lang, _ in snippets(path)}

@@ -26,6 +26,7 @@ if sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
 from uqd_envs import archive, compiled, metrics, noise, plugins, policies, sharding
 from uqd_envs.catalog import register_builtin_tasks
 from uqd_envs.registry import Registry, TaskFactory
+from uqd_envs.rollout import genotype_policy, rollout
 from uqd_envs.spec import TaskSpec
 from uqd_envs.task import GroundTruth, Task
 
@@ -37,6 +38,7 @@ __all__ = [
     "TaskSpec",
     "archive",
     "compiled",
+    "genotype_policy",
     "get_spec",
     "list_tasks",
     "make",
@@ -46,6 +48,7 @@ __all__ = [
     "policies",
     "register",
     "registry",
+    "rollout",
     "sharding",
 ]
 

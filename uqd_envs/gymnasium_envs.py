@@ -7,18 +7,20 @@
 |---|---|---|
 | ``UncertainArm-v0`` | the 8 joint values in ``[0, 1]`` | one step |
 | ``UncertainHexapod-v0`` | the 18 target joint angles (rad) | 250 steps of 0.02 s |
+| ``UncertainHexapodClosedLoop-v0`` | the 18 target joint angles (rad) | 250 steps of 0.02 s |
 | ``UncertainWalker-v0`` | 6 motor commands in ``[-1, 1]`` | 1000 steps of 0.008 s |
 | ``UncertainAnt-v0`` | 8 motor commands in ``[-1, 1]`` | 250 steps of 0.05 s |
 | ``UncertainSphere-v0``, ``UncertainRastrigin-v0`` | the 8 genes in ``[0, 1]`` | one step |
 | ``UncertainDirect*-v0`` (the five direct-mapping tasks) | the 3 genes in ``[0, 1]`` | one step |
 
 The synthetic ones (:class:`UncertainTaskEnv`) evaluate their registered task with a key drawn
-from ``self.np_random``.
+from ``self.np_random``. :func:`uqd_envs.genotype_policy` turns a task's genotype into the
+policy that drives its environment, and :func:`uqd_envs.rollout` runs one episode of it.
 
 The physics environments simulate the MuJoCo backend's models with its step function, so that
 they are the same simulation. All randomness comes from ``self.np_random`` after
-``reset(seed=...)``: the reset noise of the Walker and the Ant, the outcome noise of the Arm and
-the Hexapod.
+``reset(seed=...)``: the reset noise of the Walker, the Ant and the closed-loop Hexapod, the
+outcome noise of the Arm and the open-loop Hexapod.
 
 **QD-info convention.** Every step's ``info`` holds ``"state_descriptor"``, the task's
 per-step descriptor quantity (torso or base xy, foot contacts). At the end of an episode
@@ -33,24 +35,36 @@ otherwise zero the controls of that step and carry on).
 
 The seed of the Gymnasium episode that matches individual ``i`` of a MuJoCo-backend evaluation
 with keys ``keys`` is ``episode_seeds(keys)[i]``.
+
+Every environment has a native vector version (``gymnasium.make_vec(id, num_envs,
+vectorization_mode="vector_entry_point")``, :mod:`uqd_envs.gymnasium_vector`), whose
+environment ``i`` is exactly this environment reset with the ``i``-th seed.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any, ClassVar
 
 import gymnasium
-import mujoco
 import numpy as np
-from gymnasium import spaces
 
-__all__ = ["ENV_IDS", "UncertainTaskEnv", "episode_seeds", "register_gymnasium_envs"]
+from uqd_envs import episode_batches
+
+__all__ = [
+    "ENV_IDS",
+    "UncertainTaskEnv",
+    "check_finite_actions",
+    "episode_seeds",
+    "register_gymnasium_envs",
+]
 
 ENV_IDS = tuple(
     f"Uncertain{name}{variant}-v0"
     for name in (
         "Arm",
         "Hexapod",
+        "HexapodClosedLoop",
         "Walker",
         "Ant",
         "Sphere",
@@ -80,205 +94,130 @@ def episode_seeds(keys) -> list[int]:
     return [int(s) for s in mujoco_backend.seeds_from_keys(subkeys(keys, SIMULATION_STREAM))]
 
 
-class _RenderMixin:
-    _renderer: mujoco.Renderer | None = None
+class _BatchOfOneEnv(gymnasium.Env):
+    """A task as a Gymnasium environment: a batch of one episode (:mod:`uqd_envs.episode_batches`).
 
-    def _render_frame(self, model, state) -> np.ndarray:
-        if self._renderer is None:
-            self._renderer = mujoco.Renderer(model, height=240, width=320)
-            self._render_data = mujoco.MjData(model)
-        mujoco.mj_setState(model, self._render_data, state, mujoco.mjtState.mjSTATE_FULLPHYSICS)
-        mujoco.mj_forward(model, self._render_data)
-        camera = (
-            "track" if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "track") >= 0 else -1
-        )
-        self._renderer.update_scene(self._render_data, camera=camera)
-        return self._renderer.render()
-
-    def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
-
-
-class _PhysicsEnv(_RenderMixin, gymnasium.Env):
-    """A physics task as a Gymnasium environment, on the MuJoCo backend's simulation."""
+    The vector environments (:mod:`uqd_envs.gymnasium_vector`) run the same batches with
+    ``num_envs`` rows, so that their environment ``i`` is exactly this environment.
+    """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"]}
+    _batch_class: ClassVar[type[episode_batches.EpisodeBatch]]
 
-    def __init__(
-        self,
-        *,
-        deterministic: bool = False,
-        episode_length: int | None = None,
-        render_mode: str | None = None,
-    ) -> None:
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        from uqd_envs import _validation
-        from uqd_envs.backends import mujoco as mujoco_backend
-
-        if episode_length is not None:
-            self.spec_episode_length = _validation.as_positive_int("episode_length", episode_length)
+    def __init__(self, *, render_mode: str | None = None, **options: Any) -> None:
+        _check_render_mode(render_mode)
         self.render_mode = render_mode
-        self.deterministic = bool(deterministic)
-        self._task_model = self._build_model()
-        self._simulator = mujoco_backend.BatchSimulator(self._task_model.model, threads=1)
-        self.metadata = {**self.metadata, "render_fps": round(1.0 / self._task_model.dt)}
-        model = self._task_model.model
-        self.action_space = self._action_space(model)
-        size = len(self._observe(np.zeros((1, self._simulator.state_size)))[0])
-        self.observation_space = spaces.Box(-np.inf, np.inf, (size,), np.float32)
-        self._state = None
+        self._batch = self._batch_class(1, **options)
+        self.deterministic = self._batch.deterministic
+        self.metadata = {**self.metadata, "render_fps": self._batch.render_fps}
+        self.action_space = self._batch.action_space
+        self.observation_space = self._batch.observation_space
 
-    # hooks of the concrete environments
-    def _build_model(self):
-        raise NotImplementedError
+    @property
+    def task_id(self) -> str:
+        """The task this environment runs (``genotype_policy`` reads it)."""
+        return self._batch.task_id
 
-    def _action_space(self, model) -> spaces.Box:
-        return spaces.Box(-1.0, 1.0, (model.nu,), np.float32)
-
-    def _observe(self, states: np.ndarray) -> np.ndarray:
-        return self._task_model.observe(states)
-
-    def _initial_state(self) -> np.ndarray:
-        scale = 0.0 if self.deterministic else self._noise_scale
-        qpos, qvel = self._task_model.reset_qpos_qvel(self.np_random, scale)
-        return self._simulator.initial_states(qpos[None], qvel[None])
-
-    def _state_descriptor(self, after: np.ndarray, sensors: np.ndarray) -> np.ndarray:
-        return self._task_model.position(after, sensors)
-
-    def _episode_descriptor(self) -> np.ndarray:
-        return self._last
-
-    def _final_outcome(self, fitness: float, descriptor: np.ndarray):
-        return fitness, descriptor
-
-    # the Gymnasium API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        self._state = self._initial_state()
-        self._simulator.load(self._state)
-        self._alive, self._fitness, self._steps = True, 0.0, 0
-        self._last = self._state_descriptor(self._state, self._simulator.sensors())[0]
-        self._summed, self._counted = np.zeros_like(self._last), 0
-        obs = self._observe(self._state)[0].astype(np.float32)
-        return obs, {"state_descriptor": self._last.copy()}
+        observation, state_descriptor = self._batch.reset(None, [self.np_random])
+        return observation[0], {"state_descriptor": state_descriptor[0]}
 
     def step(self, action):
-        if self._state is None:
-            raise RuntimeError("call reset() before step()")
-        action = np.asarray(action, np.float64).reshape(1, -1)
-        if action.shape[1] != self.action_space.shape[0]:
-            raise ValueError(
-                f"action must have {self.action_space.shape[0]} values, got {action.shape[1]}"
-            )
-        _check_finite_action(action)
-        model = self._task_model
-        after, sensors = self._simulator.step(action, model.substeps)
-        reward = float(self._reward(self._state, after, action)[0])
-        terminated = bool(self._done(after)[0]) or not np.isfinite(after).all()
-        value = self._state_descriptor(after, sensors)[0]
-        self._steps += 1
-        if not terminated:
-            self._fitness += reward
-            self._last = value
-            self._summed, self._counted = self._summed + value, self._counted + 1
-        self._state = after
-        truncated = self._steps >= self.spec_episode_length and not terminated
-        info: dict[str, Any] = {"state_descriptor": value.copy()}
-        if terminated or truncated:
-            fitness, descriptor = self._final_outcome(self._fitness, self._episode_descriptor())
-            info.update(fitness=fitness, descriptor=descriptor)
-        obs = np.nan_to_num(self._observe(after)[0]).astype(np.float32)
-        return obs, reward, terminated, truncated, info
-
-    def _reward(self, before, after, action):
-        return self._task_model.reward(before, after, action)
-
-    def _done(self, after):
-        return self._task_model.done(after)
+        action = np.asarray(action, np.float64)
+        size = self.action_space.shape[0]
+        if action.size != size:
+            raise ValueError(f"action must have {size} values, got shape {action.shape}")
+        action = action.reshape(1, size)
+        check_finite_actions(action)
+        result = self._batch.step(None, action, [self.np_random])
+        info: dict[str, Any] = {"state_descriptor": result.state_descriptor[0]}
+        if result.ended[0]:
+            info.update(fitness=float(result.fitness[0]), descriptor=result.descriptor[0])
+        return (
+            result.observation[0],
+            float(result.reward[0]),
+            bool(result.terminated[0]),
+            bool(result.truncated[0]),
+            info,
+        )
 
     def render(self):
-        if self.render_mode == "rgb_array" and self._state is not None:
-            return self._render_frame(self._task_model.model, self._state[0])
+        if self.render_mode == "rgb_array":
+            return self._batch.render(0)
         return None
 
+    def close(self) -> None:
+        self._batch.close()
 
-def _check_finite_action(action: np.ndarray) -> None:
-    """Refuses a NaN or infinite action.
+
+def _check_render_mode(render_mode: str | None) -> None:
+    if render_mode is not None and render_mode != "rgb_array":
+        raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+
+
+def check_finite_actions(actions: np.ndarray) -> None:
+    """Refuses NaN or infinite actions ``(k, A)``, naming the entries (of the flat array).
 
     MuJoCo would replace the controls of such a step by zeros (with a warning) and the episode
     would carry on from a state no controller chose, so the step is refused instead; the
     environment's state is unchanged and the episode can go on with a valid action.
     """
-    bad = np.flatnonzero(~np.isfinite(action.reshape(-1)))
+    if math.isfinite(actions.sum()):  # the usual case, in one reduction (NaN and inf propagate)
+        return
+    flat = actions.reshape(-1)
+    bad = np.flatnonzero(~np.isfinite(flat))
     if bad.size:
         raise ValueError(
-            f"action must be finite, but entries {bad.tolist()} are "
-            f"{action.reshape(-1)[bad].tolist()}"
+            f"action must be finite, but entries {bad.tolist()} are {flat[bad].tolist()}"
         )
 
 
-class UncertainAntEnv(_PhysicsEnv):
-    """The Ant task (``ant-v0``); reset noise ``q += U(+-0.1)``, ``qd = 0.1 N(0, 1)``."""
+class UncertainAntEnv(_BatchOfOneEnv):
+    """The Ant task (``ant-v0``); reset noise ``q += U(+-0.1)``, ``qd = 0.1 N(0, 1)``.
 
-    spec_episode_length = 250
-    _noise_scale = 0.1
-
-    def _build_model(self):
-        from uqd_envs.tasks.ant import AntModel
-
-        return AntModel()
-
-
-class UncertainWalkerEnv(_PhysicsEnv):
-    """The Walker task (``walker-v0``); reset noise ``U(+-0.005)``; foot-contact descriptor."""
-
-    spec_episode_length = 1000
-    _noise_scale = 0.005
-
-    def _build_model(self):
-        from uqd_envs.tasks.walker import WalkerModel
-
-        return WalkerModel()
-
-    def _state_descriptor(self, after, sensors):
-        return self._task_model.feet_contact(after, sensors)
-
-    def _episode_descriptor(self):
-        return self._summed / max(self._counted, 1)
-
-
-class UncertainHexapodEnv(_PhysicsEnv):
-    """The Hexapod task (``hexapod-v0``): the action is the 18 joint targets (radians).
-
-    The periodic controller of the task lives outside: :func:`uqd_envs.tasks.hexapod.
-    hexapod_targets` gives one period of targets per genome, sample ``(2 t) mod 100`` at step
-    ``t``. The noisy variant adds ``0.05 N(0, 1)`` to the final fitness and descriptor.
+    Args:
+        deterministic: Reset without noise (``ant-deterministic-v0``).
+        episode_length: Control steps before truncation (default 250).
+        render_mode: ``None`` or ``"rgb_array"``.
     """
 
-    spec_episode_length = 250
-    _noise_scale = 0.0
-
-    def _build_model(self):
-        from uqd_envs.tasks.hexapod import HexapodModel
-
-        return HexapodModel()
-
-    def _action_space(self, model):
-        low, high = model.actuator_ctrlrange.T.astype(np.float32)
-        return spaces.Box(low, high, dtype=np.float32)
-
-    def _final_outcome(self, fitness, descriptor):
-        if self.deterministic:
-            return fitness, descriptor
-        fitness = fitness + 0.05 * self.np_random.standard_normal()
-        return fitness, descriptor + 0.05 * self.np_random.standard_normal(descriptor.shape)
+    _batch_class = episode_batches.AntEpisodes
 
 
-class UncertainArmEnv(gymnasium.Env):
+class UncertainWalkerEnv(_BatchOfOneEnv):
+    """The Walker task (``walker-v0``); reset noise ``U(+-0.005)``; foot-contact descriptor.
+
+    Args: as :class:`UncertainAntEnv` (default episode length 1000).
+    """
+
+    _batch_class = episode_batches.WalkerEpisodes
+
+
+class UncertainHexapodEnv(_BatchOfOneEnv):
+    """The Hexapod task (``hexapod-v0``): the action is the 18 joint targets (radians).
+
+    The periodic controller of the task lives outside: :func:`uqd_envs.genotype_policy` (or
+    :func:`uqd_envs.tasks.hexapod.hexapod_targets`, one period of targets per genome, sample
+    ``(2 t) mod 100`` at step ``t``). The noisy variant adds ``0.05 N(0, 1)`` to the final
+    fitness and descriptor.
+    """
+
+    _batch_class = episode_batches.HexapodEpisodes
+
+
+class UncertainHexapodClosedLoopEnv(_BatchOfOneEnv):
+    """The closed-loop Hexapod (``hexapod-closed-loop-v0``): 48 observations.
+
+    The action is the 18 joint targets (radians); reset noise ``U(+-0.05)`` rad on the joints.
+
+    :func:`uqd_envs.genotype_policy` gives the task's MLP policy of a genotype.
+    """
+
+    _batch_class = episode_batches.HexapodClosedLoopEpisodes
+
+
+class UncertainArmEnv(_BatchOfOneEnv):
     """The Arm task (``arm-v0``) as a one-step episode.
 
     The action is the 8 joint values in ``[0, 1]``; the observation is a constant zero; the
@@ -287,150 +226,36 @@ class UncertainArmEnv(gymnasium.Env):
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 1}
-
-    def __init__(
-        self,
-        *,
-        deterministic: bool = False,
-        episode_length: int | None = None,
-        render_mode: str | None = None,
-    ) -> None:
-        if episode_length not in (None, 1):
-            raise ValueError(
-                f"episode_length: the Arm's episodes are one step, got {episode_length}"
-            )
-        if render_mode is not None and render_mode != "rgb_array":
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        self.render_mode = render_mode
-        self.deterministic = bool(deterministic)
-        self.action_space = spaces.Box(0.0, 1.0, (8,), np.float32)
-        self.observation_space = spaces.Box(0.0, 0.0, (1,), np.float32)
-        self._angles = np.full(8, 0.5)
-
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
-        self._angles = np.full(8, 0.5)
-        return np.zeros(1, np.float32), {"state_descriptor": self._outcome(self._angles)[1]}
-
-    @staticmethod
-    def _outcome(angles: np.ndarray) -> tuple[float, np.ndarray]:
-        from uqd_envs.tasks.arm import arm_kinematics
-
-        fitness, descriptor = arm_kinematics(np.asarray(angles, np.float32)[None])
-        return float(fitness[0]), np.asarray(descriptor[0], np.float64)
-
-    def step(self, action):
-        angles = np.asarray(action, np.float64).reshape(-1)
-        if angles.shape != (8,):
-            raise ValueError(f"action must have 8 values, got shape {angles.shape}")
-        _check_finite_action(angles)
-        self._angles = angles
-        fitness, descriptor = self._outcome(angles)
-        if not self.deterministic:
-            fitness += 0.01 * self.np_random.standard_normal()
-            descriptor = descriptor + 0.01 * self.np_random.standard_normal(2)
-        info = {"state_descriptor": descriptor, "fitness": fitness, "descriptor": descriptor}
-        return np.zeros(1, np.float32), fitness, True, False, info
-
-    def render(self):
-        if self.render_mode != "rgb_array":
-            return None
-        # a top view of the arm: the links as dots on a 64 x 64 canvas
-        image = np.full((64, 64, 3), 255, np.uint8)
-        theta = 2 * np.pi * np.clip(self._angles, 0.0, 1.0) - np.pi
-        phi = np.cumsum(theta)
-        joints = 0.5 + np.cumsum(np.stack([np.cos(phi), np.sin(phi)], 1), 0) / 16
-        for x, y in np.vstack([[0.5, 0.5], joints]):
-            image[min(int(63 * (1 - y)), 63), min(int(63 * x), 63)] = (200, 30, 30)
-        return image
+    _batch_class = episode_batches.ArmEpisodes
 
 
-class UncertainTaskEnv(gymnasium.Env):
+class UncertainTaskEnv(_BatchOfOneEnv):
     """A one-shot task (no episode) as a one-step environment: the synthetic tasks.
 
     The action is a genotype in the task's genotype bounds; the observation is a constant zero;
     the reward is the fitness. The step evaluates the task itself (:meth:`uqd_envs.Task.evaluate`)
     with a key drawn from ``self.np_random``, so a seeded episode is reproducible and its outcome
     is a sample of the task's declared noise; the ``Deterministic`` variants evaluate the
-    noiseless task.
+    noiseless task. The state descriptor at reset is the centre of the descriptor box; rendering
+    draws the last descriptor as a dot in its box.
 
     Args:
         task_id: A registered one-shot task (``episode_length`` ``None``).
         deterministic: Evaluate without the declared noise.
         episode_length: ``None`` or 1 (the episode is one step).
-        render_mode: ``None`` or ``"rgb_array"`` (the descriptor as a dot in its box).
+        render_mode: ``None`` or ``"rgb_array"``.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 1}
+    _batch_class = episode_batches.TaskEpisodes
 
-    def __init__(
-        self,
-        task_id: str,
-        *,
-        deterministic: bool = False,
-        episode_length: int | None = None,
-        render_mode: str | None = None,
-    ) -> None:
-        import uqd_envs
-        from uqd_envs.noise import NoNoise
+    def __init__(self, task_id: str, **options: Any) -> None:
+        super().__init__(task_id=task_id, **options)
 
-        spec = uqd_envs.get_spec(task_id)
-        if spec.episode_length is not None:
-            raise ValueError(
-                f"task_id: {task_id!r} has episodes of {spec.episode_length} steps; this "
-                "environment takes one-shot tasks"
-            )
-        if episode_length not in (None, 1):
-            raise ValueError(
-                f"episode_length: {task_id}'s episodes are one step, got {episode_length}"
-            )
-        if render_mode is not None and render_mode != "rgb_array":
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        self.deterministic = bool(deterministic)
-        self.task = uqd_envs.make(task_id, **({"noise": NoNoise()} if deterministic else {}))
-        self.render_mode = render_mode
-        low, high = spec.genotype_bounds
-        self.action_space = spaces.Box(low, high, (spec.genotype_size,), np.float32)
-        self.observation_space = spaces.Box(0.0, 0.0, (1,), np.float32)
-        low, high = (np.asarray(side, np.float64) for side in spec.descriptor_bounds)
-        self._descriptor = (low + high) / 2  # before the first step: the box centre
-
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
-        """Starts the one-step episode (``seed`` seeds the outcome noise)."""
-        super().reset(seed=seed)
-        return np.zeros(1, np.float32), {"state_descriptor": self._descriptor.copy()}
-
-    def step(self, action):
-        """Evaluates the genotype ``action``; the episode ends at once."""
-        import jax
-
-        genotype = np.asarray(action, np.float64).reshape(-1)
-        if genotype.shape != self.action_space.shape:
-            raise ValueError(
-                f"action must have {self.action_space.shape[0]} values, got shape {genotype.shape}"
-            )
-        _check_finite_action(genotype)
-        seed = int(self.np_random.integers(2**32, dtype=np.uint64))
-        keys = jax.random.split(jax.random.key(seed), 1)
-        fitness, descriptor = self.task.evaluate(genotype[None].astype(np.float32), keys)
-        fitness = float(fitness[0])
-        self._descriptor = np.asarray(descriptor[0], np.float64)
-        info = {
-            "state_descriptor": self._descriptor.copy(),
-            "fitness": fitness,
-            "descriptor": self._descriptor.copy(),
-        }
-        return np.zeros(1, np.float32), fitness, True, False, info
-
-    def render(self):
-        """The descriptor as a dot in its box, 64 x 64 RGB."""
-        if self.render_mode != "rgb_array":
-            return None
-        image = np.full((64, 64, 3), 255, np.uint8)
-        low, high = (np.asarray(side) for side in self.task.spec.descriptor_bounds)
-        x, y = np.clip((self._descriptor[:2] - low[:2]) / (high[:2] - low[:2]), 0.0, 1.0)
-        image[min(int(63 * (1 - y)), 63), min(int(63 * x), 63)] = (30, 30, 200)
-        return image
+    @property
+    def task(self):
+        """The evaluated :class:`uqd_envs.Task`."""
+        return self._batch.task
 
 
 _ONE_STEP_TASKS = {
@@ -447,23 +272,24 @@ _ONE_STEP_TASKS = {
 _ENTRY_POINTS = {
     "Arm": "UncertainArmEnv",
     "Hexapod": "UncertainHexapodEnv",
+    "HexapodClosedLoop": "UncertainHexapodClosedLoopEnv",
     "Walker": "UncertainWalkerEnv",
     "Ant": "UncertainAntEnv",
 }
 
 
 def register_gymnasium_envs() -> None:
-    """Registers the environments of :data:`ENV_IDS` with Gymnasium (idempotent)."""
-    for name, task_id in _ONE_STEP_TASKS.items():
-        for variant, deterministic in (("", False), ("Deterministic", True)):
-            env_id = f"Uncertain{name}{variant}-v0"
-            if env_id not in gymnasium.registry:
-                gymnasium.register(
-                    id=env_id,
-                    entry_point="uqd_envs.gymnasium_envs:UncertainTaskEnv",
-                    kwargs={"task_id": task_id, "deterministic": deterministic},
-                )
-    for name, cls in _ENTRY_POINTS.items():
+    """Registers the environments of :data:`ENV_IDS` with Gymnasium (idempotent).
+
+    Each has a ``vector_entry_point``: ``gymnasium.make_vec(id, num_envs,
+    vectorization_mode="vector_entry_point")`` builds its native vector environment
+    (:mod:`uqd_envs.gymnasium_vector`).
+    """
+    families = [
+        (name, "UncertainTaskEnv", {"task_id": task}) for name, task in _ONE_STEP_TASKS.items()
+    ]
+    families += [(name, cls, {}) for name, cls in _ENTRY_POINTS.items()]
+    for name, cls, kwargs in families:
         for variant, deterministic in (("", False), ("Deterministic", True)):
             env_id = f"Uncertain{name}{variant}-v0"
             if env_id in gymnasium.registry:
@@ -473,5 +299,6 @@ def register_gymnasium_envs() -> None:
             gymnasium.register(
                 id=env_id,
                 entry_point=f"uqd_envs.gymnasium_envs:{cls}",
-                kwargs={"deterministic": deterministic},
+                vector_entry_point=f"uqd_envs.gymnasium_vector:{cls.replace('Env', 'VectorEnv')}",
+                kwargs={**kwargs, "deterministic": deterministic},
             )

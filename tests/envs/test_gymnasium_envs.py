@@ -14,13 +14,10 @@ from gymnasium.utils.env_checker import check_env
 
 import uqd_envs
 from uqd_envs.gymnasium_envs import ENV_IDS, episode_seeds
-from uqd_envs.tasks.ant import ANT_POLICY
-from uqd_envs.tasks.hexapod import hexapod_targets
-from uqd_envs.tasks.walker import WALKER_POLICY
 
 
 def test_every_task_has_a_noisy_and_a_deterministic_environment():
-    assert len(ENV_IDS) == 2 * 11  # the Arm, three physics tasks and seven synthetic ones
+    assert len(ENV_IDS) == 2 * 12  # the Arm, four physics tasks and seven synthetic ones
     assert all(env_id in gymnasium.registry for env_id in ENV_IDS)
 
 
@@ -61,41 +58,49 @@ def _roll(env_id, seed, act, episode_length):
 
 
 @pytest.mark.parametrize(
-    ("env_id", "task_id", "policy"),
+    ("env_id", "task_id", "length"),
     [
-        ("UncertainAnt-v0", "ant-v0", ANT_POLICY),
-        ("UncertainWalker-v0", "walker-v0", WALKER_POLICY),
+        ("UncertainAnt-v0", "ant-v0", 40),
+        ("UncertainWalker-v0", "walker-v0", 40),
+        ("UncertainHexapodClosedLoop-v0", "hexapod-closed-loop-v0", 30),
+        ("UncertainHexapodDeterministic-v0", "hexapod-deterministic-v0", 30),
     ],
 )
-def test_an_environment_episode_is_the_backend_evaluation_of_its_key(env_id, task_id, policy):
-    length = 40
+def test_a_rollout_of_a_genotype_is_the_backend_evaluation_of_its_key(env_id, task_id, length):
     task = uqd_envs.make(task_id, episode_length=length, backend="mujoco")
-    params = task.init_params(jax.random.key(0), 4)
-    keys = jax.random.split(jax.random.key(1), 4)
+    params = task.init_params(jax.random.key(0), 3)
+    keys = jax.random.split(jax.random.key(1), 3)
     fitness, descriptor = task.evaluate(params, keys)
+    env = gymnasium.make(env_id, episode_length=length)
     for i, seed in enumerate(episode_seeds(keys)):
-        act = policy.batch_on_host(np.asarray(params[i : i + 1]))
-        info, _ = _roll(env_id, seed, lambda _, obs, act=act: act(obs[None])[0], length)
-        assert np.float32(info["fitness"]) == fitness[i]
-        np.testing.assert_array_equal(np.float32(info["descriptor"]), descriptor[i])
+        episode_fitness, episode_descriptor = uqd_envs.rollout(env, np.asarray(params[i]), seed)
+        assert np.float32(episode_fitness) == fitness[i]
+        np.testing.assert_array_equal(np.float32(episode_descriptor), descriptor[i])
+    # the batched policy is the single one, row by row
+    observations = np.random.default_rng(0).normal(size=(3, *env.observation_space.shape))
+    batch = uqd_envs.genotype_policy(task_id, np.asarray(params))(observations, 7)
+    for i in range(3):
+        one = uqd_envs.genotype_policy(task_id, np.asarray(params[i]))(observations[i], 7)
+        np.testing.assert_array_equal(one, batch[i])
+        assert env.action_space.contains(one.astype(np.float32))
 
 
-def test_a_hexapod_episode_is_the_backend_evaluation():
-    length = 30
-    task = uqd_envs.make("hexapod-deterministic-v0", episode_length=length, backend="mujoco")
-    genomes = jax.random.uniform(jax.random.key(0), (2, 36))
-    fitness, descriptor = task.evaluate(genomes, jax.random.split(jax.random.key(1), 2))
-    tables = np.asarray(hexapod_targets(genomes), np.float64)
-    for i in range(2):
-        info, steps = _roll(
-            "UncertainHexapodDeterministic-v0",
-            0,
-            lambda t, _, i=i: tables[i, (2 * t) % 100],
-            length,
-        )
-        assert steps == length  # the Hexapod never terminates early
-        assert np.float32(info["fitness"]) == fitness[i]
-        np.testing.assert_array_equal(np.float32(info["descriptor"]), descriptor[i])
+def test_rollout_and_genotype_policy_refuse_what_they_cannot_run():
+    env = gymnasium.make("UncertainAntDeterministic-v0", episode_length=3)
+    with pytest.raises(ValueError, match=r"genotypes must have shape \(batch, 296\)"):
+        uqd_envs.genotype_policy("ant-v0", np.zeros(5))
+    with pytest.raises(ValueError, match="must not contain NaN"):
+        uqd_envs.rollout(env, np.full(296, np.nan), 0)
+    with pytest.raises(TypeError, match="env must be a uqdbench environment"):
+        uqd_envs.rollout(gymnasium.make_vec("UncertainArm-v0", 2), np.zeros(8), 0)
+    cut = gymnasium.wrappers.TimeLimit(env, max_episode_steps=2)
+    with pytest.raises(RuntimeError, match="ended at step 2 without its fitness"):
+        uqd_envs.rollout(cut, np.zeros(296, np.float32), 0)
+    # a one-step task's policy is its genotype, which the environment evaluates
+    genome = np.linspace(0.1, 0.9, 8)
+    np.testing.assert_array_equal(
+        uqd_envs.genotype_policy("arm-v0", genome)(None), genome.astype(np.float32)
+    )
 
 
 def test_the_arm_episode_scores_like_the_task():

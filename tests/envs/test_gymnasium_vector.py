@@ -1,0 +1,183 @@
+"""The native vector environments: exactly Gymnasium's SyncVectorEnv of the single environments.
+
+Gymnasium ships no checker for third-party vector environments; its own vector tests
+(``tests/vector/test_vector_env.py``, ``test_autoreset_mode.py``) compare implementations step
+by step with ``gymnasium.utils.env_checker.data_equivalence``, and so do these, with
+``exact=True``: every environment, every autoreset mode, across autoresets.
+"""
+
+import gymnasium
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import data_equivalence
+from gymnasium.vector import AutoresetMode
+from gymnasium.vector.utils import batch_space
+
+from uqd_envs.gymnasium_envs import ENV_IDS
+from uqd_envs.gymnasium_vector import UncertainVectorEnv
+
+pytestmark = pytest.mark.filterwarnings("ignore:.*maximum and minimum values are equal")
+
+NUM_ENVS = 3
+SHORT = {"Ant": 4, "Walker": 6, "Hexapod": 3}
+"""Episode lengths short enough for several autoresets in a few steps."""
+
+
+def _options(env_id: str) -> dict:
+    for name, length in SHORT.items():
+        if env_id.startswith(f"Uncertain{name}"):
+            return {"episode_length": length}
+    return {}
+
+
+def _pair(env_id, mode, **native_options):
+    options = _options(env_id)
+    native = gymnasium.make_vec(
+        env_id,
+        num_envs=NUM_ENVS,
+        vectorization_mode="vector_entry_point",
+        autoreset_mode=mode,
+        **native_options,
+        **options,
+    )
+    sync = gymnasium.make_vec(
+        env_id,
+        num_envs=NUM_ENVS,
+        vectorization_mode="sync",
+        vector_kwargs={"autoreset_mode": mode},
+        **options,
+    )
+    return native, sync
+
+
+def _same(a, b, what):
+    assert data_equivalence(a, b, exact=True), f"{what} differ:\n{a}\n{b}"
+
+
+@pytest.mark.parametrize("mode", list(AutoresetMode), ids=lambda m: m.name)
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_the_vector_env_is_the_sync_vector_env_of_single_envs(env_id, mode):
+    threads = {"threads": 2} if _options(env_id) else {}  # any thread count gives the same bits
+    native, sync = _pair(env_id, mode, **threads)
+    assert isinstance(native.unwrapped, UncertainVectorEnv)
+    assert native.metadata["autoreset_mode"] == mode
+    assert native.single_observation_space == sync.single_observation_space
+    assert native.single_action_space == sync.single_action_space
+    assert native.observation_space == batch_space(native.single_observation_space, NUM_ENVS)
+    assert native.action_space == batch_space(native.single_action_space, NUM_ENVS)
+    _same(native.reset(seed=11), sync.reset(seed=11), "reset")
+    space = native.single_action_space
+    rng = np.random.default_rng(0)
+    ended = 0
+    for t in range(10):
+        actions = rng.uniform(space.low, space.high, (NUM_ENVS, *space.shape)).astype(np.float32)
+        out, expected = native.step(actions), sync.step(actions)
+        for name, a, b in zip(
+            ("obs", "reward", "term", "trunc", "info"), out, expected, strict=True
+        ):
+            _same(a, b, f"step {t} {name}")
+        done = out[2] | out[3]
+        ended += int(done.sum())
+        if mode == AutoresetMode.DISABLED and done.any():
+            mask = {"reset_mask": done.copy()}
+            _same(native.reset(options=mask), sync.reset(options=dict(mask)), "masked reset")
+        if t == 6:  # a reseed mid-run: one environment keeps its generator
+            seeds = [3, None, 4]
+            _same(native.reset(seed=seeds), sync.reset(seed=list(seeds)), "reseed")
+    assert ended >= NUM_ENVS  # the autoresets were exercised
+    native.close()
+    sync.close()
+
+
+def test_make_vec_uses_the_native_vector_env_by_default_and_it_renders():
+    env = gymnasium.make_vec(
+        "UncertainAnt-v0", num_envs=4, threads=1, render_mode="rgb_array", render_envs=2
+    )
+    assert isinstance(env.unwrapped, UncertainVectorEnv)
+    assert env.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP  # Gymnasium's default
+    env.reset(seed=0)
+    frames = env.render()
+    assert len(frames) == 2
+    assert all(f.dtype == np.uint8 and f.shape == (240, 320, 3) and f.std() > 0 for f in frames)
+    single = gymnasium.make("UncertainAnt-v0", render_mode="rgb_array")
+    single.reset(seed=1)
+    np.testing.assert_array_equal(frames[1], single.render())  # environment 1 had seed 1
+    single.close()
+    env.close()
+
+
+def test_the_episodes_end_in_the_vector_info_with_their_masks():
+    env = gymnasium.make_vec(
+        "UncertainHexapodDeterministic-v0", num_envs=2, episode_length=2, threads=1
+    )
+    _, info = env.reset(seed=0)
+    assert set(info) == {"state_descriptor", "_state_descriptor"}
+    env.step(np.zeros((2, 18)))
+    _, reward, _, truncated, info = env.step(np.zeros((2, 18)))
+    assert truncated.all() and set(info) >= {"fitness", "_fitness", "descriptor", "_descriptor"}
+    assert info["_fitness"].all() and info["fitness"].shape == (2,)
+    # next step: both reset (NEXT_STEP), reward 0, the reset's info only
+    _, reward, terminated, truncated, info = env.step(np.zeros((2, 18)))
+    assert not reward.any() and not (terminated | truncated).any() and "fitness" not in info
+
+
+def test_bad_vector_inputs_name_what_was_expected():
+    def make(**options):
+        return gymnasium.make_vec("UncertainAntDeterministic-v0", num_envs=2, threads=1, **options)
+
+    with pytest.raises(ValueError, match="autoreset_mode must be one of"):
+        make(autoreset_mode="sometimes")
+    with pytest.raises(ValueError, match="render_envs must be at most num_envs=2"):
+        make(render_envs=3)
+    with pytest.raises(ValueError, match="num_envs must be a positive int"):
+        gymnasium.make_vec("UncertainArm-v0", num_envs=0, vectorization_mode="vector_entry_point")
+    env = make(autoreset_mode=AutoresetMode.DISABLED, episode_length=1)
+    with pytest.raises(RuntimeError, match="call reset"):
+        env.step(np.zeros((2, 8)))
+    with pytest.raises(ValueError, match="seed must be None, an int or a list of num_envs=2"):
+        env.reset(seed=[1, 2, 3])
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"actions must have shape \(2, 8\), got \(8,\)"):
+        env.step(np.zeros(8))
+    bad = np.zeros((2, 8))
+    bad[1, 2] = np.nan
+    with pytest.raises(ValueError, match=r"action must be finite, but entries \[10\]"):
+        env.step(bad)
+    env.step(np.zeros((2, 8)))  # the refused step moved nothing: this one ends the episodes
+    with pytest.raises(RuntimeError, match=r"environments \[0, 1\] ended"):
+        env.step(np.zeros((2, 8)))
+    with pytest.raises(TypeError, match="reset_mask'] must be a numpy bool array"):
+        env.reset(options={"reset_mask": [True, False]})
+    with pytest.raises(ValueError, match="at least one environment"):
+        env.reset(options={"reset_mask": np.zeros(2, bool)})
+    env.reset(options={"reset_mask": np.array([True, True])})
+    env.step(np.zeros((2, 8)))
+
+
+def test_gymnasiums_vector_wrappers_and_autoreset_values_apply():
+    # Gymnasium's own vector tests: the mode may be given by its value (test_autoreset_metadata)
+    env = gymnasium.make_vec(
+        "UncertainArm-v0",
+        num_envs=2,
+        vectorization_mode="vector_entry_point",
+        autoreset_mode="SameStep",
+    )
+    assert env.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP
+    # and the vector wrappers run on it as on SyncVectorEnv: the episode statistics agree
+    from gymnasium.wrappers.vector import RecordEpisodeStatistics
+
+    native, sync = (
+        RecordEpisodeStatistics(env)
+        for env in _pair("UncertainWalkerDeterministic-v0", AutoresetMode.NEXT_STEP, threads=1)
+    )
+    native.reset(seed=2)
+    sync.reset(seed=2)
+    episodes = 0
+    for _ in range(14):
+        action = np.full((NUM_ENVS, 6), 0.3)
+        info, expected = native.step(action)[4], sync.step(action)[4]
+        if "episode" in info:
+            episodes += int(info["_episode"].sum())
+            for key in ("r", "l"):
+                _same(info["episode"][key], expected["episode"][key], f"episode {key}")
+    assert episodes >= NUM_ENVS
