@@ -185,3 +185,12 @@ def test_mujoco_benchmark_runs_at_smoke_scale(tmp_path):
     assert record["backend_episodes_per_s"] > 0 and record["raw_episodes_per_s"] > 0
     assert record["gymnasium_episodes_per_s"] > 0
     assert (tmp_path / "bench_mujoco.md").exists()
+
+
+def test_gym_vector_benchmark_runs_at_smoke_scale(tmp_path):
+    payload = _benchmark("bench_gym_vector").main(["--quick", "--out", str(tmp_path)])
+    (record,) = payload["results"]
+    assert (record["env"], record["num_envs"], record["threads"]) == ("UncertainAnt-v0", 4, 1)
+    assert all(rate > 0 for rate in record["steps_per_s"].values())  # async included
+    assert payload["settings"]["async_worker_mb"] > 0
+    assert (tmp_path / "bench_gym_vector.md").exists()
