@@ -205,6 +205,24 @@ def hexapod_targets(params: jax.Array) -> jax.Array:
     return joints.reshape(params.shape[0], 3 * NUM_LEGS, PERIOD_SAMPLES).transpose(0, 2, 1)
 
 
+def _resolve_options(spec, episode_length, pipeline, backend, threads):
+    """The Hexapods' options (see :func:`~uqd_envs.tasks._physics.resolve_options`)."""
+    if pipeline not in HEXAPOD_PIPELINES:
+        raise ValueError(
+            f"pipeline: the Hexapod supports the pipelines {HEXAPOD_PIPELINES}, got {pipeline!r} "
+            "(Brax's positional pipeline blows up on this model and the generalized pipeline "
+            "lets it slide tens of metres in 5 s)"
+        )
+    return resolve_options(
+        spec,
+        episode_length=episode_length,
+        pipeline=pipeline,
+        backend=backend,
+        threads=threads,
+        bounds=hexapod_bounds,
+    )
+
+
 def make_hexapod(
     spec: TaskSpec,
     *,
@@ -227,20 +245,7 @@ def make_hexapod(
     Raises:
         ValueError: For another pipeline or backend.
     """
-    if pipeline not in HEXAPOD_PIPELINES:
-        raise ValueError(
-            f"pipeline: the Hexapod supports the pipelines {HEXAPOD_PIPELINES}, got {pipeline!r} "
-            "(Brax's positional pipeline blows up on this model and the generalized pipeline "
-            "lets it slide tens of metres in 5 s)"
-        )
-    spec, options, on_mujoco = resolve_options(
-        spec,
-        episode_length=episode_length,
-        pipeline=pipeline,
-        backend=backend,
-        threads=threads,
-        bounds=hexapod_bounds,
-    )
+    spec, options, on_mujoco = _resolve_options(spec, episode_length, pipeline, backend, threads)
     if on_mujoco:
         return Task(spec, _mujoco_simulate(spec, threads), options=options)
     system = brax_backend.load_system(HEXAPOD_XML, pipeline)
@@ -412,18 +417,7 @@ def make_hexapod_closed_loop(
     Raises:
         ValueError: For another pipeline or backend.
     """
-    if pipeline not in HEXAPOD_PIPELINES:
-        raise ValueError(
-            f"pipeline: the Hexapod supports the pipelines {HEXAPOD_PIPELINES}, got {pipeline!r}"
-        )
-    spec, options, on_mujoco = resolve_options(
-        spec,
-        episode_length=episode_length,
-        pipeline=pipeline,
-        backend=backend,
-        threads=threads,
-        bounds=hexapod_bounds,
-    )
+    spec, options, on_mujoco = _resolve_options(spec, episode_length, pipeline, backend, threads)
     noise_scale = 0.0 if spec.deterministic_simulation else CLOSED_LOOP_RESET_NOISE
     policy = CLOSED_LOOP_POLICY
     if on_mujoco:
