@@ -28,22 +28,24 @@ def tripod_gait() -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def five_seconds():
-    """Full 5 s episodes of the deterministic Hexapod: a standing and a walking genome."""
-    task = uqd_envs.make("hexapod-deterministic-v0")
+    """Full 5 s episodes of the Hexapod on Brax: a standing and a walking genome.
+
+    One program: the task's own rollout (its reward, the base position ``q[:3]`` kept whole for
+    its height). That the task evaluates exactly this rollout is the hand-stepped test's.
+    """
     params = jnp.stack([jnp.zeros(36), jnp.asarray(tripod_gait())])
-    targets = hexapod_targets(params)
     system = brax_backend.load_system(hexapod.HEXAPOD_XML, "spring")
-    final = brax_backend.rollout_open_loop(
+    fitness, final = brax_backend.rollout_open_loop(
         system,
         "spring",
-        targets,
+        hexapod_targets(params),
         episode_length=250,
         substeps=hexapod.SUBSTEPS,
         samples_per_step=2,
-        reward_fn=lambda s: jnp.float32(0.0),
+        reward_fn=lambda s: -orientation_error(s.q[:2], s.q[3:7]),
         descriptor_fn=lambda s: s.q[:3],
-    )[1]
-    return task.evaluate(params, jax.random.split(jax.random.key(0), 2)), np.asarray(final)
+    )
+    return np.asarray(fitness), np.asarray(final)
 
 
 def test_declared_spec():
@@ -149,12 +151,11 @@ def test_fitness_of_a_short_episode_is_the_accumulated_error():
 
 
 def test_it_walks_and_a_zero_amplitude_genome_stands_still(five_seconds):
-    (fitness, descriptor), final = five_seconds
+    fitness, final = five_seconds
     standing, walking = final
     assert np.hypot(*standing[:2]) < 0.03  # within 3 cm of the origin after 5 s
     assert 0.08 < standing[2] < 0.14  # still standing on its legs
     assert np.hypot(*walking[:2]) > 0.5  # the tripod gait walks more than 0.5 m in 5 s
-    np.testing.assert_allclose(descriptor, np.clip(final[:, :2], -2, 2), atol=1e-5)
     assert np.all(fitness <= 0) and np.all(fitness >= -250 * math.pi)
 
 
@@ -162,18 +163,17 @@ def test_noise_is_additive_gaussian_around_the_deterministic_outcome():
     steps, draws = 4, 2000
     params = jnp.tile(jnp.asarray(tripod_gait()), (draws, 1))
     keys = jax.random.split(jax.random.key(7), draws)
-    clean = uqd_envs.make("hexapod-deterministic-v0", episode_length=steps).evaluate(
-        params[:1], keys[:1]
-    )
+    # the same batch on both: the two variants share one compiled simulation, row by row
+    clean = uqd_envs.make("hexapod-deterministic-v0", episode_length=steps).evaluate(params, keys)
     noisy = uqd_envs.make("hexapod-v0", episode_length=steps).evaluate(params, keys)
-    fitness_noise = np.asarray(noisy[0]) - float(clean[0][0])
-    descriptor_noise = np.asarray(noisy[1]) - np.asarray(clean[1][0])
+    fitness_noise = np.asarray(noisy[0], np.float64) - np.asarray(clean[0], np.float64)
+    descriptor_noise = np.asarray(noisy[1], np.float64) - np.asarray(clean[1], np.float64)
     # 2000 draws of 0.05 N(0, 1): the std within 5% (> 3 sd), the mean within 3 standard errors
-    # (the simulation differs by float32 rounding between batch sizes: 1e-4 slack)
+    # (the noise is added in float32 to outcomes of magnitude ~1: 1e-6 slack)
     np.testing.assert_allclose(fitness_noise.std(), 0.05, rtol=0.05)
     np.testing.assert_allclose(descriptor_noise.std(axis=0), [0.05, 0.05], rtol=0.05)
-    assert abs(fitness_noise.mean()) < 3 * 0.05 / math.sqrt(draws) + 1e-4
-    assert np.abs(descriptor_noise.mean(axis=0)).max() < 3 * 0.05 / math.sqrt(draws) + 1e-4
+    assert abs(fitness_noise.mean()) < 3 * 0.05 / math.sqrt(draws) + 1e-6
+    assert np.abs(descriptor_noise.mean(axis=0)).max() < 3 * 0.05 / math.sqrt(draws) + 1e-6
 
 
 @pytest.mark.xdist_group(physics_group("hexapod-deterministic-v0"))
