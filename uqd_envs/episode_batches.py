@@ -18,6 +18,7 @@ synthetic tasks) evaluate their rows at once.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from typing import ClassVar
 
 import numpy as np
@@ -80,13 +81,14 @@ class EpisodeBatch:
     render_fps: int
 
     def reset(
-        self, rows: np.ndarray | None, rngs: list[np.random.Generator]
+        self, rows: np.ndarray | None, rngs: Sequence[np.random.Generator]
     ) -> tuple[np.ndarray, np.ndarray]:
         """Starts new episodes in the rows ``rows`` (all for ``None``).
 
         Args:
             rows: ``(k,)`` sorted, distinct int32 rows, or ``None``.
-            rngs: The ``k`` rows' generators, in the order of ``rows``.
+            rngs: The ``k`` rows' generators, in the order of ``rows`` (a sequence: a vector
+                environment makes each on first use).
 
         Returns:
             The observations ``(k, ...)`` and state descriptors ``(k, d)`` of the new episodes.
@@ -94,11 +96,13 @@ class EpisodeBatch:
         raise NotImplementedError
 
     def step(
-        self, rows: np.ndarray | None, actions: np.ndarray, rngs: list[np.random.Generator]
+        self, rows: np.ndarray | None, actions: np.ndarray, rngs: Sequence[np.random.Generator]
     ) -> StepResult:
         """Steps the episodes of the rows ``rows`` (all for ``None``) with ``actions (k, A)``.
 
         The actions must be finite and of the action space's size (the environments check).
+        ``rngs`` are the rows' generators, as for :meth:`reset`; a physics batch reads only
+        those of the episodes that end (their outcome noise).
         """
         raise NotImplementedError
 

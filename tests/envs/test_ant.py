@@ -41,19 +41,22 @@ def test_declared_spec():
 
 @pytest.mark.xdist_group(ANT_GROUP)
 def test_a_still_policy_survives_every_step(ant):
-    # zero genes: zero actions, no control cost, the ant stands: fitness = 1 per step
-    fitness, descriptor = ant.evaluate(jnp.zeros((2, 296)), jax.random.split(jax.random.key(0), 2))
-    np.testing.assert_array_equal(fitness, [EPISODE, EPISODE])
-    np.testing.assert_allclose(descriptor, np.zeros((2, 2)), atol=1e-6)
+    # zero genes: zero actions, no control cost, the ant stands: fitness = 1 per step (a batch
+    # of 16, the conformance check's: its compiled episode is reused)
+    keys = jax.random.split(jax.random.key(0), 16)
+    fitness, descriptor = ant.evaluate(jnp.zeros((16, 296)), keys)
+    np.testing.assert_array_equal(fitness, np.full(16, EPISODE))
+    np.testing.assert_allclose(descriptor, np.zeros((16, 2)), atol=1e-6)
 
 
 @pytest.mark.xdist_group(ANT_GROUP)
 def test_control_cost_is_half_the_squared_action(ant):
     # biases only on the output layer: a constant action tanh(0.5) on all 8 joints
     params = jnp.zeros(296).at[-8:].set(0.5)
-    fitness, _ = ant.evaluate(params[None], jax.random.split(jax.random.key(0), 1))
+    # (in a batch of 16, the conformance check's: its compiled episode is reused)
+    fitness, _ = ant.evaluate(jnp.tile(params, (16, 1)), jax.random.split(jax.random.key(0), 16))
     per_step = 1.0 - 0.5 * 8 * np.tanh(0.5) ** 2  # and it stays up for the 10 steps
-    np.testing.assert_allclose(float(fitness[0]), EPISODE * per_step, rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(fitness), EPISODE * per_step, rtol=1e-5)
 
 
 @pytest.mark.xdist_group(ANT_GROUP)
@@ -91,14 +94,16 @@ def test_reset_noise_matches_its_declared_distribution():
     assert np.abs(qd.mean(axis=0)).max() < 0.006
 
 
+@pytest.mark.xdist_group(physics_group("ant-v0"))
 def test_the_noisy_ant_varies_with_the_key_and_repeats_with_it():
-    task = uqd_envs.make("ant-v0", episode_length=EPISODE)
-    params = jnp.zeros((4, 296))
-    keys = jax.random.split(jax.random.key(3), 4)
+    # the conformance check's task and batch: its compiled episode is reused
+    task = uqd_envs.make("ant-v0", episode_length=SHORT_EPISODE)
+    params = jnp.zeros((16, 296))
+    keys = jax.random.split(jax.random.key(3), 16)
     first = task.evaluate(params, jax.random.clone(keys))
     again = task.evaluate(params, keys)
     np.testing.assert_array_equal(first[1], again[1])
-    assert len(np.unique(np.asarray(first[1][:, 0]))) == 4  # reset noise moves the torso
+    assert len(np.unique(np.asarray(first[1][:, 0]))) == 16  # reset noise moves the torso
 
 
 def test_bad_options():

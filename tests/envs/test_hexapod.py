@@ -123,14 +123,17 @@ def test_orientation_error_in_closed_form():
     )
 
 
+@pytest.mark.xdist_group(physics_group("hexapod-deterministic-v0"))
 def test_fitness_of_a_short_episode_is_the_accumulated_error():
     # step the pipeline by hand and accumulate the error with Brax's own Euler angles
     from brax import math as brax_math
 
-    steps = 6
+    steps = SHORT_EPISODE
     genome = jnp.asarray(tripod_gait())
+    # the conformance check's task and batch: its compiled episode is reused
     task = uqd_envs.make("hexapod-deterministic-v0", episode_length=steps)
-    fitness, descriptor = task.evaluate(genome[None], jax.random.split(jax.random.key(0), 1))
+    batch = jnp.tile(genome, (16, 1))
+    fitness, descriptor = task.evaluate(batch, jax.random.split(jax.random.key(0), 16))
 
     system = brax_backend.load_system(hexapod.HEXAPOD_XML, "spring")
     pipe = brax_backend.pipeline_module("spring")

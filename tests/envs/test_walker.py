@@ -118,15 +118,17 @@ def test_reset_noise_matches_its_declared_distribution():
         assert np.abs(draws.mean(axis=0)).max() < 4 * 0.005 / np.sqrt(3 * 4000)
 
 
+@pytest.mark.xdist_group(physics_group("walker-v0"))
 def test_the_noisy_walker_varies_with_the_key_and_repeats_with_it():
-    task = uqd_envs.make("walker-v0", episode_length=20)
-    params = task.init_params(jax.random.key(5), 4)
-    keys = jax.random.split(jax.random.key(3), 4)
-    first = task.evaluate(params[:1].repeat(4, axis=0), jax.random.clone(keys))
-    again = task.evaluate(params[:1].repeat(4, axis=0), keys)
+    # the conformance check's task and batch: its compiled episode is reused
+    task = uqd_envs.make("walker-v0", episode_length=SHORT_EPISODE)
+    params = task.init_params(jax.random.key(5), 1).repeat(16, axis=0)
+    keys = jax.random.split(jax.random.key(3), 16)
+    first = task.evaluate(params, jax.random.clone(keys))
+    again = task.evaluate(params, keys)
     np.testing.assert_array_equal(first[0], again[0])
     np.testing.assert_array_equal(first[1], again[1])
-    assert len(np.unique(np.asarray(first[0]))) == 4  # the reset noise changes the return
+    assert len(np.unique(np.asarray(first[0]))) == 16  # the reset noise changes the return
 
 
 @pytest.mark.xdist_group(physics_group("walker-deterministic-v0"))
