@@ -193,9 +193,19 @@ class UncertainVectorEnv(VectorEnv):
         for i in rows:
             if seeds[i] is not None:
                 self._rngs[i] = seeding.np_random(seeds[i])[0]
-        every = bool(mask.all())
-        if not every and self._observations is None:
+        if not mask.all() and self._observations is None:
             raise RuntimeError("reset() every environment before resetting some of them")
+        infos: dict[str, Any] = {}
+        self._start_episodes(rows, infos)
+        self._autoreset[rows] = False
+        return self._observations.copy(), infos
+
+    def _start_episodes(self, rows: np.ndarray, infos: dict[str, Any]) -> None:
+        """Starts new episodes in the environments ``rows`` (sorted int32).
+
+        Their first observations go into the vector's, their state descriptors into ``infos``.
+        """
+        every = len(rows) == self.num_envs
         observation, state_descriptor = self._batch.reset(
             None if every else rows, _Generators(self, rows)
         )
@@ -203,10 +213,7 @@ class UncertainVectorEnv(VectorEnv):
             self._observations = observation.copy()
         else:
             self._observations[rows] = observation
-        self._autoreset[rows] = False
-        infos: dict[str, Any] = {}
         _put(infos, "state_descriptor", None if every else rows, state_descriptor, self.num_envs)
-        return self._observations.copy(), infos
 
     def _seeds(self, seed) -> list[int | None]:
         if seed is None:
@@ -306,12 +313,7 @@ class UncertainVectorEnv(VectorEnv):
                 _put(infos, "descriptor", every[ended], result.descriptor[ended], n)
         reset_rows = np.flatnonzero(resetting).astype(np.int32)
         if len(reset_rows):
-            everyone = len(reset_rows) == n
-            observation, state_descriptor = self._batch.reset(
-                None if everyone else reset_rows, _Generators(self, reset_rows)
-            )
-            self._observations[reset_rows] = observation
-            _put(infos, "state_descriptor", reset_rows, state_descriptor, n)
+            self._start_episodes(reset_rows, infos)
         if mode != AutoresetMode.SAME_STEP:
             self._autoreset = terminations | truncations
         return self._observations.copy(), rewards, terminations, truncations, infos
