@@ -358,9 +358,7 @@ def _score(algorithm: Algorithm, task: Task, state, centroids, key, num_reevals)
             num_reevals=num_reevals,
             selector=algorithm.metric_selector,
         )
-        plain = metrics.qd_metrics(result.uncorrected.fitness, qd_offset=offset)
-        corrected = metrics.qd_metrics(result.corrected.fitness, qd_offset=offset)
-        loss = metrics.qd_score_loss(plain.qd_score, corrected.qd_score)
+        plain, corrected, loss = _qd_and_loss(result.uncorrected.fitness, result, offset)
         best = _score_elites(task, elites, centroids, best_key, num_reevals)
         return _Scores(
             elites, result, plain, corrected, loss, best.plain, best.corrected, best.loss
@@ -421,10 +419,15 @@ def _score_elites(task: Task, elites, centroids, key, num_reevals) -> _Scores:
         occupancy=elites.occupancy,
         num_reevals=num_reevals,
     )
-    plain = metrics.qd_metrics(elites.fitness, qd_offset=offset)
-    corrected = metrics.qd_metrics(result.corrected.fitness, qd_offset=offset)
-    loss = metrics.qd_score_loss(plain.qd_score, corrected.qd_score)
+    plain, corrected, loss = _qd_and_loss(elites.fitness, result, offset)
     return _Scores(elites, result, plain, corrected, loss, plain, corrected, loss)
+
+
+def _qd_and_loss(uncorrected_fitness, result, offset):
+    """The uncorrected and corrected QD metrics of a re-evaluation, and the QD-Score loss."""
+    plain = metrics.qd_metrics(uncorrected_fitness, qd_offset=offset)
+    corrected = metrics.qd_metrics(result.corrected.fitness, qd_offset=offset)
+    return plain, corrected, metrics.qd_score_loss(plain.qd_score, corrected.qd_score)
 
 
 class _Setup(NamedTuple):
