@@ -563,7 +563,8 @@ def _parser() -> argparse.ArgumentParser:
     cache.add_argument(
         "--compilation-cache",
         metavar="DIR",
-        help="JAX's persistent compilation cache (None: OUT/compilation-cache)",
+        help="JAX's persistent compilation cache (default: JAX_COMPILATION_CACHE_DIR if set, "
+        "else OUT/compilation-cache)",
     )
     cache.add_argument(
         "--no-compilation-cache", action="store_true", help="compile in every worker"

@@ -418,7 +418,27 @@ def _results(root, specs):
     return [RunStore(root, s.run_id).read_result()["corrected_fitness"] for s in specs]
 
 
-def test_a_local_process_pool_gives_the_in_process_results(tmp_path, monkeypatch):
+@pytest.fixture
+def no_configured_compilation_cache():
+    """JAX configured without a cache directory (the suite's shared one set aside)."""
+    previous = jax.config.jax_compilation_cache_dir
+    jax.config.update("jax_compilation_cache_dir", None)
+    yield
+    jax.config.update("jax_compilation_cache_dir", previous)
+
+
+def test_a_sweep_uses_the_configured_jax_cache_or_else_the_stores(
+    tmp_path, no_configured_compilation_cache
+):
+    store_cache = str(tmp_path / "store" / "compilation-cache")
+    assert experiments.default_compilation_cache(tmp_path / "store") == store_cache
+    jax.config.update("jax_compilation_cache_dir", str(tmp_path / "mine"))
+    assert experiments.default_compilation_cache(tmp_path / "store") == str(tmp_path / "mine")
+
+
+def test_a_local_process_pool_gives_the_in_process_results(
+    tmp_path, monkeypatch, no_configured_compilation_cache
+):
     specs = [tiny_spec(generations=2, seed=s) for s in (0, 1)]
     before = jax.config.jax_compilation_cache_dir
     assert experiments.run_sweep(specs, tmp_path / "one", cache=False).ok

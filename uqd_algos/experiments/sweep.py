@@ -10,8 +10,9 @@ connecting to ``RAY_ADDRESS`` or starting a local instance of its own, see :data
 a Ray cluster the store's directory must be on a file system every node shares.
 
 **Compilation cache.** Runs share their compiled programs through JAX's persistent compilation
-cache, by default in the store's ``compilation-cache`` directory: every worker process (and, on
-Ray, every node of a shared store) compiles a simulation once, and a resumed or repeated sweep
+cache, by default in the store's ``compilation-cache`` directory (or in the directory JAX is
+configured with, ``JAX_COMPILATION_CACHE_DIR``, if it is): every worker process (and, on Ray,
+every node of a shared store) compiles a simulation once, and a resumed or repeated sweep
 compiles nothing it compiled before. JAX keys the cache by the program, the JAX version and the
 device, so a stale entry is never used. Only the runs' ``compile_s`` changes with it, never a
 result.
@@ -41,6 +42,7 @@ __all__ = [
     "RestartWarning",
     "SweepOutcome",
     "compilation_cache",
+    "default_compilation_cache",
     "execute_run",
     "run_spec",
     "run_sweep",
@@ -141,6 +143,19 @@ def execute_run(spec: RunSpec, root: str | os.PathLike, *, progress: bool = Fals
 
 
 COMPILATION_CACHE = "compilation-cache"
+
+
+def default_compilation_cache(root: str | os.PathLike) -> str:
+    """The compilation cache a sweep into ``root`` uses unless told otherwise.
+
+    JAX's own cache directory when the user has configured one (``jax_compilation_cache_dir``,
+    which JAX reads from ``JAX_COMPILATION_CACHE_DIR``), so that sweeps, ``uqd run`` and the
+    user's other programs share one cache; otherwise the store's ``compilation-cache``
+    directory, which every worker and node of a shared store sees.
+    """
+    import jax
+
+    return jax.config.jax_compilation_cache_dir or str(Path(root) / COMPILATION_CACHE)
 
 
 @contextlib.contextmanager
@@ -246,8 +261,10 @@ def run_sweep(
         workers: Local worker processes (``1``: this process); ignored by Ray, which schedules
             one CPU per run.
         on_done: Called with ``(run_id, outcome)`` as each run ends.
-        cache: The persistent compilation cache's directory; ``True`` (the default) is
-            ``root/compilation-cache``, ``False`` uses none (see the module docstring).
+        cache: The persistent compilation cache's directory; ``True`` (the default) is the
+            directory JAX is configured with (``jax_compilation_cache_dir``, for example from
+            ``JAX_COMPILATION_CACHE_DIR``) if there is one, else ``root/compilation-cache``;
+            ``False`` uses none (see the module docstring).
 
     The store is locked for the sweep (see :class:`~uqd_algos.experiments.store.StoreLock`);
     temporary files a killed write left are removed, and a run whose files cannot be read is
@@ -266,7 +283,7 @@ def run_sweep(
     runs = tuple(sweep.runs) if isinstance(sweep, Sweep) else tuple(sweep)
     root = str(Path(root))
     if cache is True:
-        cache = str(Path(root) / COMPILATION_CACHE)
+        cache = default_compilation_cache(root)
     elif cache is False:
         cache = None
     elif isinstance(cache, str | os.PathLike):
