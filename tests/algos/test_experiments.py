@@ -464,6 +464,14 @@ def test_ray_gives_the_in_process_results(tmp_path, monkeypatch):
     try:  # the sweep starts its own local Ray instance (LOCAL_RAY)
         assert experiments.run_sweep(specs, tmp_path / "ray", executor="ray").ok
         assert ray.is_initialized()
+        if Path("/proc/net/tcp").exists():
+            # every server of the instance (GCS, raylet, workers, agents, this driver's own)
+            # listens on loopback only: nothing outside the machine can reach it
+            from uqd_algos.experiments import watchdog
+
+            listening = _listening_sockets({os.getpid(), *watchdog.descendants(os.getpid())})
+            assert len(listening) >= 3, listening  # at least the GCS, the raylet, a worker
+            assert all(address.is_loopback for _, address, _ in listening), listening
     finally:
         ray.shutdown()
     for a, b in zip(
@@ -660,6 +668,35 @@ def test_a_killed_driver_ends_its_local_ray_instance(tmp_path):
         for pid in ray_processes:  # whatever the outcome, leave no Ray behind
             if _alive(pid):
                 os.kill(pid, signal.SIGKILL)
+
+
+def _listening_sockets(pids):
+    """``(pid, address, port)`` of each TCP socket that a process of ``pids`` listens on."""
+    import ipaddress
+
+    owners = {}
+    for pid in pids:
+        with contextlib.suppress(OSError):  # it exited meanwhile
+            for fd in Path(f"/proc/{pid}/fd").iterdir():
+                with contextlib.suppress(OSError):
+                    target = os.readlink(fd)
+                    if target.startswith("socket:["):
+                        owners[target[len("socket:[") : -1]] = pid
+    found = []
+    for table in ("tcp", "tcp6"):
+        for line in Path(f"/proc/net/{table}").read_text().splitlines()[1:]:
+            fields = line.split()
+            (local, port), state, inode = fields[1].split(":"), fields[3], fields[9]
+            if state == "0A" and inode in owners:  # 0A: LISTEN
+                # the address is printed as 32-bit words in the host's byte order
+                raw = bytes.fromhex(local)
+                if sys.byteorder == "little":
+                    raw = b"".join(raw[i : i + 4][::-1] for i in range(0, len(raw), 4))
+                address = ipaddress.ip_address(raw)
+                if address.version == 6 and address.ipv4_mapped is not None:
+                    address = address.ipv4_mapped
+                found.append((owners[inode], address, int(port, 16)))
+    return found
 
 
 def _commands(pids):

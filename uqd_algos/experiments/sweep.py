@@ -60,12 +60,12 @@ LOCAL_RAY = {"address": "local", "_node_ip_address": "127.0.0.1", "include_dashb
 """How a sweep starts a local Ray instance: its own (``address="local"``: never a cluster that
 happens to run on this machine), with a loopback node address and no dashboard.
 
-Ray has no authentication: anyone who reaches its ports can run code as this user. With Ray
-2.61 the GCS and the node's address are loopback, but the raylet's and the workers' gRPC servers
-still listen on every interface and the runtime-env agent on the machine's own address (checked
-with the listening sockets of the Ray processes in ``/proc``): firewall the machine's ephemeral
-ports, or run sweeps with the local process pool. A cluster is started, and secured, by its
-owner (see ``docs/ray.md``).
+Ray has no authentication: anyone who reaches its ports can run code as this user. So every
+server of the instance (the GCS, the raylet, the workers, the agents) listens on 127.0.0.1 only:
+Ray 2.61 would otherwise swap the loopback node address for the machine's own and listen on
+every interface (see ``_loopback_node_address``; ``tests/algos/test_experiments.py`` checks
+every listening socket of the instance). A cluster is started, and secured, by its owner (see
+``docs/ray.md``).
 
 A killed driver ends its local instance: Ray's fate sharing stops the GCS, the raylet and the
 workers, and :mod:`uqd_algos.experiments.watchdog` kills the agents Ray leaves behind. On a
@@ -343,6 +343,25 @@ def _run_locked(sweep, runs, store, root, cache, executor, workers, on_done) -> 
 _WATCHDOGS: list = []  # the watchdogs of the local Ray instances (their pipes stay open)
 
 
+@contextlib.contextmanager
+def _loopback_node_address():
+    """Keeps the loopback node address of :data:`LOCAL_RAY` while a local instance starts.
+
+    Ray 2.61 replaces a loopback ``_node_ip_address`` by the machine's own address, and its
+    servers then listen on every interface, unless its cluster support is off (the switch
+    ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0`` sets, read once at Ray's import): it is turned off
+    for the start, so that every server of the instance listens on 127.0.0.1 only.
+    """
+    from ray._private import ray_constants
+
+    previous = ray_constants.ENABLE_RAY_CLUSTER
+    ray_constants.ENABLE_RAY_CLUSTER = False
+    try:
+        yield
+    finally:
+        ray_constants.ENABLE_RAY_CLUSTER = previous
+
+
 def _run_on_ray(pending: Sequence[RunSpec], root: str, cache: str | None, record) -> None:
     try:
         import ray
@@ -356,7 +375,8 @@ def _run_on_ray(pending: Sequence[RunSpec], root: str, cache: str | None, record
             from uqd_algos.experiments import watchdog
 
             before = watchdog.children()
-            ray.init(**LOCAL_RAY, log_to_driver=False)
+            with _loopback_node_address():
+                ray.init(**LOCAL_RAY, log_to_driver=False)
             # what Ray's fate sharing leaves behind when this driver is killed (see watchdog)
             _WATCHDOGS.append(watchdog.start(watchdog.children() - before))
     attempt = ray.remote(num_cpus=1)(_attempt)
