@@ -309,13 +309,18 @@ def test_a_failing_run_is_recorded_and_the_sweep_carries_on(tmp_path):
     assert index[good.run_id]["last_generation"] == 2
 
 
+def _jax_setting(name, value):
+    """Sets JAX's option ``name`` to ``value`` for a fixture's test, then restores it."""
+    previous = getattr(jax.config, name)
+    jax.config.update(name, value)
+    yield
+    jax.config.update(name, previous)
+
+
 @pytest.fixture
 def every_compilation_cached():
     """Caches every compilation, however short, so that each program leaves a cache file."""
-    previous = jax.config.jax_persistent_cache_min_compile_time_secs
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    yield
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", previous)
+    yield from _jax_setting("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 
 def test_the_compilation_cache_setting_is_restored(tmp_path, every_compilation_cached):
@@ -421,10 +426,7 @@ def _results(root, specs):
 @pytest.fixture
 def no_configured_compilation_cache():
     """JAX configured without a cache directory (the suite's shared one set aside)."""
-    previous = jax.config.jax_compilation_cache_dir
-    jax.config.update("jax_compilation_cache_dir", None)
-    yield
-    jax.config.update("jax_compilation_cache_dir", previous)
+    yield from _jax_setting("jax_compilation_cache_dir", None)
 
 
 def test_a_sweep_uses_the_configured_jax_cache_or_else_the_stores(
