@@ -472,6 +472,53 @@ def test_reading_sensors_leaves_the_dynamics_as_they_were():
     simulator.close()
 
 
+_BOX_WITH_SENSORS = """
+<mujoco>
+  <worldbody>
+    <body name="box" pos="0 0 1"><freejoint/><geom name="box" type="box" size=".1 .1 .1"/>
+    <site name="corner" pos=".1 .1 .1"/></body>
+  </worldbody>
+  <sensor>{sensors}</sensor>
+</mujoco>
+"""
+
+
+@pytest.mark.parametrize(
+    ("sensors", "stage"),
+    [
+        ('<framepos objtype="site" objname="corner"/>', "mjSTAGE_POS"),
+        ('<framepos objtype="site" objname="corner"/><velocimeter site="corner"/>', "mjSTAGE_VEL"),
+        ('<velocimeter site="corner"/><accelerometer site="corner"/>', "mjSTAGE_ACC"),
+    ],
+)
+def test_sensors_run_the_forward_stages_they_need_and_read_as_mj_forward(sensors, stage):
+    import mujoco
+
+    model = mujoco.MjModel.from_xml_string(_BOX_WITH_SENSORS.format(sensors=sensors))
+    simulator = mujoco_backend.BatchSimulator(model, 1)
+    assert simulator._sensor_stage == int(getattr(mujoco.mjtStage, stage))
+    n = mujoco_backend.SENSORS_ON_THE_CALLING_THREAD + 4
+    rng = np.random.default_rng(0)
+    qpos = np.tile(model.qpos0, (n, 1))
+    qpos[:, :3] += rng.uniform(-0.5, 0.5, (n, 3))
+    qvel = rng.uniform(-1.0, 1.0, (n, model.nv))
+    start = simulator.initial_states(qpos, qvel)
+    simulator.load(start)
+    data = mujoco.MjData(model)
+    expected = np.empty((n, model.nsensordata))
+    for row in range(n):  # each row as one MjData: mj_setState, then mj_forward
+        mujoco.mj_setState(model, data, start[row], mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        mujoco.mj_forward(model, data)
+        expected[row] = data.sensordata
+    assert np.ptp(expected, axis=0).min() > 0  # every sensor reads the state
+    few = np.array([0, 2], np.int32)  # on the calling thread
+    many = np.arange(1, n, dtype=np.int32)  # through the batch's threads
+    np.testing.assert_array_equal(simulator.sensors(few), expected[few])
+    np.testing.assert_array_equal(simulator.sensors(many), expected[many])
+    np.testing.assert_array_equal(simulator.sensors(), expected)
+    simulator.close()
+
+
 def test_simulator_errors_name_what_was_expected():
     walker = WalkerModel()
     simulator = mujoco_backend.BatchSimulator(walker.model, 1)

@@ -104,6 +104,14 @@ _LEADING_STATE = (
 )
 
 
+SENSORS_ON_THE_CALLING_THREAD = 16
+"""Up to this many rows, :meth:`BatchSimulator.sensors` runs on the calling thread.
+
+Measured on the Walker (64 simulations, 2 threads): the sensors of 3 reset rows cost 95-130 us
+through the batch's thread pool and about 6 us through one ``MjData``.
+"""
+
+
 class BatchSimulator:
     """Many simulations of one model, stepped together on a pool of threads.
 
@@ -142,6 +150,19 @@ class BatchSimulator:
         data = mujoco.MjData(model)  # the reset state, which initial states start from
         self._reset_state = np.empty(self.state_size)
         mujoco.mj_getState(model, data, self._reset_state, full)
+        # the forward stages that sensors() runs: up to the last one a sensor needs
+        self._sensor_stage = int(max(model.sensor_needstage, default=mujoco.mjtStage.mjSTAGE_POS))
+        self._sensor_data: mujoco.MjData | None = None  # (see _sensors_here)
+        self._sensor_stage_functions = {
+            int(mujoco.mjtStage.mjSTAGE_POS): (mujoco.mj_fwdPosition, mujoco.mj_sensorPos),
+            int(mujoco.mjtStage.mjSTAGE_VEL): (
+                mujoco.mj_fwdPosition,
+                mujoco.mj_sensorPos,
+                mujoco.mj_fwdVelocity,
+                mujoco.mj_sensorVel,
+            ),
+            int(mujoco.mjtStage.mjSTAGE_ACC): (mujoco.mj_forward,),
+        }[self._sensor_stage]
         self._batch: mujoco.batch.Batch | None = None
         self._ctrl = self._sensordata = None  # live views of the batch's controls and sensors
 
@@ -241,13 +262,36 @@ class BatchSimulator:
     def sensors(self, rows: np.ndarray | None = None) -> np.ndarray:
         """Sensor data ``(n, nsensordata)`` at the current states of the rows (all by default).
 
-        Computed by ``mj_forward``, which leaves the simulations' states (warm start included)
-        as they were.
+        Computed by MuJoCo's forward stages up to the last one the model's sensors need
+        (``sensor_needstage``: the position stage for position sensors, the whole of
+        ``mj_forward`` for acceleration ones), which leave the simulations' states (warm start
+        included) as they were.
         """
         if self._batch is None:
             raise RuntimeError("load() the simulations before sensors()")
-        self._batch.forward(rows)
+        if rows is not None and len(rows) <= SENSORS_ON_THE_CALLING_THREAD:
+            return self._sensors_here(rows)
+        self._batch.forward(rows, stage=self._sensor_stage)
         return self._sensordata.copy() if rows is None else self._sensordata[rows]
+
+    def _sensors_here(self, rows: np.ndarray) -> np.ndarray:
+        """:meth:`sensors` of a few rows on this thread, through one ``MjData``.
+
+        The same stages on the same states as the batch's forward pass, so the same values, without
+        waking its thread pool for a handful of simulations (a vector environment's resets).
+        """
+        model = self.model
+        if self._sensor_data is None:
+            self._sensor_data = mujoco.MjData(model)
+        data, state = self._sensor_data, self._batch.state
+        full = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        sensors = np.empty((len(rows), model.nsensordata))
+        for j, row in enumerate(rows):
+            mujoco.mj_setState(model, data, state[row, : self.state_size], full)
+            for stage in self._sensor_stage_functions:
+                stage(model, data)
+            sensors[j] = data.sensordata
+        return sensors
 
     def _rows(self, rows) -> tuple[np.ndarray, np.ndarray]:
         """Copies of the rows' states and sensors (all rows for ``None``)."""

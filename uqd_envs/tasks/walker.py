@@ -118,14 +118,17 @@ class WalkerModel:
     def observe(self, states: np.ndarray) -> np.ndarray:
         """``(B, 17)``: torso height, pitch and joint angles, then ``clip(qd, -10, 10)``."""
         # q[1:] then qd lie side by side in the state: one clip (unbounded on q) copies them
-        observation = np.clip(states[:, self._q.start + 1 : self._v.stop], *self._clip)
+        # (np.minimum of np.maximum is np.clip, without its Python dispatch)
+        observation = np.maximum(states[:, self._q.start + 1 : self._v.stop], self._clip[0])
+        np.minimum(observation, self._clip[1], out=observation)
         observation[:, 0] += TORSO_HEIGHT
         return observation
 
     def reward(self, before, after, actions) -> np.ndarray:
         """Forward velocity plus 1 minus ``1e-3 * sum(a^2)``."""
-        velocity = (after[:, self._q][:, 0] - before[:, self._q][:, 0]) / self.dt
-        return velocity + 1.0 - CTRL_COST * np.sum(np.square(actions), axis=1)
+        x = self._q.start  # the root's x coordinate
+        velocity = (after[:, x] - before[:, x]) / self.dt
+        return velocity + 1.0 - CTRL_COST * np.square(actions).sum(axis=1)
 
     def done(self, states: np.ndarray) -> np.ndarray:
         """The torso height leaves ``(0.8, 2.0)`` or its pitch ``(-1, 1)``."""
