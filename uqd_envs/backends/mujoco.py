@@ -151,7 +151,8 @@ class BatchSimulator:
         self._reset_state = np.empty(self.state_size)
         mujoco.mj_getState(model, data, self._reset_state, full)
         # the forward stages that sensors() runs: up to the last one a sensor needs
-        self._sensor_stage = int(max(model.sensor_needstage, default=mujoco.mjtStage.mjSTAGE_POS))
+        stages = [int(mujoco.mjtStage.mjSTAGE_POS), *map(int, model.sensor_needstage)]
+        self._sensor_stage = max(stages)
         self._sensor_data: mujoco.MjData | None = None  # (see _sensors_here)
         self._sensor_stage_functions = {
             int(mujoco.mjtStage.mjSTAGE_POS): (mujoco.mj_fwdPosition, mujoco.mj_sensorPos),
@@ -169,6 +170,7 @@ class BatchSimulator:
     def close(self) -> None:
         """Frees the loaded batch and its threads."""
         self._batch = self._ctrl = self._sensordata = None  # the views keep the batch alive
+        self._sensor_data = None
 
     @property
     def size(self) -> int:
