@@ -107,8 +107,9 @@ _LEADING_STATE = (
 SENSORS_ON_THE_CALLING_THREAD = 16
 """Up to this many rows, :meth:`BatchSimulator.sensors` runs on the calling thread.
 
-Measured on the Walker (64 simulations, 2 threads): the sensors of 3 reset rows cost 95-130 us
-through the batch's thread pool and about 6 us through one ``MjData``.
+Measured on the Walker (64 simulations, 2 threads), the sensors of 3 reset rows: 50-130 us through
+the batch's forward pass between steps (12-40 us when it runs back to back), about 6 us through
+one ``MjData``; about 25 us less per vector step in all.
 """
 
 
