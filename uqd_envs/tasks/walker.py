@@ -118,9 +118,7 @@ class WalkerModel:
     def observe(self, states: np.ndarray) -> np.ndarray:
         """``(B, 17)``: torso height, pitch and joint angles, then ``clip(qd, -10, 10)``."""
         # q[1:] then qd lie side by side in the state: one clip (unbounded on q) copies them
-        # (np.minimum of np.maximum is np.clip, without its Python dispatch)
-        observation = np.maximum(states[:, self._q.start + 1 : self._v.stop], self._clip[0])
-        np.minimum(observation, self._clip[1], out=observation)
+        observation = np.clip(states[:, self._q.start + 1 : self._v.stop], *self._clip)
         observation[:, 0] += TORSO_HEIGHT
         return observation
 
