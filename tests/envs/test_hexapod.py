@@ -162,15 +162,37 @@ def test_it_walks_and_a_zero_amplitude_genome_stands_still(five_seconds):
     assert np.all(fitness <= 0) and np.all(fitness >= -250 * math.pi)
 
 
+@pytest.mark.xdist_group(physics_group("hexapod-deterministic-v0"))
 def test_noise_is_additive_gaussian_around_the_deterministic_outcome():
-    steps, draws = 4, 2000
-    params = jnp.tile(jnp.asarray(tripod_gait()), (draws, 1))
-    keys = jax.random.split(jax.random.key(7), draws)
-    # the same batch on both: the two variants share one compiled simulation, row by row
-    clean = uqd_envs.make("hexapod-deterministic-v0", episode_length=steps).evaluate(params, keys)
-    noisy = uqd_envs.make("hexapod-v0", episode_length=steps).evaluate(params, keys)
-    fitness_noise = np.asarray(noisy[0], np.float64) - np.asarray(clean[0], np.float64)
-    descriptor_noise = np.asarray(noisy[1], np.float64) - np.asarray(clean[1], np.float64)
+    # The Hexapod's noise is outcome-only: 2000 draws of it around one simulated outcome, which
+    # is simulated once and the noise redrawn (as re-evaluation does), on the conformance
+    # check's task and batch (16 rows of SHORT_EPISODE steps) and its compiled episode
+    rounds, batch = 125, 16
+    draws = rounds * batch
+    clean = uqd_envs.make("hexapod-deterministic-v0", episode_length=SHORT_EPISODE)
+    noisy = uqd_envs.make("hexapod-v0", episode_length=SHORT_EPISODE)
+    assert noisy.spec.has_outcome_only_noise and not noisy.spec.is_deterministic
+    params = jnp.tile(jnp.asarray(tripod_gait()), (batch, 1))
+    clean_key, *round_keys = jax.random.split(jax.random.key(7), rounds + 1)
+    outcome = clean.evaluate(params, jax.random.split(clean_key, batch))
+    fitness_noise, descriptor_noise = [], []
+    for number, round_key in enumerate(round_keys):
+        keys = jax.random.split(round_key, batch)
+        _, _, outcome_keys = noisy.simulation_inputs(params, jax.random.clone(keys))
+        fitness, descriptor = noisy.apply_outcome_noise(outcome_keys, params, *outcome)
+        if number == 0:  # evaluate() is that simulation with this noise applied
+            evaluated = noisy.evaluate(params, keys)
+            np.testing.assert_allclose(fitness, evaluated[0], rtol=1e-6)
+            np.testing.assert_allclose(descriptor, evaluated[1], rtol=1e-6)
+        fitness_noise.append(np.asarray(fitness, np.float64) - np.asarray(outcome[0], np.float64))
+        descriptor_noise.append(
+            np.asarray(descriptor, np.float64) - np.asarray(outcome[1], np.float64)
+        )
+    fitness_noise, descriptor_noise = (
+        np.concatenate(fitness_noise),
+        np.concatenate(descriptor_noise),
+    )
+    assert fitness_noise.shape == (draws,) and descriptor_noise.shape == (draws, 2)
     # 2000 draws of 0.05 N(0, 1): the std within 5% (> 3 sd), the mean within 3 standard errors
     # (the noise is added in float32 to outcomes of magnitude ~1: 1e-6 slack)
     np.testing.assert_allclose(fitness_noise.std(), 0.05, rtol=0.05)
