@@ -7,6 +7,13 @@ import uqd_envs
 SHORT_EPISODE = 10
 """Control steps of a physics task in the registry-generated tests (conformance, runner)."""
 
+MJX_ANT_GROUP = "mjx-ant-deterministic-one-step"
+"""The xdist group of the tests that run the deterministic Ant on MJX for one step, batch 16.
+
+They share that compiled episode: ``test_mujoco_backend.py``'s agreement with MuJoCo C and
+``test_pipelines.py``'s Ant standing still.
+"""
+
 
 def task_group(task_id: str) -> list:
     """The xdist group mark of a physics task's tests on its default backend (else none).

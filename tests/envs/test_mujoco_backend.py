@@ -7,6 +7,7 @@ import pytest
 from scipy import stats
 
 import uqd_envs
+from tests.envs.tasks import MJX_ANT_GROUP
 from uqd_envs.backends import brax as brax_backend
 from uqd_envs.backends import mujoco as mujoco_backend
 from uqd_envs.tasks.ant import AntModel
@@ -88,6 +89,7 @@ def test_host_reset_noise_matches_brax_distribution():
         np.testing.assert_allclose(draws.var(axis=0), 0.005**2 / 3, rtol=0.07)
 
 
+@pytest.mark.xdist_group(MJX_ANT_GROUP)  # its MJX Ant episode is test_pipelines.py's
 def test_deterministic_agreement_with_brax_mjx_over_a_short_horizon():
     # MuJoCo C runs the same models with converged solver iterations where Brax's MJX runs a
     # limited solver in float32: over one control step the outcomes agree to a stated tolerance;

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 import uqd_envs
+from tests.envs.tasks import MJX_ANT_GROUP
 from uqd_envs.backends import brax as brax_backend
 from uqd_envs.tasks import hexapod
 
@@ -32,12 +33,17 @@ def test_our_models_keep_their_own_solver_settings():
         assert (int(system.opt.iterations), int(system.opt.ls_iterations)) == (4, 8)
 
 
+@pytest.mark.xdist_group(MJX_ANT_GROUP)
 def test_the_ant_stands_on_mjx():
-    task = uqd_envs.make("ant-deterministic-v0", episode_length=5, pipeline="mjx")
+    # the task, episode and batch of test_mujoco_backend.py's one-step agreement check, which
+    # then shares this compiled MJX episode
+    task = uqd_envs.make("ant-deterministic-v0", episode_length=1, pipeline="mjx")
     assert task.spec.backends == ("brax-mjx",) and task.options["pipeline"] == "mjx"
-    fitness, descriptor = task.evaluate(jnp.zeros((2, 296)), jax.random.split(jax.random.key(0), 2))
-    np.testing.assert_array_equal(fitness, [5.0, 5.0])  # survival 1 per step, no control cost
-    np.testing.assert_allclose(descriptor, np.zeros((2, 2)), atol=1e-4)
+    fitness, descriptor = task.evaluate(
+        jnp.zeros((16, 296)), jax.random.split(jax.random.key(0), 16)
+    )
+    np.testing.assert_array_equal(fitness, np.ones(16))  # survival 1 per step, no control cost
+    np.testing.assert_allclose(descriptor, np.zeros((16, 2)), atol=1e-4)
 
 
 def test_the_walker_runs_on_mjx():
