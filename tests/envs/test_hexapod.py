@@ -175,6 +175,7 @@ def test_noise_is_additive_gaussian_around_the_deterministic_outcome():
     params = jnp.tile(jnp.asarray(tripod_gait()), (batch, 1))
     clean_key, *round_keys = jax.random.split(jax.random.key(7), rounds + 1)
     outcome = clean.evaluate(params, jax.random.split(clean_key, batch))
+    outcome_fitness, outcome_descriptor = (np.asarray(side, np.float64) for side in outcome)
     fitness_noise, descriptor_noise = [], []
     for number, round_key in enumerate(round_keys):
         keys = jax.random.split(round_key, batch)
@@ -184,10 +185,8 @@ def test_noise_is_additive_gaussian_around_the_deterministic_outcome():
             evaluated = noisy.evaluate(params, keys)
             np.testing.assert_allclose(fitness, evaluated[0], rtol=1e-6)
             np.testing.assert_allclose(descriptor, evaluated[1], rtol=1e-6)
-        fitness_noise.append(np.asarray(fitness, np.float64) - np.asarray(outcome[0], np.float64))
-        descriptor_noise.append(
-            np.asarray(descriptor, np.float64) - np.asarray(outcome[1], np.float64)
-        )
+        fitness_noise.append(np.asarray(fitness, np.float64) - outcome_fitness)
+        descriptor_noise.append(np.asarray(descriptor, np.float64) - outcome_descriptor)
     fitness_noise, descriptor_noise = (
         np.concatenate(fitness_noise),
         np.concatenate(descriptor_noise),
