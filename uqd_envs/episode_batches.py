@@ -18,6 +18,7 @@ synthetic tasks) evaluate their rows at once.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Sequence
 from typing import ClassVar
 
@@ -112,6 +113,20 @@ class EpisodeBatch:
 
     def close(self) -> None:
         """Frees the simulations and the renderer."""
+
+
+@functools.cache
+def _compiled_arm_kinematics():
+    """The Arm task's own kinematics as one compiled program (one per batch size).
+
+    Run op by op on numpy input, its dozen ``jnp`` operations took about 1.3 ms a call, most
+    of a one-step episode's time; compiled, a call is one dispatch.
+    """
+    import jax
+
+    from uqd_envs.tasks.arm import arm_kinematics
+
+    return jax.jit(arm_kinematics)
 
 
 def _rows_index(rows: np.ndarray | None, num: int) -> np.ndarray:
@@ -408,9 +423,7 @@ class ArmEpisodes(_OneStepEpisodes):
 
     @staticmethod
     def _kinematics(angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        from uqd_envs.tasks.arm import arm_kinematics
-
-        fitness, descriptor = arm_kinematics(np.asarray(angles, np.float32))
+        fitness, descriptor = _compiled_arm_kinematics()(np.asarray(angles, np.float32))
         return np.asarray(fitness, np.float64), np.asarray(descriptor, np.float64)
 
     def reset(self, rows, rngs):
