@@ -143,8 +143,10 @@ def test_the_closed_loop_hexapod_agrees_with_brax_mjx_over_five_control_steps():
 
 def test_some_hexapod_genomes_walk_on_mujoco_c():
     task = uqd_envs.make("hexapod-deterministic-v0", backend="mujoco")
-    genomes = jax.random.uniform(jax.random.key(3), (256, 36))
-    _, descriptor = task.evaluate(genomes, jax.random.split(jax.random.key(1), 256))
+    # 64 random gaits: measured, 3 end more than 0.5 m from the start (the farthest 0.77 m);
+    # of 256, 18 (7%)
+    genomes = jax.random.uniform(jax.random.key(3), (64, 36))
+    _, descriptor = task.evaluate(genomes, jax.random.split(jax.random.key(1), 64))
     assert np.hypot(*np.asarray(descriptor).T).max() > 0.5
     _, at_rest = task.evaluate(jnp.zeros((1, 36)), jax.random.split(jax.random.key(1), 1))
     assert np.hypot(*np.asarray(at_rest[0])) < 0.01
