@@ -59,6 +59,23 @@ jax.config.update("jax_debug_key_reuse", True)
 # count (tests/envs/test_sharding.py runs the several-device side in a child process)
 jax.devices()
 
+
+def pytest_xdist_auto_num_workers(config):
+    """``-n auto``: one xdist worker more than the CPUs this process may use.
+
+    Many tests spend much of their time waiting on the processes they start (``uqd`` commands,
+    sweep workers, Ray's daemons and workers), and their worker's core idles meanwhile: a worker
+    more keeps every core busy. On 2 cores the whole suite took 913 s with 2 workers and 829 s
+    with 3 (one machine, one tree, back to back), at 1.7 GB more peak memory (13.3 GB in use at
+    the peak, subprocesses included). ``--maxprocesses`` still caps the count, and
+    ``PYTEST_XDIST_AUTO_NUM_WORKERS`` (xdist's own setting) wins.
+    """
+    if os.environ.get("PYTEST_XDIST_AUTO_NUM_WORKERS"):
+        return None
+    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return (usable or 1) + 1
+
+
 settings.register_profile(
     "uqd",
     max_examples=40,
