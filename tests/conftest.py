@@ -35,6 +35,10 @@ def _share_compiled_programs_within_this_run() -> None:
     environment. Every program is cached, however quickly it compiled (most take well under
     JAX's default threshold of one second). The cache starts empty in every run, so no test sees
     a program compiled by another version of the code. A developer's own cache directory wins.
+    JAX writes an entry in place, not atomically: a process that reads one while another still
+    writes it warns (``Error reading persistent compilation cache entry ... truncated stream``,
+    seen once in a fresh run with three workers) and compiles the program itself; nothing else
+    changes.
     """
     if "JAX_COMPILATION_CACHE_DIR" in os.environ:
         return
