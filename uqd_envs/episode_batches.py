@@ -420,6 +420,8 @@ class ArmEpisodes(_OneStepEpisodes):
         self.task_id = "arm-deterministic-v0" if self.deterministic else "arm-v0"
         super().__init__(num, episode_length=episode_length)
         self.action_space = spaces.Box(0.0, 1.0, (8,), np.float32)
+        # the state descriptor before a step: the end effector of the rest pose (every joint 0.5)
+        self._rest = self._kinematics(np.full((1, 8), 0.5))[1][0]
 
     @staticmethod
     def _kinematics(angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -429,14 +431,13 @@ class ArmEpisodes(_OneStepEpisodes):
     def reset(self, rows, rngs):
         """See :class:`EpisodeBatch`."""
         k = len(rngs)
-        angles = np.full((k, 8), 0.5)
         if rows is None:
             self._shown = np.full((self.num, 8), 0.5)
         elif self._shown is None:
             raise RuntimeError("reset() every environment before resetting some of them")
         else:
-            self._shown[rows] = angles
-        return np.zeros((k, 1), np.float32), self._kinematics(angles)[1]
+            self._shown[rows] = 0.5
+        return np.zeros((k, 1), np.float32), np.tile(self._rest, (k, 1))
 
     def _evaluate(self, genotypes, rngs):
         fitness, descriptor = self._kinematics(genotypes)
