@@ -56,6 +56,20 @@ def test_cvt_cells_have_near_equal_areas():
     assert counts.max() < 1.4 * 200_000 / 64
 
 
+@pytest.mark.parametrize("num_centres", [1, 16, archive._DIRECT_ASSIGNMENT_CELLS, 200])
+@pytest.mark.parametrize("dims", [1, 2, 3])
+def test_lloyd_assigns_each_point_to_its_nearest_centre_on_either_path(num_centres, dims):
+    # the direct distances (up to _DIRECT_ASSIGNMENT_CELLS centres) and the k-d tree (beyond)
+    # give every point the centre of smallest squared distance, as a brute-force argmin does
+    rng = np.random.default_rng(num_centres * 10 + dims)
+    points = rng.random((9000, dims))  # more than two of the direct path's blocks
+    centres = rng.random((num_centres, dims))
+    expected = np.argmin(((points[:, None, :] - centres[None]) ** 2).sum(-1), axis=1)
+    labels = archive._nearest_centres(points, centres)
+    assert labels.shape == (9000,)
+    np.testing.assert_array_equal(labels, expected)
+
+
 def test_cvt_rejects_bad_arguments():
     with pytest.raises(ValueError, match="num_samples must be >= num_cells"):
         archive.cvt_centroids(jax.random.key(0), 64, descriptor_bounds=UNIT_BOX, num_samples=10)
