@@ -41,6 +41,20 @@ class TaskEntry:
             p.name for p in parameters if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)
         )
 
+    @property
+    def option_defaults(self) -> Mapping[str, Any]:
+        """The options' values when :meth:`Registry.make` is not given them.
+
+        The registered default options, then the factory's keyword defaults.
+        """
+        parameters = list(inspect.signature(self.factory).parameters.values())[1:]
+        defaults = {
+            p.name: p.default
+            for p in parameters
+            if p.name in self.option_names and p.default is not p.empty
+        }
+        return MappingProxyType({**defaults, **self.options})
+
 
 class Registry:
     """A registry of uncertain QD tasks, keyed by versioned id.
@@ -166,8 +180,9 @@ class Registry:
                 :attr:`TaskEntry.option_names`).
 
         Returns:
-            The task. A jittable task is pure, so making it again with the same options returns
-            the same object, whose compiled programs (one per batch size, see
+            The task. A jittable task is pure, so making it again with the same options (an
+            option given its default value, :attr:`TaskEntry.option_defaults`, counts as left
+            out) returns the same object, whose compiled programs (one per batch size, see
             :attr:`~uqd_envs.Task.stages_evaluation`) are then compiled once per process
             rather than once per call (the last :attr:`max_shared_tasks` are kept). A
             host-simulated task owns its simulator's state and is built anew each time.
@@ -185,7 +200,10 @@ class Registry:
             )
         options = {**entry.options, **overrides}
         try:
-            key = (task_id, tuple(sorted(options.items())))
+            # an option given its default value makes the task that leaving it out makes; the
+            # type is in the key, since 1 == 1.0 == True would otherwise share one task
+            shared = {**entry.option_defaults, **options}
+            key = (task_id, tuple((k, type(v), v) for k, v in sorted(shared.items())))
             hash(key)
         except TypeError:  # an unhashable option value: nothing to share it under
             key = None

@@ -1,6 +1,7 @@
 import dataclasses
 
 import jax
+import numpy as np
 import pytest
 
 import uqd_envs
@@ -123,6 +124,22 @@ def test_a_jittable_task_made_again_is_the_same_object_and_a_host_task_is_not():
     registry.make("arm-shared-v0", num_joints=5)
     registry.make("arm-shared-v0", num_joints=6)
     assert registry.make("arm-shared-v0", num_joints=4) is not first
+
+
+def test_an_option_given_its_default_value_makes_the_task_that_leaving_it_out_makes():
+    registry = Registry()
+    registry.register(dataclasses.replace(ARM_SPECS[1], id="arm-defaults-v0"), make_arm)
+    registry.register(dataclasses.replace(ARM_SPECS[1], id="arm-long-v0"), make_arm, num_joints=20)
+    assert registry.entry("arm-defaults-v0").option_defaults == {"num_joints": None, "noise": None}
+    assert registry.entry("arm-long-v0").option_defaults == {"num_joints": 20, "noise": None}
+    task = registry.make("arm-defaults-v0")
+    assert registry.make("arm-defaults-v0", num_joints=None) is task
+    assert registry.make("arm-long-v0", num_joints=20) is registry.make("arm-long-v0")
+    # an equal value of another type is another option: refused, not handed the task of 3
+    three = registry.make("arm-defaults-v0", num_joints=3)
+    assert registry.make("arm-defaults-v0", num_joints=np.int64(3)) is not three
+    with pytest.raises(TypeError, match="num_joints"):
+        registry.make("arm-defaults-v0", num_joints=3.0)
 
 
 def _host_arm(spec, **options):
