@@ -163,8 +163,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--name", default="bench_physics", help="output file name (no suffix)")
     args = parser.parse_args(argv)
     devices = uqd_envs.sharding.use_cpu_cores(args.cpu_devices)
-    if args.quick:
-        args.episode_length, args.batches, args.repeats = 5, [4], 1
+    if args.quick:  # (the sizes of the tests' runs on every task: batches of 16, 10 steps)
+        args.episode_length, args.batches, args.repeats = 10, [16], 1
         args.pipelines = ["spring"]
         args.tasks = args.tasks or ["hexapod-v0", "walker-v0"]
     args.tasks = args.tasks or list(TASKS)

@@ -150,12 +150,15 @@ def test_mels_comparison_runs_at_smoke_scale(tmp_path):
     assert (tmp_path / "compare_mels.md").exists()
 
 
+# in the Hexapod's worker: its quick run is the size of the Hexapod's runner test (a batch of 16,
+# 10 steps), whose compiled episode it reuses
+@pytest.mark.xdist_group(physics_group("hexapod-v0"))
 def test_physics_benchmark_runs_at_smoke_scale(tmp_path):
     payload = _benchmark("bench_physics").main(
         ["--quick", "--no-qdax", "--tasks", "hexapod-v0", "--out", str(tmp_path)]
     )
     (record,) = payload["results"]
-    assert (record["task"], record["pipeline"], record["batch"]) == ("hexapod-v0", "spring", 4)
+    assert (record["task"], record["pipeline"], record["batch"]) == ("hexapod-v0", "spring", 16)
     assert record["uqd_episodes_per_s"] > 0 and record["qdax"] is None
     assert (tmp_path / "bench_physics.json").exists() and (tmp_path / "bench_physics.md").exists()
 
