@@ -1,6 +1,7 @@
 """Metrics: closed forms, the corrected archive, reproducibility scores, convergence time."""
 
 import dataclasses
+import logging
 
 import jax
 import jax.numpy as jnp
@@ -266,6 +267,45 @@ def test_an_archive_that_fills_up_is_scored_by_one_compiled_program(centroids):
         assert np.sum(np.asarray(result.fitness) > -np.inf) == count
     run, _ = _chunk_fn(task, 16, "median", None, task.spec.has_outcome_only_noise)
     assert run._cache_size() == 1
+
+
+def test_rescoring_an_archive_whose_filling_changed_compiles_nothing_new(centroids, caplog):
+    # the keys of the last chunk's padding rows are split in powers of two and cut on the host:
+    # a run's log points, each with its own number of filled cells, then reuse every program
+    # (before, each new count compiled a split and two slices of keys)
+    task = uqd_envs.make("arm-v0")
+    original = _single_evaluation_archive(task, centroids)
+    filled = np.flatnonzero(np.asarray(original.occupancy))
+
+    def score(count):
+        keep = np.zeros(CELLS, bool)
+        keep[filled[:count]] = True
+        result = metrics.reevaluate(
+            task,
+            original.genotypes,
+            key=jax.random.key(count),
+            centroids=centroids,
+            occupancy=jnp.asarray(keep),
+            num_reevals=16,
+        )
+        assert np.sum(np.asarray(result.fitness) > -np.inf) == count
+
+    score(3)  # compiles the programs of an archive of this size
+    # 5 to 13 filled of 64 rows: 52 to 60 padding rows, one power of two of padding keys
+    with caplog.at_level(logging.WARNING), jax.log_compiles(True):
+        for count in (5, 9, 13):
+            score(count)
+    compiled = [r.getMessage()[:120] for r in caplog.records if "Compiling" in r.getMessage()]
+    assert compiled == []
+
+
+def test_the_padding_keys_are_the_first_keys_of_a_split_of_their_count():
+    from uqd_envs.metrics.reevaluation import _first_keys
+
+    for count in (1, 2, 3, 31, 32, 33):
+        key = jax.random.key(count)
+        expected = np.asarray(jax.random.key_data(jax.random.split(jax.random.clone(key), count)))
+        np.testing.assert_array_equal(_first_keys(key, count), expected)
 
 
 def test_same_key_same_result_different_key_different(centroids):

@@ -453,9 +453,9 @@ def reevaluate(
     row_keys = np.asarray(jax.random.key_data(jax.random.split(row_root, num_rows)))
     # (the last padding key draws the slots of the authors' uncorrected archive: padding rows'
     # results are discarded, so this leaves every sample as it was)
-    pad_keys = jax.random.split(pad_root, max(padding, 1) + 1)
-    draw_root = pad_keys[-1]
-    pad_keys = np.asarray(jax.random.key_data(pad_keys[:-1]))
+    pad_keys = _first_keys(pad_root, max(padding, 1) + 1)
+    draw_root = jax.random.wrap_key_data(pad_keys[-1], impl=jax.random.key_impl(key))
+    pad_keys = pad_keys[:-1]
 
     compiled.release_if_crowded()  # see uqd_envs.compiled
     estimates = (
@@ -516,12 +516,15 @@ def reevaluate(
             draws = slot_draws[filled_rows]
         else:
             draw = selector if selector is not None else best_selector
-            row_draws = jax.random.split(draw_root, max(num_filled, 1))[:num_filled]
+            # every row draws (the filled ones first, each with its own key, whatever the
+            # others): a batch of the archive's size, whose programs the next call reuses
+            row_draws = jax.random.split(draw_root, num_rows)
+            order = np.concatenate([filled_rows, np.flatnonzero(~row_occupancy)])
             draws = np.asarray(
                 jax.vmap(lambda k, f: draw(k, f, num_slots))(
-                    row_draws, jnp.asarray(host_fitness[filled_rows])
+                    row_draws, jnp.asarray(host_fitness[order])
                 )
-            )
+            )[:num_filled]
         stored_f = np.take_along_axis(host_fitness[filled_rows], draws, axis=1)
         stored_d = np.take_along_axis(stored_descriptors[filled_rows], draws[..., None], axis=1)
         stored_statistic = statistic if uncorrected == "matched" else "mean"
@@ -545,6 +548,18 @@ def reevaluate(
         occupancy=jnp.asarray(row_occupancy),
         uncorrected=uncorrected_archive,
     )
+
+
+def _first_keys(key: jax.Array, count: int) -> np.ndarray:
+    """``key_data(split(key, count))`` as uint32 ``(count, 2)``, with one program per power of two.
+
+    JAX's partitionable Threefry draws ``split(key, n)[i]`` from ``i`` alone, so the first
+    ``count`` keys of a split into the next power of two are those of ``split(key, count)``: an
+    archive whose number of filled cells changes from one log point to the next then compiles no
+    new split (and no slice: the keys are cut on the host).
+    """
+    data = jax.random.key_data(jax.random.split(key, 1 << (count - 1).bit_length()))
+    return np.asarray(data)[:count]
 
 
 def _add_all_cap(fitness: np.ndarray, descriptors: np.ndarray, centroids, depth: int) -> np.ndarray:
