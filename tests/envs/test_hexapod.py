@@ -35,16 +35,21 @@ def five_seconds():
     """
     params = jnp.stack([jnp.zeros(36), jnp.asarray(tripod_gait())])
     system = brax_backend.load_system(hexapod.HEXAPOD_XML, "spring")
-    fitness, final = brax_backend.rollout_open_loop(
-        system,
-        "spring",
-        hexapod_targets(params),
-        episode_length=250,
-        substeps=hexapod.SUBSTEPS,
-        samples_per_step=2,
-        reward_fn=lambda s: -orientation_error(s.q[:2], s.q[3:7]),
-        descriptor_fn=lambda s: s.q[:3],
-    )
+
+    @jax.jit  # (op by op, the work around the episode's scan compiles some 170 small programs)
+    def rollout(params):
+        return brax_backend.rollout_open_loop(
+            system,
+            "spring",
+            hexapod_targets(params),
+            episode_length=250,
+            substeps=hexapod.SUBSTEPS,
+            samples_per_step=2,
+            reward_fn=lambda s: -orientation_error(s.q[:2], s.q[3:7]),
+            descriptor_fn=lambda s: s.q[:3],
+        )
+
+    fitness, final = rollout(params)
     return np.asarray(fitness), np.asarray(final)
 
 
