@@ -115,8 +115,9 @@ class CellLookup(NamedTuple):
         high: float32 ``(d,)`` upper corner of the grid.
         bucket_size: float32 ``(d,)`` bucket width per dimension.
         grid_shape: int32 ``(d,)`` buckets per dimension.
-        candidates: int32 ``(buckets, K)`` candidate centroids of each bucket (row-major
-            bucket order, padded by repeating the first candidate).
+        candidates: int32 ``(buckets, K)`` candidate centroids of each bucket, in increasing
+            order (row-major bucket order; ``K`` a power of two, each row padded by repeating
+            its last candidate, which leaves the nearest one and its tie-break as they were).
     """
 
     centroids: jax.Array
@@ -171,7 +172,10 @@ def cell_lookup(
         radius_sq = max_sq.min(axis=1, keepdims=True)
         keep = min_sq <= radius_sq * (1 + 1e-4) + 1e-12
         candidates.extend(np.flatnonzero(row) for row in keep)
-    width = max(len(c) for c in candidates)
+    # K rounded up to a power of two: the lookups of most seeds' centroids of one size then have
+    # one shape (K is 5 to 7 for 16 cells in two dimensions, 7 to 9 for 64), and a run's
+    # compiled programs, which take the lookup, serve the runs of other seeds
+    width = 1 << (max(len(c) for c in candidates) - 1).bit_length()
     table = np.stack([np.pad(c, (0, width - len(c)), mode="edge") for c in candidates])
     return CellLookup(
         centroids=centroids,

@@ -301,6 +301,27 @@ def test_cell_lookup_gives_the_brute_force_answer(dims):
     np.testing.assert_array_equal(np.flatnonzero(filled.occupancy), [0, 1, 2])
 
 
+def test_the_lookups_of_other_seeds_centroids_share_one_shape():
+    # each bucket's candidates are padded to a power of two: the 16-cell CVTs of these seeds
+    # need 5 to 7 candidates per bucket, and every lookup is 8 wide (a run's programs, which
+    # take the lookup, then serve every seed)
+    widths, shapes = set(), set()
+    for seed in range(6):
+        centroids = archive.cvt_centroids(
+            jax.random.key(seed), 16, descriptor_bounds=UNIT_BOX, num_samples=2000
+        )
+        lookup = archive.cell_lookup(centroids)
+        candidates = np.asarray(lookup.candidates)
+        widths.add(max(len(np.unique(row)) for row in candidates))
+        shapes.add(candidates.shape)
+        assert np.all(np.diff(candidates, axis=1) >= 0)  # increasing, padded with the last
+        points = jax.random.uniform(jax.random.key(seed + 10), (2000, 2))
+        np.testing.assert_array_equal(
+            archive.cell_index(points, lookup), archive.cell_index(points, centroids)
+        )
+    assert len(widths) > 1 and shapes == {(8 * 8, 8)}  # 2 * ceil(sqrt(16)) = 8 buckets a side
+
+
 def test_cell_lookup_rejects_high_dimensions():
     with pytest.raises(ValueError, match="descriptor sizes up to 3"):
         archive.cell_lookup(jnp.zeros((4, 4)))
