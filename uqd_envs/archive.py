@@ -425,7 +425,7 @@ def cvt_centroids(
     drawn uniformly in ``[0, 1]^d``, k-means++ seeding, Lloyd iterations until the squared centre
     shift falls below ``tolerance`` times the mean data variance (sklearn's rule) or
     ``max_iterations``, then rescaled to the box. It runs on the host (NumPy, with SciPy's k-d tree
-    for the assignments, or the direct distances for up to 128 cells: about 2 s for the default
+    for the assignments, or the direct distances for up to 128 cells: 2 to 3 s for the default
     1024 cells and 50,000 samples on one CPU core, 0.4 s for 16 cells), once per process for each
     key, cell count, dimension and setting: later calls rescale the kept unit-box centroids. The
     same key gives the same centroids.
