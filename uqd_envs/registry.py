@@ -45,13 +45,12 @@ class TaskEntry:
     def option_defaults(self) -> Mapping[str, Any]:
         """The options' values when :meth:`Registry.make` is not given them.
 
-        The registered default options, then the factory's keyword defaults.
+        The registered default options, and the factory's keyword defaults for the others.
         """
+        names = set(self.option_names)
         parameters = list(inspect.signature(self.factory).parameters.values())[1:]
         defaults = {
-            p.name: p.default
-            for p in parameters
-            if p.name in self.option_names and p.default is not p.empty
+            p.name: p.default for p in parameters if p.name in names and p.default is not p.empty
         }
         return MappingProxyType({**defaults, **self.options})
 
