@@ -33,13 +33,15 @@ class TaskEntry:
     factory: TaskFactory
     options: Mapping[str, Any]
 
+    def _option_parameters(self) -> list[inspect.Parameter]:
+        """The factory's keyword parameters after the spec: the task's options."""
+        parameters = list(inspect.signature(self.factory).parameters.values())[1:]
+        return [p for p in parameters if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)]
+
     @property
     def option_names(self) -> tuple[str, ...]:
         """The keyword options that :meth:`Registry.make` accepts for this task."""
-        parameters = list(inspect.signature(self.factory).parameters.values())[1:]
-        return tuple(
-            p.name for p in parameters if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)
-        )
+        return tuple(p.name for p in self._option_parameters())
 
     @property
     def option_defaults(self) -> Mapping[str, Any]:
@@ -47,10 +49,8 @@ class TaskEntry:
 
         The registered default options, and the factory's keyword defaults for the others.
         """
-        names = set(self.option_names)
-        parameters = list(inspect.signature(self.factory).parameters.values())[1:]
         defaults = {
-            p.name: p.default for p in parameters if p.name in names and p.default is not p.empty
+            p.name: p.default for p in self._option_parameters() if p.default is not p.empty
         }
         return MappingProxyType({**defaults, **self.options})
 
