@@ -9,8 +9,8 @@ Layout of a store rooted at ``ROOT``::
     ROOT/runs/<run_id>/rows.parquet  the log rows so far (one per log point)
     ROOT/runs/<run_id>/checkpoint.npz  the state at the last log point, with its rows
     ROOT/runs/<run_id>/result.npz    the final archives (written when the run finishes)
-    ROOT/runs/<run_id>/result.json   the final row and the backend; its presence marks the run
-                                     finished
+    ROOT/runs/<run_id>/result.json   the final row, the backend, the devices and the niceness
+                                     the run ran at; its presence marks the run finished
     ROOT/runs/<run_id>/error.txt     the traceback of a failed attempt
     ROOT/compilation-cache/          JAX's persistent compilation cache of a sweep (see
                                      :mod:`uqd_algos.experiments.sweep`); safe to delete
@@ -408,6 +408,8 @@ class RunStore:
                 "final": dataclasses.asdict(result.final),
                 "compile_s": result.compile_s,
                 "devices": sharding.device_names(),  # see uqd_envs.sharding
+                # a Ray worker runs at niceness 15 unless told otherwise (see sweep.LOCAL_RAY)
+                "niceness": os.nice(0) if hasattr(os, "nice") else None,
             },
         )
         (self.path / "checkpoint.npz").unlink(missing_ok=True)

@@ -56,9 +56,23 @@ class RestartWarning(UserWarning):
     """An unfinished run restarts from generation 0 instead of resuming from its checkpoint."""
 
 
-LOCAL_RAY = {"address": "local", "_node_ip_address": "127.0.0.1", "include_dashboard": False}
+LOCAL_RAY = {
+    "address": "local",
+    "_node_ip_address": "127.0.0.1",
+    "include_dashboard": False,
+    "_system_config": {"worker_niceness": 0},
+}
 """How a sweep starts a local Ray instance: its own (``address="local"``: never a cluster that
-happens to run on this machine), with a loopback node address and no dashboard.
+happens to run on this machine), with a loopback node address, no dashboard, and its workers at
+the driver's priority.
+
+Ray starts its workers at niceness 15 by default, so that they yield the CPU to its own servers;
+a run is the sweep's whole work, and at niceness 15 any other busy process on the machine takes
+nearly all of the CPU from it (a 2-core machine with two busy processes beside it ran a small
+Ray sweep ten times slower), and its times, which the paper compares, measure that load. The
+workers of the local instance run at niceness 0, and every run records the niceness it ran at
+(``niceness`` in ``result.json``). A cluster's owner sets it when starting the nodes (see
+``docs/ray.md``).
 
 Ray has no authentication: anyone who reaches its ports can run code as this user. So every
 server of the instance (the GCS, the raylet, the workers, the agents) listens on 127.0.0.1 only:
