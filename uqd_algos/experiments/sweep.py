@@ -64,13 +64,13 @@ LOCAL_RAY = {
 }
 """How a sweep starts a local Ray instance: its own (``address="local"``: never a cluster that
 happens to run on this machine), with a loopback node address, no dashboard, and its workers at
-the driver's priority.
+niceness 0.
 
 Ray starts its workers at niceness 15 by default, so that they yield the CPU to its own servers;
 a run is the sweep's whole work, and at niceness 15 any other busy process on the machine takes
-nearly all of the CPU from it (a 2-core machine with two busy processes beside it ran a small
-Ray sweep ten times slower), and its times, which the paper compares, measure that load. The
-workers of the local instance run at niceness 0, and every run records the niceness it ran at
+nearly all of the CPU from it (beside two busy processes on 2 cores, a two-run sweep took 206 s
+instead of 27 s), and its times, which the paper compares, measure that load. The workers of
+the local instance run at niceness 0, and every run records the niceness it ran at
 (``niceness`` in ``result.json``). A cluster's owner sets it when starting the nodes (see
 ``docs/ray.md``).
 
