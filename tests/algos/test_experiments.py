@@ -479,7 +479,9 @@ def test_ray_gives_the_in_process_results(tmp_path, monkeypatch):
         ray.shutdown()
     # its workers ran the runs at this process's priority, not at Ray's default niceness 15
     for spec in specs:
-        result = json.loads((tmp_path / "ray" / "runs" / spec.run_id / "result.json").read_text())
+        result = json.loads(
+            (RunStore(tmp_path / "ray", spec.run_id).path / "result.json").read_text()
+        )
         assert result["niceness"] == os.nice(0), spec.run_id
     for a, b in zip(
         _results(tmp_path / "one", specs), _results(tmp_path / "ray", specs), strict=True
