@@ -4,6 +4,8 @@ The scripted tests feed ``tell`` chosen samples, so every step of the procedure
 (docs/methodology.md: Adaptive-sampling) is checked against values worked out by hand.
 """
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -20,22 +22,30 @@ CENTROIDS = jnp.asarray([[0.25, 0.25], [0.75, 0.25], [0.25, 0.75], [0.75, 0.75]]
 IN = {0: (0.2, 0.2), 1: (0.8, 0.2), 2: (0.2, 0.8), 3: (0.8, 0.8)}  # a descriptor in each cell
 
 
+@functools.cache
+def _compiled(sampling_size, depth, most):
+    """The algorithm of one setting with its jitted ``init``, ``ask`` and ``tell``: built once,
+    so that the tests of one setting trace and compile them once (jit caches by function)."""
+    config = uqd_algos.make_config("adaptive-sampling", depth=depth, max_samples_per_solution=most)
+    algorithm = config.build(Problem(sampling_size, 4, 8, 2, (0.0, 1.0)))
+    return algorithm, jax.jit(algorithm.init), jax.jit(algorithm.ask), jax.jit(algorithm.tell)
+
+
+# the scripted tests in one worker, which compiles each setting's programs once
+pytestmark = pytest.mark.xdist_group("adaptive-sampling-script")
+
+
 class Script:
     """Drives one built algorithm with outcomes chosen by the test."""
 
     def __init__(self, sampling_size, population, *, depth=2, most=500):
-        config = uqd_algos.make_config(
-            "adaptive-sampling", depth=depth, max_samples_per_solution=most
-        )
-        self.algorithm = config.build(Problem(sampling_size, 4, 8, 2, (0.0, 1.0)))
+        self.algorithm, init, self.ask, self.tell = _compiled(sampling_size, depth, most)
         self.keys = iter(jax.random.split(jax.random.key(0), 1000))
         genotypes = jnp.asarray([np.full(8, g, np.float32) for g, _, _ in population])
         fitness = jnp.asarray([f for _, f, _ in population], jnp.float32)
         descriptors = jnp.asarray([IN[c] for _, _, c in population], jnp.float32)
         request = self.algorithm.init_request(genotypes)
-        self.ask = jax.jit(self.algorithm.ask)
-        self.tell = jax.jit(self.algorithm.tell)
-        self.state = jax.jit(self.algorithm.init)(
+        self.state = init(
             next(self.keys), archive.cell_lookup(CENTROIDS), request, fitness, descriptors
         )
 
