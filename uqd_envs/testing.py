@@ -6,7 +6,9 @@
    the same for the same key;
 2. ``evaluate``: shapes ``(B,)``/``(B, d)`` and float32; typed and raw keys agree;
 3. the same key gives the same sample;
-4. batch invariance: ``evaluate(p, k)[i] == evaluate(p[i:i+1], k[i:i+1])``;
+4. batch invariance: an individual's sample depends on its own genotype and key only: the same
+   at another position of a batch of the same size among other batch-mates, and alone in a
+   batch of one (``evaluate(p, k)[i] == evaluate(p[i:i+1], k[i:i+1])``, ``batch_of_one``);
 5. noisy tasks vary across keys; deterministic ones (``spec.is_deterministic``) do not;
 6. on deterministic tasks, descriptors inside the declared box and fitness inside the declared
    fitness bounds;
@@ -48,6 +50,7 @@ def check_task(
     rtol: float = 1e-5,
     atol: float = 1e-6,
     min_varying_fraction: float = 0.5,
+    batch_of_one: bool = True,
 ) -> None:
     """Checks that a task honours the protocol of :mod:`uqd_envs.task`.
 
@@ -55,12 +58,16 @@ def check_task(
         task: The task to check (use short episodes for physics tasks).
         batch_size: Batch used by the checks (at least 4).
         seed: Seed of the parameters and keys drawn by the checks.
-        rtol: Relative tolerance of the batch-invariance comparison (XLA may vectorise a
+        rtol: Relative tolerance of the batch-invariance comparisons (XLA may vectorise a
             batch of one differently from a larger batch).
-        atol: Absolute tolerance of the batch-invariance comparison.
+        atol: Absolute tolerance of the batch-invariance comparisons.
         min_varying_fraction: For noisy tasks, the fraction of individuals whose sample must
             change when the keys change (of those with a declared spread, for a task with a
             ground truth, where the others must not change at all).
+        batch_of_one: Whether the batch-invariance check also evaluates individuals alone, in
+            a batch of one. That is a second input shape, so a jittable task compiles its
+            evaluation a second time (for a physics task, as long as the rest of the check);
+            the comparison at the same batch size, among other batch-mates, always runs.
 
     Raises:
         AssertionError: If a property does not hold.
@@ -73,7 +80,7 @@ def check_task(
     spec = task.spec
     genes, dims = spec.genotype_size, spec.descriptor_size
     root = jax.random.key(seed)
-    (init_key, random_key, key_a, key_b, key_c, params_key) = jax.random.split(root, 6)
+    (init_key, random_key, key_a, key_b, key_c, key_d, params_key) = jax.random.split(root, 7)
 
     # 1. population samplers
     for name, sampler, bounds in (
@@ -123,8 +130,28 @@ def check_task(
         descriptor, again_descriptor
     ), "the same keys gave different samples"
 
-    # 4. batch invariance
-    for i in sorted({0, batch_size // 2, batch_size - 1}):
+    # 4. batch invariance: individual i at position batch_size - 1 - i among fresh batch-mates
+    # (with fresh keys), then alone
+    checked = sorted({0, batch_size // 2, batch_size - 1})
+    mates_params_key, mates_keys_key = jax.random.split(key_d)
+    moved = [batch_size - 1 - i for i in checked]
+    mixed_params = (
+        task.random_params(mates_params_key, batch_size)
+        .at[jnp.asarray(moved)]
+        .set(params[jnp.asarray(checked)])
+    )
+    mixed_raw = np.array(jax.random.key_data(jax.random.split(mates_keys_key, batch_size)))
+    mixed_raw[moved] = raw[checked]
+    mixed_fitness, mixed_descriptor = task.evaluate(mixed_params, mixed_raw)
+    for i, j in zip(checked, moved, strict=True):
+        assert _close(mixed_fitness[j], fitness[i], rtol=rtol, atol=atol) and _close(
+            mixed_descriptor[j], descriptor[i], rtol=rtol, atol=atol
+        ), (
+            f"batch invariance: individual {i} at position {j} among other batch-mates gave "
+            f"({mixed_fitness[j]}, {mixed_descriptor[j]}), at position {i} "
+            f"({fitness[i]}, {descriptor[i]})"
+        )
+    for i in checked if batch_of_one else ():
         one_fitness, one_descriptor = task.evaluate(params[i : i + 1], raw[i : i + 1])
         assert _close(one_fitness[0], fitness[i], rtol=rtol, atol=atol) and _close(
             one_descriptor[0], descriptor[i], rtol=rtol, atol=atol

@@ -20,11 +20,11 @@ def test_every_registered_task_conforms(task_id):
     spec = uqd_envs.get_spec(task_id)
     if spec.episode_length is None:
         check_task(uqd_envs.make(task_id))
-    else:  # on short episodes
-        # a batch of one compiles to different kernels than a batch of 16: physics integrates
-        # the float32 difference, so batch invariance holds to 1e-4 here instead of 1e-6
+    else:  # on short episodes, batch invariance at the check's batch size only, bit for bit
+        # a batch of one would compile the episode a second time (as long as the rest of the
+        # check) to other kernels, whose float32 differences physics integrates: 1e-4 apart
         task = uqd_envs.make(task_id, episode_length=SHORT_EPISODE)
-        check_task(task, rtol=1e-3, atol=1e-4)
+        check_task(task, rtol=0, atol=0, batch_of_one=False)
 
 
 def _arm_like(simulate, **spec_changes):
@@ -61,6 +61,26 @@ def test_check_task_catches_batch_dependence():
 
     with pytest.raises(AssertionError, match="batch invariance"):
         check_task(_arm_like(leaky, noise=noise.NoNoise(), fitness_bounds=(-1.0, 1.0)))
+
+
+def test_check_task_catches_position_dependence_at_its_batch_size():
+    def by_position(params, keys):
+        fitness, descriptor = _arm(params, keys)
+        return fitness - 1e-3 * jnp.arange(params.shape[0]), descriptor
+
+    with pytest.raises(AssertionError, match="individual 0 at position 15 among other"):
+        check_task(_arm_like(by_position, noise=noise.NoNoise()), batch_of_one=False)
+
+
+def test_check_task_evaluates_a_batch_of_one_unless_told_not_to():
+    def alone_differs(params, keys):
+        fitness, descriptor = _arm(params, keys)
+        return (fitness - 0.5 if params.shape[0] == 1 else fitness), descriptor
+
+    task = _arm_like(alone_differs, noise=noise.NoNoise())
+    with pytest.raises(AssertionError, match="individual 0 alone gave"):
+        check_task(task)
+    check_task(task, batch_of_one=False)
 
 
 def test_check_task_catches_undeclared_descriptor_range():
