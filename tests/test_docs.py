@@ -17,6 +17,7 @@ import pytest
 
 import uqd_algos
 import uqd_envs
+from tests.algos.registry import PYRIBS_GROUP
 from uqd_envs.catalog import register_builtin_tasks
 from uqd_envs.registry import Registry
 
@@ -59,11 +60,17 @@ def test_the_task_catalogue_is_generated_from_the_registry(capsys):
         assert f"`{task_id}`" in (ROOT / "docs" / "tasks.md").read_text()
 
 
+# the Ray page starts (and stops) a Ray cluster: never beside the other Ray test; the pyribs
+# tutorial runs pyribs's CMA-ES, which numba compiles once per process
+GROUPS = {"ray.md": "ray", "tutorial-pyribs.md": PYRIBS_GROUP}
+
+
 @pytest.mark.parametrize(
     "page",
     [
-        # the Ray page starts (and stops) a Ray cluster: never beside the other Ray test
-        pytest.param(p.name, marks=pytest.mark.xdist_group("ray")) if p.name == "ray.md" else p.name
+        pytest.param(p.name, marks=pytest.mark.xdist_group(GROUPS[p.name]))
+        if p.name in GROUPS
+        else p.name
         for p in DOCS
         if snippets(p)
     ],

@@ -17,6 +17,12 @@ holds runs at these sizes.
 """
 
 
+PYRIBS_GROUP = "pyribs-cma-es"
+"""The xdist group of the tests that run pyribs's CMA-ES (``test_external.py``, the pyribs
+tutorial): numba compiles its update in each process, 5-10 s, without an on-disk cache; in one
+worker it is compiled once."""
+
+
 def needs_preference(name: str) -> bool:
     """Whether the registered algorithm ``name`` takes the task's preference (Weighted, Delta)."""
     return getattr(uqd_algos.make_config(name), "needs_task_preference", False)

@@ -8,11 +8,15 @@ import numpy as np
 import pytest
 
 import uqd_algos
+from tests.algos.registry import PYRIBS_GROUP
 from uqd_algos import external
 from uqd_algos.experiments import RestartWarning, RunSpec, RunStore, execute_run
 
 ribs = pytest.importorskip("ribs", reason="pyribs is in the test extra ('.[adapters]')")
 qdax = pytest.importorskip("qdax", reason="QDax is in the test extra ('.[adapters]')")
+
+# in one worker with the pyribs tutorial (tests/test_docs.py), which runs pyribs's CMA-ES too
+pytestmark = pytest.mark.xdist_group(PYRIBS_GROUP)
 
 SIZE, CELLS = 64, 32
 SETTINGS = dict(log_every=2, num_reevals=4, num_cells=CELLS, progress=False)
