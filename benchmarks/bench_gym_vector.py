@@ -22,9 +22,17 @@ random actions, autoreset on (``NEXT_STEP``, Gymnasium's default). Each timed ru
 
 The native, raw and sync rates of a cell run in interleaved rounds (one of each per round) and
 "native / raw" and "native / sync" are medians of the per-round ratios, so that the machine's
-drift falls on all alike. Targets of the issue: native at least 80% of raw, and at least 3x sync
-on 2 threads where raw / sync allows it (the cap: the native env cannot beat raw stepping, so
-the reachable ratio is at most raw / sync).
+drift falls on all alike. Further interleaved rounds of native and raw time each
+``mujoco.batch.Batch.step`` call (medians, microseconds per vector step): the C stepping inside
+the native env against the raw replay's back-to-back stepping, and the native env's time outside
+it (the Python and numpy of observations, rewards, resets and info). With worker threads, a
+pause between two steps slows the next one (on the 2-core machine, a 0.45 ms busy pause between
+the 2-thread steps of 64 raw Walkers made each 0.11-0.14 ms slower, a 0.45 ms sleep 0.24-0.37
+ms), so on 2 threads the native env's C stepping is slower than raw's.
+
+Targets of the issue: native at least 80% of raw, and at least 3x sync on 2 threads where
+raw / sync allows it (the cap: the native env cannot beat raw stepping, so the reachable ratio
+is at most raw / sync).
 
 Usage::
 
@@ -132,6 +140,48 @@ def _raw(env, run, threads):
     return replay
 
 
+def _timed_stepping(fn) -> tuple[float, float]:
+    """``(whole, stepping)`` seconds of one call of ``fn``.
+
+    All of it, and its time inside ``mujoco.batch.Batch.step``.
+    """
+    import mujoco.batch
+
+    inside = 0.0
+    step = mujoco.batch.Batch.step
+
+    def timed(self, *args, **kwargs):
+        nonlocal inside
+        start = time.perf_counter()
+        try:
+            return step(self, *args, **kwargs)
+        finally:
+            inside += time.perf_counter() - start
+
+    mujoco.batch.Batch.step = timed
+    try:
+        start = time.perf_counter()
+        fn()
+        whole = time.perf_counter() - start
+    finally:
+        mujoco.batch.Batch.step = step
+    return whole, inside
+
+
+def _per_step_us(native, raw, steps: int, repeats: int) -> dict:
+    """Where a native vector step's time goes, in microseconds (medians of interleaved rounds).
+
+    Returns:
+        ``native`` (the whole step), ``native_c`` (its C stepping), ``python`` (the rest) and
+        ``raw_c`` (the raw replay's C stepping).
+    """
+    rounds = [(*_timed_stepping(native), *_timed_stepping(raw)) for _ in range(repeats)]
+    columns = zip(*rounds, strict=True)
+    whole, stepping, _, raw_stepping = (1e6 * statistics.median(x) / steps for x in columns)
+    python = statistics.median(1e6 * (w - c) / steps for w, c, _, _ in rounds)
+    return {"native": whole, "native_c": stepping, "raw_c": raw_stepping, "python": python}
+
+
 def bench_cell(env_id, num_envs, threads, steps, repeats):
     """Native, raw and sync rates of one cell, in interleaved rounds."""
     import gymnasium
@@ -151,9 +201,10 @@ def bench_cell(env_id, num_envs, threads, steps, repeats):
     for ours, raw, loop in rounds:
         of_raw.append(raw / ours)
         of_sync.append(loop / ours)
+    per_step = _per_step_us(fns["native"], fns["raw"], steps, repeats)
     native.close()
     sync.close()
-    return timings, of_raw, of_sync
+    return timings, of_raw, of_sync, per_step
 
 
 def _available_mb() -> float:
@@ -231,7 +282,7 @@ def main(argv: list[str] | None = None) -> dict:
             if asynchronous is not None and worker_mb is None:
                 worker_mb = asynchronous["worker_mb"]
             for threads in args.threads:
-                timings, of_raw, of_sync = bench_cell(
+                timings, of_raw, of_sync, per_step = bench_cell(
                     env_id, num_envs, threads, args.steps, args.repeats
                 )
                 rate = {
@@ -256,6 +307,7 @@ def main(argv: list[str] | None = None) -> dict:
                     "speedup_vs_sync_per_round": of_sync,
                     "speedup_vs_sync": statistics.median(of_sync),
                     "cap_raw_over_sync": rate["raw"] / rate["sync"],
+                    "per_step_us": per_step,
                 }
                 results.append(record)
                 rows.append(
@@ -270,6 +322,8 @@ def main(argv: list[str] | None = None) -> dict:
                         "not run (memory)" if async_rate is None else f"{async_rate:.0f}",
                         f"{record['speedup_vs_sync']:.1f}x",
                         f"{record['cap_raw_over_sync']:.1f}x",
+                        f"{per_step['native_c']:.0f} / {per_step['raw_c']:.0f}",
+                        f"{per_step['python']:.0f}",
                     ]
                 )
                 print(" | ".join(map(str, rows[-1])), flush=True)
@@ -287,6 +341,8 @@ def main(argv: list[str] | None = None) -> dict:
         "async steps/s",
         "native / sync",
         "cap (raw / sync)",
+        "C stepping native / raw (us per step)",
+        "native outside C (us per step)",
     ]
     paths = write_results(args.out, "bench_gym_vector", payload, headers, rows)
     print("wrote", *paths)

@@ -196,4 +196,7 @@ def test_gym_vector_benchmark_runs_at_smoke_scale(tmp_path):
     assert (record["env"], record["num_envs"], record["threads"]) == ("UncertainAnt-v0", 4, 1)
     assert all(rate > 0 for rate in record["steps_per_s"].values())  # async included
     assert payload["settings"]["async_worker_mb"] > 0
+    per_step = record["per_step_us"]
+    assert all(per_step[part] > 0 for part in ("native_c", "raw_c", "python"))
+    assert per_step["native_c"] + per_step["python"] == pytest.approx(per_step["native"], rel=0.2)
     assert (tmp_path / "bench_gym_vector.md").exists()
