@@ -8,7 +8,7 @@ import pytest
 
 import uqd_envs
 from tests.envs.tasks import SHORT_EPISODE, task_group
-from uqd_envs import noise
+from uqd_envs import _validation, noise
 from uqd_envs.task import Task
 from uqd_envs.testing import check_task
 
@@ -25,6 +25,22 @@ def test_every_registered_task_conforms(task_id):
         # check) to other kernels, whose float32 differences physics integrates: 1e-4 apart
         task = uqd_envs.make(task_id, episode_length=SHORT_EPISODE)
         check_task(task, rtol=0, atol=0, batch_of_one=False)
+
+
+def _other_backends():
+    for task_id in uqd_envs.list_tasks():
+        if "backend" in uqd_envs.registry.entry(task_id).option_names:
+            for backend in _validation.BACKENDS[1:]:
+                yield pytest.param(task_id, backend, id=f"{task_id}-{backend}")
+
+
+@pytest.mark.parametrize(("task_id", "backend"), list(_other_backends()))
+def test_every_registered_task_conforms_on_its_other_backends(task_id, backend):
+    # MuJoCo C steps each simulation alone, whatever the batch: bit for bit, a batch of one
+    # included (host episodes compile nothing)
+    task = uqd_envs.make(task_id, episode_length=SHORT_EPISODE, backend=backend, threads=2)
+    assert task.spec.backends[0] == backend
+    check_task(task, rtol=0, atol=0)
 
 
 def _arm_like(simulate, **spec_changes):
