@@ -32,6 +32,13 @@ def _close(a, b, *, rtol: float, atol: float) -> bool:
     return a.shape == b.shape and bool(np.allclose(a, b, rtol=rtol, atol=atol, equal_nan=True))
 
 
+def _same_sample(fitness_a, descriptor_a, fitness_b, descriptor_b, *, rtol, atol) -> bool:
+    """Whether two samples of one individual agree: fitness and descriptor, within tolerance."""
+    return _close(fitness_a, fitness_b, rtol=rtol, atol=atol) and _close(
+        descriptor_a, descriptor_b, rtol=rtol, atol=atol
+    )
+
+
 def _expect_error(kind, call, what: str) -> None:
     try:
         call()
@@ -143,22 +150,24 @@ def check_task(
     mixed_raw = np.array(jax.random.key_data(jax.random.split(mates_keys_key, batch_size)))
     mixed_raw[moved] = raw[checked]
     mixed_fitness, mixed_descriptor = task.evaluate(mixed_params, mixed_raw)
+    tolerance = {"rtol": rtol, "atol": atol}
     for i, j in zip(checked, moved, strict=True):
-        assert _close(mixed_fitness[j], fitness[i], rtol=rtol, atol=atol) and _close(
-            mixed_descriptor[j], descriptor[i], rtol=rtol, atol=atol
+        assert _same_sample(
+            mixed_fitness[j], mixed_descriptor[j], fitness[i], descriptor[i], **tolerance
         ), (
             f"batch invariance: individual {i} at position {j} among other batch-mates gave "
             f"({mixed_fitness[j]}, {mixed_descriptor[j]}), at position {i} "
             f"({fitness[i]}, {descriptor[i]})"
         )
-    for i in checked if batch_of_one else ():
-        one_fitness, one_descriptor = task.evaluate(params[i : i + 1], raw[i : i + 1])
-        assert _close(one_fitness[0], fitness[i], rtol=rtol, atol=atol) and _close(
-            one_descriptor[0], descriptor[i], rtol=rtol, atol=atol
-        ), (
-            f"batch invariance: individual {i} alone gave ({one_fitness[0]}, {one_descriptor[0]})"
-            f", within the batch ({fitness[i]}, {descriptor[i]})"
-        )
+    if batch_of_one:
+        for i in checked:
+            one_fitness, one_descriptor = task.evaluate(params[i : i + 1], raw[i : i + 1])
+            assert _same_sample(
+                one_fitness[0], one_descriptor[0], fitness[i], descriptor[i], **tolerance
+            ), (
+                f"batch invariance: individual {i} alone gave ({one_fitness[0]}, "
+                f"{one_descriptor[0]}), within the batch ({fitness[i]}, {descriptor[i]})"
+            )
 
     # 5. noise varies or not
     other_fitness, other_descriptor = task.evaluate(params, jax.random.split(key_b, batch_size))

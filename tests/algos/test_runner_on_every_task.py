@@ -20,7 +20,7 @@ import pytest
 
 import uqd_algos
 import uqd_envs
-from tests.envs.tasks import SHORT_EPISODE, task_group
+from tests.envs.tasks import SHORT_EPISODE, backends, task_group
 from uqd_envs import _validation
 
 # every request, initial population and re-evaluation is a batch of 16 (16 cells, M = 1), the
@@ -32,13 +32,13 @@ GENERATIONS = 2
 
 def _pairs():
     for task_id in uqd_envs.list_tasks():
-        if "backend" in uqd_envs.registry.entry(task_id).option_names:
-            for backend in _validation.BACKENDS:
-                # on the default backend, in the worker of the task's conformance check, whose
-                # compiled episodes it shares
-                marks = task_group(task_id) if backend == _validation.BACKENDS[0] else []
-                yield pytest.param(task_id, backend, id=f"{task_id}-{backend}", marks=marks)
-        else:
+        offered = backends(task_id)
+        for backend in offered:
+            # on the default backend, in the worker of the task's conformance check, whose
+            # compiled episodes it shares
+            marks = task_group(task_id) if backend == offered[0] else []
+            yield pytest.param(task_id, backend, id=f"{task_id}-{backend}", marks=marks)
+        if not offered:
             yield pytest.param(task_id, None, id=task_id)
 
 

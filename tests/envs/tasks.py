@@ -3,6 +3,7 @@
 import pytest
 
 import uqd_envs
+from uqd_envs import _validation
 
 SHORT_EPISODE = 10
 """Control steps of a physics task in the registry-generated tests (conformance, runner)."""
@@ -13,6 +14,17 @@ MJX_ANT_GROUP = "mjx-ant-deterministic-one-step"
 They share that compiled episode: ``test_mujoco_backend.py``'s agreement with MuJoCo C and
 ``test_pipelines.py``'s Ant standing still.
 """
+
+
+def backends(task_id: str) -> tuple[str, ...]:
+    """The backends a registered task offers, its default first (none: a task of one backend).
+
+    A task whose factory takes a ``backend`` option runs on each of
+    :data:`uqd_envs._validation.BACKENDS`.
+    """
+    if "backend" in uqd_envs.registry.entry(task_id).option_names:
+        return _validation.BACKENDS
+    return ()
 
 
 def task_group(task_id: str) -> list:

@@ -7,8 +7,8 @@ import jax.numpy as jnp
 import pytest
 
 import uqd_envs
-from tests.envs.tasks import SHORT_EPISODE, task_group
-from uqd_envs import _validation, noise
+from tests.envs.tasks import SHORT_EPISODE, backends, task_group
+from uqd_envs import noise
 from uqd_envs.task import Task
 from uqd_envs.testing import check_task
 
@@ -29,9 +29,8 @@ def test_every_registered_task_conforms(task_id):
 
 def _other_backends():
     for task_id in uqd_envs.list_tasks():
-        if "backend" in uqd_envs.registry.entry(task_id).option_names:
-            for backend in _validation.BACKENDS[1:]:
-                yield pytest.param(task_id, backend, id=f"{task_id}-{backend}")
+        for backend in backends(task_id)[1:]:
+            yield pytest.param(task_id, backend, id=f"{task_id}-{backend}")
 
 
 @pytest.mark.parametrize(("task_id", "backend"), list(_other_backends()))
