@@ -78,12 +78,14 @@ def check_task(
 
     Raises:
         AssertionError: If a property does not hold.
-        TypeError: If ``task`` is not a Task.
+        TypeError: If ``task`` is not a Task or ``batch_of_one`` not a bool.
     """
     if not isinstance(task, Task):
         raise TypeError(f"task must be a uqd_envs Task, got {type(task).__name__}")
     if batch_size < 4:
         raise ValueError(f"batch_size must be at least 4, got {batch_size}")
+    if not isinstance(batch_of_one, bool):
+        raise TypeError(f"batch_of_one must be a bool, got {batch_of_one!r}")
     spec = task.spec
     genes, dims = spec.genotype_size, spec.descriptor_size
     root = jax.random.key(seed)

@@ -140,3 +140,5 @@ def test_check_task_catches_retracing():
 def test_check_task_rejects_non_tasks():
     with pytest.raises(TypeError, match="task must be a uqd_envs Task"):
         check_task("arm-v0")
+    with pytest.raises(TypeError, match="batch_of_one must be a bool, got 'no'"):
+        check_task(_arm_like(_arm), batch_of_one="no")
