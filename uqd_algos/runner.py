@@ -85,7 +85,8 @@ def play_round(ask: Callable, evaluate: Callable, tell: Callable, state, round_k
         evaluate: ``(genotypes, mask, eval_key) -> (fitness, descriptors)``, padding ``-inf``.
         tell: ``(tell_key, state, request, fitness, descriptors) -> (state, used)``.
         state: The algorithm's state.
-        round_key: This round's key.
+        round_key: This round's key (its raw key data in the staged loop: see
+            :func:`_round_stages`).
     """
     request, eval_key, tell_key = ask(round_key, state)
     fitness, descriptors = evaluate(request.genotypes, request.mask, eval_key)
@@ -255,25 +256,40 @@ def _compiled_evaluation(task: Task, genotypes, mask, key) -> tuple[Callable, fl
 
 @functools.lru_cache(maxsize=256)
 def _round_keys(length: int, rounds: int) -> Callable:
-    """The jitted ``segment key -> length * rounds round keys``, those of the fused segment.
+    """The jitted ``segment key -> (length * rounds, ...) round key data``, the fused keys.
 
     ``split(key, length)``, then ``split(generation_key, rounds)``: the keys the scans of
-    :func:`_compiled_segment` draw, as one flat tuple in generation order.
+    :func:`_compiled_segment` draw, in generation order, as one array of their raw key data
+    (``jax.random.key_data``), which the host loop hands row by row to the ask stage of
+    :func:`_round_stages`. One output whatever the count: a program with one output per round
+    (a tuple of keys) takes superlinear time and memory to compile (2 s for 1024 rounds, 15 s
+    for 4096 on one core), and Adaptive-sampling's segments have ``log_every * sampling_size``
+    rounds.
     """
 
     def keys(key):
         generation_keys = jax.random.split(key, length)
         round_keys = jax.vmap(lambda k: jax.random.split(k, rounds))(generation_keys)
-        return tuple(round_keys.reshape(-1))
+        return jax.random.key_data(round_keys.reshape(-1))
 
     return jax.jit(keys)
 
 
+def _ask_stage_of_key_data(algorithm: Algorithm, impl, round_key_data, state):
+    """:func:`_ask_stage` of a round key given as its raw data (a row of :func:`_round_keys`)."""
+    return _ask_stage(algorithm, jax.random.wrap_key_data(round_key_data, impl=impl), state)
+
+
 @functools.lru_cache(maxsize=64)
-def _round_stages(algorithm: Algorithm) -> tuple[Callable, Callable]:
-    """The jitted halves of a round around the evaluation (see :func:`play_round`)."""
+def _round_stages(algorithm: Algorithm, impl) -> tuple[Callable, Callable]:
+    """The jitted halves of a staged round around the evaluation (see :func:`play_round`).
+
+    The ask stage takes its round key as raw key data of the PRNG implementation ``impl``
+    (``jax.random.key_impl``), so that the host loop passes rows of one host array: no program
+    runs (or compiles) on the clock to pick a round's key.
+    """
     return (
-        jax.jit(functools.partial(_ask_stage, algorithm)),
+        jax.jit(functools.partial(_ask_stage_of_key_data, algorithm, impl)),
         jax.jit(functools.partial(_tell_stage, algorithm)),
     )
 
@@ -292,8 +308,9 @@ class _StagedSegment:
     """
 
     def __init__(self, algorithm: Algorithm, task: Task, state, key) -> None:
-        round_key = jax.ShapeDtypeStruct((), key.dtype)  # the shape of every stage's key
-        ask, tell = _round_stages(algorithm)
+        # the ask stage's round key arrives as raw key data, one row of _round_keys' array
+        round_key = jax.ShapeDtypeStruct(jax.random.key_data(key).shape, np.uint32)
+        ask, tell = _round_stages(algorithm, jax.random.key_impl(key))
         self._ask, ask_s = executables.compiled(ask, round_key, state)
         request, eval_key, tell_key = jax.eval_shape(ask, round_key, state)
         self._evaluate, evaluate_s = _compiled_evaluation(
@@ -306,13 +323,17 @@ class _StagedSegment:
         self.compile_s = ask_s + evaluate_s + tell_s
 
     def keys(self, length: int) -> Callable:
-        """``segment_key -> round keys`` for ``length`` generations, compiled now."""
+        """``segment_key -> round key data`` (a host array) for ``length`` generations.
+
+        The key derivation is compiled now; its output is copied to the host, whose rows (and
+        their prefixes, for a shorter segment) are taken without running a program.
+        """
         keys, seconds = executables.compiled(_round_keys(length, self.rounds), self._key)
         self.compile_s += seconds
-        return keys
+        return lambda segment_key: np.asarray(keys(segment_key))
 
     def __call__(self, state, round_keys) -> tuple[Any, np.ndarray]:
-        """Runs the generations of ``round_keys``.
+        """Runs the generations of ``round_keys``, rows of round key data (see :meth:`keys`).
 
         Returns:
             The state and the evaluations used in each generation.
