@@ -271,11 +271,15 @@ def test_no_algorithm_loses_qd_score_on_the_deterministic_arm(name):
     # every re-evaluation of every stored solution gives back its stored fitness and cell, at
     # any scale: the small one of the determinism test above
     kwargs = dict(log_every=2, num_reevals=8, num_cells=64, progress=False)
-    # (an algorithm that takes a preference is given its own: the Arm declares none)
+    # (an algorithm that takes a preference is given its own: the Arm declares none). The
+    # staged loop, which gives the fused scan's runs (test_staged_and_host_loops_match_the_fused_
+    # scan) and compiles less: its ask and tell, not a whole segment per algorithm and task
     config = uqd_algos.make_config(
         name, **({"preference": (0.02, 0.02)} if needs_preference(name) else {})
     )
-    result = uqd_algos.run(config, "arm-deterministic-v0", 256, 3, jax.random.key(0), **kwargs)
+    result = uqd_algos.run(
+        config, "arm-deterministic-v0", 256, 3, jax.random.key(0), fused=False, **kwargs
+    )
     for row in result.rows:
         assert abs(row.qd_score_loss) < 1e-6, (name, row)
         assert row.qd_score > 0
