@@ -1,5 +1,6 @@
 """Project-level checks: packaging rules, the README's commands and snippets, the benchmarks run."""
 
+import importlib.metadata
 import importlib.util
 import re
 import subprocess
@@ -15,12 +16,15 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_dependencies_have_lower_bounds_only():
+    # a lower bound each, and at most the exclusion of single broken releases (!=): no cap
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
     requirements = list(project["dependencies"])
     for extra in project["optional-dependencies"].values():
         requirements += extra
     for requirement in requirements:
-        assert re.fullmatch(r"[A-Za-z0-9_.\-\[\]]+>=[0-9][0-9.]*", requirement), requirement
+        assert re.fullmatch(r"[A-Za-z0-9_.\-\[\]]+>=[0-9][0-9.]*(,!=[0-9][0-9.]*)*", requirement), (
+            requirement
+        )
     names = {re.split(r"[>=\[]", r)[0] for r in project["dependencies"]}
     assert {
         "jax",
@@ -200,3 +204,18 @@ def test_gym_vector_benchmark_runs_at_smoke_scale(tmp_path):
     assert all(per_step[part] > 0 for part in ("native_c", "raw_c", "python"))
     assert per_step["native_c"] + per_step["python"] == pytest.approx(per_step["native"], rel=0.2)
     assert (tmp_path / "bench_gym_vector.md").exists()
+
+
+def test_import_benchmark_runs_at_smoke_scale(tmp_path):
+    payload = _benchmark("bench_import").main(
+        ["--repeats", "2", "--modules", "numpy", "json", "--out", str(tmp_path)]
+    )
+    numpy_record, json_record = payload["results"]
+    assert (numpy_record["module"], json_record["module"]) == ("numpy", "json")
+    assert len(numpy_record["times"]) == 2 and payload["settings"]["interpreter_s"] > 0
+    # a fresh import of NumPy costs more than one of the standard library's json
+    assert min(numpy_record["times"]) > min(json_record["times"])
+    assert payload["import_versions"]["numpy"] == importlib.metadata.version("numpy")
+    assert (tmp_path / "bench_import.json").exists() and (tmp_path / "bench_import.md").exists()
+    with pytest.raises(SystemExit):
+        _benchmark("bench_import").main(["--repeats", "0", "--out", str(tmp_path)])
