@@ -14,6 +14,7 @@ kernels). An archive's cells are the rows of its
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
@@ -356,13 +357,35 @@ def _kmeans_plus_plus(rng: np.random.Generator, points: np.ndarray, num_cells: i
     """k-means++ seeding (Arthur and Vassilvitskii 2007) in O(n C): running nearest distances."""
     centres = np.empty((num_cells, points.shape[1]), points.dtype)
     centres[0] = points[rng.integers(points.shape[0])]
-    nearest = np.sum((points - centres[0]) ** 2, axis=1)
+    squared_distances = _squared_distances_to(points)
+    nearest = squared_distances(centres[0])
     for i in range(1, num_cells):
         cumulative = np.cumsum(nearest)
         index = np.searchsorted(cumulative, rng.random() * cumulative[-1], side="right")
         centres[i] = points[min(index, points.shape[0] - 1)]
-        np.minimum(nearest, np.sum((points - centres[i]) ** 2, axis=1), out=nearest)
+        np.minimum(nearest, squared_distances(centres[i]), out=nearest)
     return centres
+
+
+def _squared_distances_to(points: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+    """``centre -> np.sum((points - centre) ** 2, axis=1)``, the same float64 bits, sooner.
+
+    NumPy sums a row of fewer than 8 numbers in order, first to last (beyond, pairwise): so
+    adding the squared differences column by column, over contiguous columns, gives the same
+    sums, 3-4 times sooner for 2 dimensions (a reduction over an axis of 2 is slow). Beyond 7
+    dimensions, NumPy's own sum.
+    """
+    if points.shape[1] >= 8:
+        return lambda centre: np.sum((points - centre) ** 2, axis=1)
+    columns = np.ascontiguousarray(points.T)
+
+    def squared_distances(centre: np.ndarray) -> np.ndarray:
+        total = np.square(columns[0] - centre[0])
+        for column, value in zip(columns[1:], centre[1:], strict=True):
+            total += np.square(column - value)
+        return total
+
+    return squared_distances
 
 
 _DIRECT_ASSIGNMENT_CELLS = 128
@@ -389,24 +412,98 @@ def _nearest_centres(points: np.ndarray, centres: np.ndarray) -> np.ndarray:
     )
 
 
+_BOUND_MARGIN = 1e-9
+"""How far apart (in distance) :func:`_lloyd`'s bounds must prove a point's nearest centre.
+
+The bounds are sums of float64 distances, off by far less (1e-13 after 300 iterations in the
+unit box); a point whose nearest two centres are nearer each other than this is searched
+afresh, as every point is by plain Lloyd.
+"""
+
+
+def _nearest_two(
+    points: np.ndarray, centres: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each point's nearest centre, its distance, and the distance of the nearest other one.
+
+    The nearest centre is :func:`_nearest_centres`' (the same distances, the same argmin; on the
+    k-d tree path, a point whose two nearest centres are within :data:`_BOUND_MARGIN` of each
+    other takes :func:`_nearest_centres`' own query).
+
+    Returns:
+        ``labels`` int64 ``(n,)``, ``own`` and ``other`` float64 ``(n,)`` Euclidean distances
+        (``other`` is ``inf`` for a single centre).
+    """
+    n = points.shape[0]
+    if centres.shape[0] == 1:
+        labels = np.zeros(n, np.int64)
+        other = np.full(n, np.inf)
+    elif centres.shape[0] > _DIRECT_ASSIGNMENT_CELLS:
+        distances, indices = scipy.spatial.cKDTree(centres).query(points, k=2)
+        labels = indices[:, 0].astype(np.int64)
+        near_tie = distances[:, 1] - distances[:, 0] <= _BOUND_MARGIN
+        if near_tie.any():
+            labels[near_tie] = _nearest_centres(points[near_tie], centres)
+        other = np.where(labels == indices[:, 0], distances[:, 1], distances[:, 0])
+    else:
+        labels = np.empty(n, np.int64)
+        other = np.empty(n)
+        block = 4096
+        for i in range(0, n, block):
+            squared = scipy.spatial.distance.cdist(points[i : i + block], centres, "sqeuclidean")
+            nearest = squared.argmin(1)
+            labels[i : i + block] = nearest
+            squared[np.arange(squared.shape[0]), nearest] = np.inf
+            other[i : i + block] = np.sqrt(squared.min(1))
+    own = np.sqrt(np.sum((points - centres[labels]) ** 2, axis=1))
+    return labels, own, other
+
+
+def _half_gaps(centres: np.ndarray) -> np.ndarray:
+    """Half the distance from each centre to its nearest other centre (``inf`` for one)."""
+    if centres.shape[0] == 1:
+        return np.full(1, np.inf)
+    return 0.5 * scipy.spatial.cKDTree(centres).query(centres, k=2)[0][:, 1]
+
+
 def _lloyd(
     points: np.ndarray, centres: np.ndarray, max_iterations: int, tolerance: float
 ) -> np.ndarray:
-    """Lloyd iterations; stops when the squared centre shift is below sklearn's threshold."""
+    """Lloyd iterations; stops when the squared centre shift is below sklearn's threshold.
+
+    The assignments are plain Lloyd's (every point to its nearest centre, as
+    :func:`_nearest_centres`), found with Hamerly's bounds (2010, "Making k-means even
+    faster"): each point keeps an upper bound on the distance to its centre and a lower bound
+    on the distance to every other, moved by the centres' shifts; a point whose bounds prove its
+    centre still nearest (by :data:`_BOUND_MARGIN`) skips the search. Once the centres settle,
+    few points are searched: the same centroids, sooner (with the column-wise seeding, a CVT of
+    1024 cells from 1.9 to 0.6 s, of 256 from 1.3 to 0.4 s).
+    """
     num_cells, dims = centres.shape
     threshold = tolerance * float(np.mean(np.var(points, axis=0)))
+    labels, upper, lower = _nearest_two(points, centres)
     for _ in range(max_iterations):
-        labels = _nearest_centres(points, centres)
         counts = np.bincount(labels, minlength=num_cells)
         sums = np.stack(
             [np.bincount(labels, weights=points[:, j], minlength=num_cells) for j in range(dims)],
             axis=1,
         )
         updated = np.where(counts[:, None] > 0, sums / np.maximum(counts, 1)[:, None], centres)
-        shift = float(np.sum((updated - centres) ** 2))
+        moves = updated - centres
+        shift = float(np.sum(moves**2))
         centres = updated
         if shift <= threshold:
             break
+        # the bounds after the move, then the points they no longer settle
+        moved = np.sqrt(np.sum(moves**2, axis=1))
+        upper += moved[labels]
+        lower -= moved.max()
+        bound = np.maximum(lower, _half_gaps(centres)[labels]) - _BOUND_MARGIN
+        check = np.flatnonzero(upper >= bound)
+        upper[check] = np.sqrt(np.sum((points[check] - centres[labels[check]]) ** 2, axis=1))
+        search = check[upper[check] >= bound[check]]
+        if search.size:
+            labels[search], upper[search], lower[search] = _nearest_two(points[search], centres)
     return centres
 
 
@@ -425,10 +522,11 @@ def cvt_centroids(
     drawn uniformly in ``[0, 1]^d``, k-means++ seeding, Lloyd iterations until the squared centre
     shift falls below ``tolerance`` times the mean data variance (sklearn's rule) or
     ``max_iterations``, then rescaled to the box. It runs on the host (NumPy, with SciPy's k-d tree
-    for the assignments, or the direct distances for up to 128 cells: 2 to 3 s for the default
-    1024 cells and 50,000 samples on one CPU core, 0.4 s for 16 cells), once per process for each
-    key, cell count, dimension and setting: later calls rescale the kept unit-box centroids. The
-    same key gives the same centroids.
+    for the assignments, or the direct distances for up to 128 cells, and Hamerly's bounds to
+    skip the searches they settle: 0.6 s for the default 1024 cells and 50,000 samples on one
+    CPU core, 0.2 s for 64 cells; ``benchmarks/bench_cvt.py``), once per process for each key,
+    cell count, dimension and setting: later calls rescale the kept unit-box centroids. The same
+    key gives the same centroids.
 
     Args:
         key: A single PRNG key.

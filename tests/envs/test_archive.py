@@ -70,6 +70,79 @@ def test_lloyd_assigns_each_point_to_its_nearest_centre_on_either_path(num_centr
     np.testing.assert_array_equal(labels, expected)
 
 
+@pytest.mark.parametrize("dims", [1, 2, 3, 6, 8, 9])
+def test_kmeans_plus_plus_seeds_as_written_down_bit_for_bit(dims):
+    # the running nearest distances, summed column by column below 8 dimensions: the seeding
+    # of NumPy's row sums, so a key's centroids stay what they were
+    points = np.random.default_rng(dims).random((3000, dims))
+    rng, twin = np.random.default_rng(7), np.random.default_rng(7)
+    seeded = archive._kmeans_plus_plus(rng, points, 50)
+    expected = np.empty((50, dims))
+    expected[0] = points[twin.integers(len(points))]
+    nearest = np.sum((points - expected[0]) ** 2, axis=1)
+    for i in range(1, 50):
+        cumulative = np.cumsum(nearest)
+        index = np.searchsorted(cumulative, twin.random() * cumulative[-1], side="right")
+        expected[i] = points[min(index, len(points) - 1)]
+        nearest = np.minimum(nearest, np.sum((points - expected[i]) ** 2, axis=1))
+    np.testing.assert_array_equal(seeded, expected)
+
+
+def _plain_lloyd(points, centres, max_iterations, tolerance):
+    """Lloyd's algorithm as written down: every point searched in every iteration."""
+    threshold = tolerance * float(np.mean(np.var(points, axis=0)))
+    for _ in range(max_iterations):
+        labels = archive._nearest_centres(points, centres)
+        counts = np.bincount(labels, minlength=len(centres))
+        sums = np.stack(
+            [np.bincount(labels, weights=column, minlength=len(centres)) for column in points.T],
+            axis=1,
+        )
+        updated = np.where(counts[:, None] > 0, sums / np.maximum(counts, 1)[:, None], centres)
+        shift, centres = float(np.sum((updated - centres) ** 2)), updated
+        if shift <= threshold:
+            break
+    return centres
+
+
+@pytest.mark.parametrize(
+    ("num_centres", "dims", "tolerance"),
+    [
+        (1, 2, 1e-4),
+        (16, 2, 1e-4),
+        (128, 2, 0.0),
+        (200, 2, 1e-4),
+        (64, 3, 1e-4),
+        (40, 1, 0.0),
+        (32, 6, 1e-4),
+        (300, 2, 0.0),
+    ],
+)
+def test_lloyd_with_bounds_gives_plain_lloyds_centroids_bit_for_bit(num_centres, dims, tolerance):
+    # Hamerly's bounds only skip searches whose outcome they prove: the same assignments in
+    # every iteration, so the same sums, the same stopping iteration and the same centroids
+    # (tolerance 0: all 60 iterations, through the settled phase where most points skip)
+    rng = np.random.default_rng(num_centres + dims)
+    points = rng.random((6000, dims))
+    start = archive._kmeans_plus_plus(rng, points, num_centres)
+    expected = _plain_lloyd(points, start.copy(), 60, tolerance)
+    np.testing.assert_array_equal(archive._lloyd(points, start.copy(), 60, tolerance), expected)
+
+
+def test_lloyd_with_bounds_searches_again_the_points_of_tied_centres():
+    # points exactly halfway between two centres, and two coincident centres: the bounds prove
+    # nothing there, and the searches give what plain Lloyd gives
+    points = np.array([[0.5, 0.0], [0.5, 1.0], [0.0, 0.5], [1.0, 0.5], [0.25, 0.25]] * 40)
+    for centres in (
+        np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0]]),
+        np.array([[0.5, 0.5], [0.5, 0.5], [0.0, 0.0]]),
+    ):
+        np.testing.assert_array_equal(
+            archive._lloyd(points, centres.copy(), 20, 0.0),
+            _plain_lloyd(points, centres.copy(), 20, 0.0),
+        )
+
+
 def test_cvt_rejects_bad_arguments():
     with pytest.raises(ValueError, match="num_samples must be >= num_cells"):
         archive.cvt_centroids(jax.random.key(0), 64, descriptor_bounds=UNIT_BOX, num_samples=10)
