@@ -403,13 +403,19 @@ def _nearest_centres(points: np.ndarray, centres: np.ndarray) -> np.ndarray:
     """
     if centres.shape[0] > _DIRECT_ASSIGNMENT_CELLS:
         return scipy.spatial.cKDTree(centres).query(points)[1]
+    return np.concatenate([squared.argmin(1) for _, squared in _squared_blocks(points, centres)])
+
+
+def _squared_blocks(points: np.ndarray, centres: np.ndarray):
+    """``(first row, squared distances (rows, C))`` of the points in blocks of 4096 rows."""
     block = 4096
-    return np.concatenate(
-        [
-            scipy.spatial.distance.cdist(points[i : i + block], centres, "sqeuclidean").argmin(1)
-            for i in range(0, points.shape[0], block)
-        ]
-    )
+    for i in range(0, points.shape[0], block):
+        yield i, scipy.spatial.distance.cdist(points[i : i + block], centres, "sqeuclidean")
+
+
+def _distances_to(points: np.ndarray, centres: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """Each point's Euclidean distance to its centre ``centres[labels]``."""
+    return np.sqrt(np.sum((points - centres[labels]) ** 2, axis=1))
 
 
 _BOUND_MARGIN = 1e-9
@@ -448,15 +454,12 @@ def _nearest_two(
     else:
         labels = np.empty(n, np.int64)
         other = np.empty(n)
-        block = 4096
-        for i in range(0, n, block):
-            squared = scipy.spatial.distance.cdist(points[i : i + block], centres, "sqeuclidean")
+        for i, squared in _squared_blocks(points, centres):
             nearest = squared.argmin(1)
-            labels[i : i + block] = nearest
-            squared[np.arange(squared.shape[0]), nearest] = np.inf
-            other[i : i + block] = np.sqrt(squared.min(1))
-    own = np.sqrt(np.sum((points - centres[labels]) ** 2, axis=1))
-    return labels, own, other
+            labels[i : i + len(nearest)] = nearest
+            squared[np.arange(len(nearest)), nearest] = np.inf
+            other[i : i + len(nearest)] = np.sqrt(squared.min(1))
+    return labels, _distances_to(points, centres, labels), other
 
 
 def _half_gaps(centres: np.ndarray) -> np.ndarray:
@@ -500,7 +503,7 @@ def _lloyd(
         lower -= moved.max()
         bound = np.maximum(lower, _half_gaps(centres)[labels]) - _BOUND_MARGIN
         check = np.flatnonzero(upper >= bound)
-        upper[check] = np.sqrt(np.sum((points[check] - centres[labels[check]]) ** 2, axis=1))
+        upper[check] = _distances_to(points[check], centres, labels[check])
         search = check[upper[check] >= bound[check]]
         if search.size:
             labels[search], upper[search], lower[search] = _nearest_two(points[search], centres)
