@@ -3,9 +3,9 @@
 :func:`uqd_envs.archive.cvt_centroids` computes a key's centroids once per process (k-means++
 seeding, then Lloyd iterations with Hamerly's bounds, on 50,000 uniform samples); every run of
 a new seed, and every fresh process (a ``uqd`` command, a sweep worker), pays one computation.
-Each figure is the median of ``--repeats`` computations with the process's kept centroids
-cleared before each; QDax's ``compute_cvt_centroids`` (scikit-learn's ``KMeans``, one
-k-means++ start) runs on the same sizes.
+Each figure is the median of ``--repeats`` computations (after one outside the figures) with
+the process's kept centroids cleared before each; QDax's ``compute_cvt_centroids``
+(scikit-learn's ``KMeans``, one k-means++ start) runs on the same sizes.
 
 Usage::
 
@@ -17,15 +17,13 @@ Writes ``bench_cvt.json`` and ``bench_cvt.md`` into ``--out``.
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
-import time
 from pathlib import Path
 
 import jax
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import machine, write_results
+from _common import machine, time_call, write_results
 
 from uqd_envs import archive
 
@@ -39,15 +37,6 @@ except ImportError:  # pragma: no cover - depends on the environment
 NUM_SAMPLES = 50_000
 
 
-def _median_s(fn, repeats: int) -> tuple[float, list[float]]:
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times), times
-
-
 def bench_cells(num_cells: int, dims: int, repeats: int, num_samples: int) -> dict:
     bounds = ((0.0,) * dims, (1.0,) * dims)
 
@@ -57,15 +46,17 @@ def bench_cells(num_cells: int, dims: int, repeats: int, num_samples: int) -> di
             jax.random.key(0), num_cells, descriptor_bounds=bounds, num_samples=num_samples
         ).block_until_ready()
 
-    ours()  # (JAX's few eager operations compiled once, outside the figures)
+    # a first call outside the figures (JAX's few eager operations compile), then the repeats
     record = {"cells": num_cells, "dims": dims, "num_samples": num_samples}
-    record["uqd_s"], record["uqd_times"] = _median_s(ours, repeats)
+    record["uqd"] = time_call(ours, repeats=repeats, min_seconds=0)
+    record["uqd_s"] = record["uqd"]["median_s"]
     if HAVE_QDAX:
 
         def theirs():
-            compute_cvt_centroids(dims, num_samples, num_cells, 0.0, 1.0, jax.random.key(0))
+            return compute_cvt_centroids(dims, num_samples, num_cells, 0.0, 1.0, jax.random.key(0))
 
-        record["qdax_s"], record["qdax_times"] = _median_s(theirs, max(1, repeats // 2))
+        record["qdax"] = time_call(theirs, repeats=max(1, repeats // 2), min_seconds=0)
+        record["qdax_s"] = record["qdax"]["median_s"]
         record["ratio_qdax_over_uqd"] = record["qdax_s"] / record["uqd_s"]
     return record
 

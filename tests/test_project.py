@@ -225,5 +225,5 @@ def test_cvt_benchmark_runs_at_smoke_scale(tmp_path):
     smoke = ["--repeats", "1", "--cells", "8", "--dims", "2", "3", "--num-samples", "500"]
     payload = _benchmark("bench_cvt").main([*smoke, "--out", str(tmp_path)])
     assert [(r["cells"], r["dims"]) for r in payload["results"]] == [(8, 2), (8, 3)]
-    assert all(r["uqd_s"] > 0 and len(r["uqd_times"]) == 1 for r in payload["results"])
+    assert all(r["uqd_s"] > 0 and r["uqd"]["repeats"] == 1 for r in payload["results"])
     assert (tmp_path / "bench_cvt.json").exists() and (tmp_path / "bench_cvt.md").exists()

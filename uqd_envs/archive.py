@@ -480,7 +480,7 @@ def _lloyd(
     on the distance to every other, moved by the centres' shifts; a point whose bounds prove its
     centre still nearest (by :data:`_BOUND_MARGIN`) skips the search. Once the centres settle,
     few points are searched: the same centroids, sooner (with the column-wise seeding, a CVT of
-    1024 cells from 1.9 to 0.6 s, of 256 from 1.3 to 0.4 s).
+    1024 cells from 1.5 to 0.45 s, of 256 from 1.0 to 0.3 s).
     """
     num_cells, dims = centres.shape
     threshold = tolerance * float(np.mean(np.var(points, axis=0)))
@@ -526,8 +526,8 @@ def cvt_centroids(
     shift falls below ``tolerance`` times the mean data variance (sklearn's rule) or
     ``max_iterations``, then rescaled to the box. It runs on the host (NumPy, with SciPy's k-d tree
     for the assignments, or the direct distances for up to 128 cells, and Hamerly's bounds to
-    skip the searches they settle: 0.6 s for the default 1024 cells and 50,000 samples on one
-    CPU core, 0.2 s for 64 cells; ``benchmarks/bench_cvt.py``), once per process for each key,
+    skip the searches they settle: 0.45 s for the default 1024 cells and 50,000 samples on one
+    CPU core, 0.15 s for 64 cells; ``benchmarks/bench_cvt.py``), once per process for each key,
     cell count, dimension and setting: later calls rescale the kept unit-box centroids. The same
     key gives the same centroids.
 
