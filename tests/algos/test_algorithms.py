@@ -244,8 +244,19 @@ REPLICATION = dict(log_every=30, num_reevals=64, num_cells=256, progress=False)
 
 @pytest.fixture(scope="module")
 def replication():
+    # The staged loop gives the fused scan's runs (test_staged_and_host_loops_match_the_fused_
+    # scan) and compiles only an ask and a tell: 1.5 s less per algorithm. Adaptive sampling's
+    # staged loop has one round per evaluation, 30 x 1024 here, and its fused scan is 19 s sooner.
     return {
-        name: uqd_algos.run(name, "arm-v0", 1024, 30, jax.random.key(0), **REPLICATION).final
+        name: uqd_algos.run(
+            name,
+            "arm-v0",
+            1024,
+            30,
+            jax.random.key(0),
+            fused=name == "adaptive-sampling",
+            **REPLICATION,
+        ).final
         for name in uqd_algos.list_algorithms()
         # the algorithms that rank by QD-Score's fitness: not the trade-off family, which picks
         # elites for their reproducibility (tests/algos/test_reproducibility.py, test_mome_r.py)
