@@ -112,7 +112,11 @@ class EpisodeBatch:
         raise NotImplementedError
 
     def close(self) -> None:
-        """Frees the simulations and the renderer."""
+        """Frees the simulations and the renderer and ends the episodes.
+
+        The next :meth:`step` then raises ``RuntimeError`` until a :meth:`reset` of every row
+        starts new episodes, as for a new batch.
+        """
 
 
 @functools.cache
@@ -293,6 +297,7 @@ class PhysicsEpisodes(EpisodeBatch):
             self._renderer.close()
             self._renderer = None
         self.simulator.close()
+        self.states = None
 
 
 class AntEpisodes(PhysicsEpisodes):
@@ -407,6 +412,10 @@ class _OneStepEpisodes(EpisodeBatch):
 
     def _show(self, index, actions, descriptor) -> None:
         raise NotImplementedError
+
+    def close(self):
+        """See :class:`EpisodeBatch`."""
+        self._shown = None
 
 
 class ArmEpisodes(_OneStepEpisodes):

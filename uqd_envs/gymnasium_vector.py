@@ -30,6 +30,9 @@ Gymnasium 1.x conventions:
   environments whose episode ended at this step.
 - ``render()`` returns the frames of the first ``render_envs`` environments (default 1) as a
   tuple, with ``render_mode="rgb_array"``.
+- ``close()`` frees the simulations and the renderer and ends the episodes: a ``step()`` then
+  raises ``RuntimeError`` until a ``reset()`` of every environment, after which the env runs
+  as a new one (so does a closed single environment).
 
 Unlike ``SyncVectorEnv``, a step with a NaN or infinite action for an environment that it steps
 raises ``ValueError`` before any environment moves.
@@ -325,8 +328,10 @@ class UncertainVectorEnv(VectorEnv):
         return tuple(self._batch.render(i) for i in range(self.render_envs))
 
     def close_extras(self, **kwargs: Any) -> None:
-        """Frees the simulations and the renderer."""
+        """Frees the simulations and the renderer; a closed env steps again after a reset()."""
         self._batch.close()
+        self._observations = None
+        self._autoreset[:] = False
 
 
 class _PhysicsVectorEnv(UncertainVectorEnv):

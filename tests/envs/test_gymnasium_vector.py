@@ -89,6 +89,31 @@ def test_the_vector_env_is_the_sync_vector_env_of_single_envs(env_id, mode):
     sync.close()
 
 
+@pytest.mark.parametrize("env_id", ["UncertainAnt-v0", "UncertainArm-v0", "UncertainSphere-v0"])
+def test_a_closed_env_steps_only_after_a_reset_and_then_as_a_new_one(env_id):
+    # one of each batch: physics, the Arm's and a one-shot task's
+    options = _options(env_id)
+    fresh = gymnasium.make_vec(env_id, num_envs=NUM_ENVS, **options)
+    closed = gymnasium.make_vec(env_id, num_envs=NUM_ENVS, **options)
+    single = gymnasium.make(env_id, **options)
+    actions = np.stack([closed.single_action_space.sample() for _ in range(NUM_ENVS)])
+    closed.reset(seed=5)
+    closed.step(actions)
+    closed.close()
+    single.reset(seed=5)
+    single.close()
+    with pytest.raises(RuntimeError, match=r"reset\(\) before step\(\)"):
+        closed.step(actions)
+    with pytest.raises(RuntimeError, match=r"reset\(\) before step\(\)"):
+        single.step(actions[0])
+    with pytest.raises(RuntimeError, match=r"reset\(\) every environment"):
+        closed.reset(options={"reset_mask": np.array([True] + [False] * (NUM_ENVS - 1))})
+    _same(closed.reset(seed=7), fresh.reset(seed=7), "reset after close")
+    _same(closed.step(actions), fresh.step(actions), "step after close")
+    fresh.close()
+    closed.close()
+
+
 def test_make_vec_uses_the_native_vector_env_by_default_and_it_renders():
     env = gymnasium.make_vec(
         "UncertainAnt-v0", num_envs=4, threads=1, render_mode="rgb_array", render_envs=2
