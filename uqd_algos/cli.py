@@ -4,7 +4,8 @@
 * ``uqd algorithms``: the registered algorithms, their defaults and budgets.
 * ``uqd run --task arm-v0 --algorithm archive-sampling --sampling-size 4096 --generations 500
   --seed 0 --out DIR``: one run; writes ``rows.csv``, ``rows.parquet``, ``archives.npz`` and
-  ``run.json`` into ``DIR``.
+  ``run.json`` into ``DIR``. A ``DIR`` that already holds a run is refused before the run
+  starts, unless ``--overwrite``.
 * ``uqd sweep CONFIG --out DIR [--workers N | --executor ray]``: every run of a YAML/TOML
   config into a result store; run it again to resume (see :mod:`uqd_algos.experiments`).
 * ``uqd report RESULTS --out DIR``: the paper's plots and tables from a result store.
@@ -80,8 +81,14 @@ def _make_task(args):
     return uqd_envs.make(args.task, **_task_options(args))
 
 
+RUN_FILES = ("rows.csv", "rows.parquet", "archives.npz", "run.json")
+"""The files :func:`write_run` writes into a run's directory."""
+
+
 def write_run(result, out: Path, task_options=None) -> list[Path]:
     """Writes a :class:`~uqd_algos.RunResult` into ``out`` (created); returns the files.
+
+    The files are :data:`RUN_FILES`; those of an earlier run in ``out`` are replaced.
 
     ``task_options`` (the options the task was made with) are recorded in ``run.json``.
     """
@@ -94,16 +101,13 @@ def write_run(result, out: Path, task_options=None) -> list[Path]:
 
     out.mkdir(parents=True, exist_ok=True)
     columns = result.columns()
-    rows_csv = out / "rows.csv"
+    rows_csv, rows_parquet, archives, meta = (out / name for name in RUN_FILES)
     with rows_csv.open("w", newline="") as handle:
         writer = csv.writer(handle)
         writer.writerow(columns)
         writer.writerows(zip(*columns.values(), strict=True))
-    rows_parquet = out / "rows.parquet"
     pq.write_table(pa.table({k: pa.array(v) for k, v in columns.items()}), rows_parquet)
-    archives = out / "archives.npz"
     np.savez(archives, **result_arrays(result))
-    meta = out / "run.json"
     meta.write_text(
         json.dumps(
             {
@@ -217,6 +221,20 @@ def _writable_directory(flag: str, path: Path) -> Path:
     return path
 
 
+def _refuse_to_replace_a_run(flag: str, path: Path) -> None:
+    """Refuses an output directory that already holds a run's results (see :data:`RUN_FILES`).
+
+    Raises:
+        ValueError: Naming the directory and the files found in it.
+    """
+    found = [name for name in RUN_FILES if (path / name).exists()]
+    if found:
+        raise ValueError(
+            f"{flag} {path} already holds a run ({', '.join(found)}): choose another "
+            "directory, or pass --overwrite to replace it"
+        )
+
+
 def _write_or_fall_back(result, out: Path, task_options) -> tuple[list[Path], int]:
     """``write_run``; if it fails, the results go to a fresh temporary directory instead.
 
@@ -238,6 +256,8 @@ def _write_or_fall_back(result, out: Path, task_options) -> tuple[list[Path], in
 
 
 def _cmd_run(args) -> int:
+    if not args.overwrite:
+        _refuse_to_replace_a_run("--out", Path(args.out))
     out = _writable_directory("--out", Path(args.out))
     task = _make_task(args)
     result = _run(args, args.algorithm, task)
@@ -549,6 +569,12 @@ def _parser() -> argparse.ArgumentParser:
     run = command("run", "run one algorithm on one task")
     common(run, sampling_size=4096, generations=500, log_every=50, out="uqd-run")
     run.add_argument("--algorithm", required=True, help="a registered algorithm (uqd algorithms)")
+    run.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace the results of a run already in --out (without it, such an --out is "
+        "refused before the run starts)",
+    )
     run.set_defaults(func=_cmd_run)
 
     sweep = command("sweep", "run (or resume) every run of a config")

@@ -204,6 +204,7 @@ def test_task_options_reach_the_task_and_its_run_json(tmp_path, capsys):
     assert meta["task_options"] == {"backend": "mujoco", "episode_length": 3, "threads": None}
     # the task validates its options with its usual errors
     argv[argv.index("backend=mujoco")] = "backend=bullet"
+    argv[argv.index(str(out))] = str(tmp_path / "bullet")
     assert main(argv) == 2
     assert "backend must be one of ('brax', 'mujoco'), got 'bullet'" in capsys.readouterr().err
 
@@ -223,6 +224,28 @@ def test_run_checks_its_out_directory_before_running(tmp_path, capsys, monkeypat
         error = capsys.readouterr().err.strip()
         assert len(error.splitlines()) == 1 and message in error and str(out) in error, error
     assert calls == []
+
+
+def test_run_refuses_an_out_that_holds_a_run_unless_told_to_overwrite(tmp_path, capsys):
+    out = tmp_path / "out"
+    argv = ["run", "--algorithm", "map-elites", "--sampling-size", "64", "--generations", "1"]
+    argv += ["--num-reevals", "2", "--num-cells", "8", "--out", str(out), "--quiet"]
+    assert main(argv) == 0
+    first = (out / "run.json").read_text()
+    capsys.readouterr()
+    # another seed into the same directory: refused, and the first run's files are untouched
+    assert main([*argv, "--seed", "1"]) == 2
+    error = capsys.readouterr().err.strip()
+    assert len(error.splitlines()) == 1, error
+    assert f"--out {out} already holds a run" in error and "--overwrite" in error, error
+    assert (out / "run.json").read_text() == first
+    # --overwrite replaces it
+    assert main([*argv, "--seed", "1", "--overwrite"]) == 0
+    assert (out / "run.json").read_text() != first
+    # an empty existing directory (or one with other files) is no run
+    (tmp_path / "empty").mkdir()
+    argv[argv.index(str(out))] = str(tmp_path / "empty")
+    assert main(argv) == 0
 
 
 def test_a_run_whose_write_fails_keeps_its_results_and_says_where(tmp_path, capsys, monkeypatch):
