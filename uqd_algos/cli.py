@@ -139,7 +139,11 @@ def _cmd_tasks(args) -> int:
     if args.markdown:
         print(uqd_envs.registry.catalogue_markdown(), end="")
         return 0
-    table = Table(title="uqd_envs tasks")
+    table = Table(
+        title="uqd_envs tasks",
+        caption="noise: the noise model on the outcome or the genotype; + random sim: the "
+        "simulation draws from the key too (reset noise)",
+    )
     for column in ("id", "genes", "descriptor box", "qd_offset", "noise", "backends"):
         table.add_column(column)
     for task_id in uqd_envs.list_tasks():
@@ -150,10 +154,10 @@ def _cmd_tasks(args) -> int:
             str(spec.genotype_size),
             " x ".join(f"[{lo:g}, {hi:g}]" for lo, hi in zip(low, high, strict=True)),
             f"{spec.qd_offset:g}",
-            type(spec.noise).__name__,
+            type(spec.noise).__name__ + ("" if spec.deterministic_simulation else " + random sim"),
             ", ".join(spec.backends),
         )
-    Console(width=max(Console().width, 110)).print(table)
+    Console(width=max(Console().width, 130)).print(table)  # wide enough for every id
     return 0
 
 

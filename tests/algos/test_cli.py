@@ -17,6 +17,11 @@ def test_tasks_and_algorithms_list_the_registries(capsys):
     assert main(["tasks"]) == 0
     out = capsys.readouterr().out
     assert "arm-v0" in out and "arm-fitprop-desc-v0" in out
+    assert "…" not in out  # no id or noise model cut short
+    # a task whose uncertainty is in its simulation (the Walker's reset noise) says so
+    rows = {line.split()[1]: line for line in out.splitlines() if line.startswith("│")}
+    assert "NoNoise + random sim" in rows["walker-v0"], rows["walker-v0"]
+    assert "random sim" not in rows["walker-deterministic-v0"], rows["walker-deterministic-v0"]
     assert main(["algorithms", "--sampling-size", "1024"]) == 0
     out = capsys.readouterr().out
     assert "parallel-adaptive-sampling" in out and "undefined" in out and "2049" in out
