@@ -41,7 +41,13 @@ def _task_spec(task: Any):
         return task
     if isinstance(task, str):
         return uqd_envs.get_spec(task)
-    raise TypeError(f"task must be a task id, a Task or a TaskSpec, got {type(task).__name__}")
+    task_id = getattr(getattr(task, "unwrapped", None), "task_id", None)
+    if isinstance(task_id, str):  # a uqdbench Gymnasium environment, single or vector
+        return uqd_envs.get_spec(task_id)
+    raise TypeError(
+        "task must be a task id, a Task, a TaskSpec or a uqdbench Gymnasium environment, got "
+        f"{type(task).__name__}"
+    )
 
 
 def _controllers() -> dict[Callable, Callable[[np.ndarray], Policy]]:
@@ -54,7 +60,17 @@ def _controllers() -> dict[Callable, Callable[[np.ndarray], Policy]]:
     def mlp(layout, scale=None):
         def build(genotypes):
             act = layout.batch_on_host(genotypes, scale)
-            return lambda observations, step=0: act(observations)
+            expected = (len(genotypes), layout.layer_sizes[0])
+
+            def policy(observations, step=0):
+                if np.shape(observations) != expected:
+                    raise ValueError(
+                        f"observations must have {expected[1]} values per genotype, shape "
+                        f"{expected}, got shape {np.shape(observations)}"
+                    )
+                return act(observations)
+
+            return policy
 
         return build
 
@@ -84,7 +100,8 @@ def genotype_policy(task: Any, genotypes: Any) -> Policy:
     """The policy a task runs for a genotype, or for a batch of them.
 
     Args:
-        task: A task id, :class:`uqd_envs.Task` or :class:`uqd_envs.TaskSpec`.
+        task: A task id, :class:`uqd_envs.Task`, :class:`uqd_envs.TaskSpec` or a uqdbench
+            Gymnasium environment (``gymnasium.make`` or ``make_vec``, wrapped or not).
         genotypes: One genotype ``(G,)`` or a batch ``(B, G)`` (float, no NaN).
 
     Returns:
@@ -97,7 +114,8 @@ def genotype_policy(task: Any, genotypes: Any) -> Policy:
     Raises:
         TypeError: For a task of another type, or non-float genotypes.
         ValueError: For an unknown task, genotypes of the wrong size or with NaN, or a task
-            with episodes whose controller uqdbench does not know (a plugin's).
+            with episodes whose controller uqdbench does not know (a plugin's); the policy of
+            an MLP raises it for observations of another shape.
     """
     import uqd_envs
 

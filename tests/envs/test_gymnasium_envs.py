@@ -96,6 +96,16 @@ def test_rollout_and_genotype_policy_refuse_what_they_cannot_run():
     cut = gymnasium.wrappers.TimeLimit(env, max_episode_steps=2)
     with pytest.raises(RuntimeError, match="ended at step 2 without its fitness"):
         uqd_envs.rollout(cut, np.zeros(296, np.float32), 0)
+    # an MLP's policy names the observation shape it takes; the environment names its task
+    policy = uqd_envs.genotype_policy(env, np.zeros((2, 296)))
+    assert policy(np.zeros((2, 27))).shape == (2, 8)
+    for observations in (np.zeros((2, 26)), np.zeros((3, 27)), np.zeros(27)):
+        with pytest.raises(ValueError, match=r"27 values per genotype, shape \(2, 27\)"):
+            policy(observations)
+    with pytest.raises(ValueError, match=r"shape \(1, 27\), got shape \(1, 26\)"):
+        uqd_envs.genotype_policy("ant-v0", np.zeros(296))(np.zeros(26))
+    with pytest.raises(TypeError, match="a uqdbench Gymnasium environment, got int"):
+        uqd_envs.genotype_policy(3, np.zeros(296))
     # a one-step task's policy is its genotype, which the environment evaluates
     genome = np.linspace(0.1, 0.9, 8)
     np.testing.assert_array_equal(
