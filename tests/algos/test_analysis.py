@@ -243,3 +243,27 @@ def test_runs_of_one_task_on_two_backends_are_never_pooled(store, tmp_path):
 def test_report_of_an_empty_directory_is_a_clear_error(tmp_path, capsys):
     assert main(["report", str(tmp_path), "--out", str(tmp_path / "out")]) == 2
     assert "no runs in" in capsys.readouterr().err
+
+
+def test_metrics_are_drawn_against_the_sampling_sizes_on_a_log_axis(tmp_path, monkeypatch):
+    import matplotlib.pyplot as plt
+
+    from uqd_algos.analysis import plots
+
+    figures = []
+    monkeypatch.setattr(plt, "close", figures.append)  # keep the figure to look at it
+    records = [
+        {"task": "arm-v0", "label": label, "sampling_size": size, "qd_score_loss": loss}
+        for label in ("a", "b")
+        for size, loss in ((64, 0.2), (256, 0.1), (1024, 0.05))
+    ]
+    metrics = [("qd_score_loss", "QD-Score loss (%)", 100)]
+    plots.metric_vs_sampling_size(records, "arm-v0", metrics, tmp_path / "f.png")
+    (axis,) = figures[0].axes
+    assert axis.get_xscale() == "log" and axis.xaxis.get_transform().base == 2
+    assert list(axis.get_xticks()) == [64, 256, 1024]
+    assert [tick.get_text() for tick in axis.get_xticklabels()] == ["64", "256", "1024"]
+    np.testing.assert_array_equal(axis.lines[0].get_xdata(), [64, 256, 1024])
+    np.testing.assert_allclose(axis.lines[0].get_ydata(), [20.0, 10.0, 5.0])
+    monkeypatch.undo()
+    plt.close(figures[0])

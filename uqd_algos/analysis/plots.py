@@ -7,8 +7,8 @@
 * :func:`tradeoff_plot`: mean corrected fitness against reproducibility of the final archives,
   one point per (algorithm, sampling size) with quartile bars (the performance-reproducibility
   papers' main figure).
-* :func:`metric_vs_sampling_size`: a metric against ``log2 S``, the median over replications
-  with the quartile band, one line per algorithm (QD-Score loss, RS, FRS...).
+* :func:`metric_vs_sampling_size`: a metric against ``S`` on a log axis, the median over
+  replications with the quartile band, one line per algorithm (QD-Score loss, RS, FRS...).
 * :func:`archive_heatmaps`: archives over their CVT cells (each point of the descriptor box
   coloured by the value of its nearest centroid), one panel per algorithm, one colour scale.
 """
@@ -171,7 +171,7 @@ def metric_vs_sampling_size(
     *,
     title: str | None = None,
 ) -> Path:
-    """Metrics against ``log2 S``: median and quartile band per algorithm.
+    """Metrics against ``S`` (a base-2 log axis): median and quartile band per algorithm.
 
     Args:
         records: Per-run summaries.
@@ -193,10 +193,10 @@ def metric_vs_sampling_size(
             if not sizes:
                 continue
             stats = np.array([quartiles(groups[(label, s)]) for s in sizes]) * scale
-            x = np.log2(sizes)
-            axis.plot(x, stats[:, 1], marker="o", color=colours[label], label=label)
-            axis.fill_between(x, stats[:, 0], stats[:, 2], color=colours[label], alpha=0.2)
-        axis.set_xlabel("log2 sampling size")
+            axis.plot(sizes, stats[:, 1], marker="o", color=colours[label], label=label)
+            axis.fill_between(sizes, stats[:, 0], stats[:, 2], color=colours[label], alpha=0.2)
+        _sizes_axis(axis, sorted({s for (_, s) in groups}))
+        axis.set_xlabel("sampling size S (log scale)")
         axis.set_ylabel(name)
     axes[0][0].legend(fontsize=7)
     figure.suptitle(f"{title or task}: median and quartiles over replications")
@@ -204,6 +204,15 @@ def metric_vs_sampling_size(
     figure.savefig(path, dpi=110)
     plt.close(figure)
     return path
+
+
+def _sizes_axis(axis, sizes: Sequence[int]) -> None:
+    """A base-2 log x axis whose ticks are the ``sizes`` plotted, labelled as integers."""
+    from matplotlib.ticker import NullLocator
+
+    axis.set_xscale("log", base=2)
+    axis.set_xticks(sizes, [str(int(size)) for size in sizes])
+    axis.xaxis.set_minor_locator(NullLocator())
 
 
 def archive_heatmaps(

@@ -182,7 +182,7 @@ def reeval_study(
 
 def write_reeval_study(study: ReevalStudy, out: str | os.PathLike) -> list[Path]:
     """Writes ``reeval_study.csv``, ``reeval_study.json`` and ``reeval_study.png`` into ``out``."""
-    from uqd_algos.analysis.plots import _pyplot
+    from uqd_algos.analysis.plots import _pyplot, _sizes_axis
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -197,7 +197,7 @@ def write_reeval_study(study: ReevalStudy, out: str | os.PathLike) -> list[Path]
     for axis, quantity in zip(axes, ("descriptor", "fitness"), strict=True):
         for statistic, colour in zip(STATISTICS, ("tab:blue", "tab:orange"), strict=True):
             mine = [r for r in rows if r["quantity"] == quantity and r["statistic"] == statistic]
-            x = np.log2([r["M"] for r in mine])
+            x = [r["M"] for r in mine]
             axis.plot(
                 x, [r["median_error"] for r in mine], marker="o", color=colour, label=statistic
             )
@@ -208,7 +208,8 @@ def write_reeval_study(study: ReevalStudy, out: str | os.PathLike) -> list[Path]
                 color=colour,
                 alpha=0.2,
             )
-        axis.set_xlabel("log2 M")
+        _sizes_axis(axis, sorted({r["M"] for r in rows}))
+        axis.set_xlabel("re-evaluations M (log scale)")
         axis.set_ylabel(f"{quantity} error (median, quartiles)")
         axis.legend()
     figure.suptitle(

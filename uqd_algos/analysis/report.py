@@ -15,7 +15,7 @@
   best-solution Pareto plot: every algorithm scored on each cell's best solution),
   ``tradeoff_<task>.png`` (mean corrected fitness against reproducibility of the final
   archives: the performance-reproducibility papers' main figure),
-  ``vs_sampling_size_<task>.png`` (QD-Score loss, RS and FRS against log2 S) and, for 2-D
+  ``vs_sampling_size_<task>.png`` (QD-Score loss, RS and FRS against S, log axis) and, for 2-D
   descriptors, archives of each algorithm at the largest sampling size, lowest seed:
   ``archives_<task>.png`` (corrected fitness), ``descriptor_std_<task>.png``,
   ``reproducibility_<task>.png`` and ``fitness_reproducibility_<task>.png`` (the per-cell
