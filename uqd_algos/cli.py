@@ -231,7 +231,13 @@ def _refuse_to_replace_a_run(flag: str, path: Path) -> None:
     Raises:
         ValueError: Naming the directory and the files found in it.
     """
-    found = [name for name in RUN_FILES if (path / name).exists()]
+    found = []
+    for name in RUN_FILES:
+        try:
+            if (path / name).exists():
+                found.append(name)
+        except OSError:  # an unreadable directory: _writable_directory says why
+            break
     if found:
         raise ValueError(
             f"{flag} {path} already holds a run ({', '.join(found)}): choose another "

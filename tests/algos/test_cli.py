@@ -253,6 +253,20 @@ def test_run_refuses_an_out_that_holds_a_run_unless_told_to_overwrite(tmp_path, 
     assert main(argv) == 0
 
 
+def test_an_unreadable_out_is_left_to_the_writability_check(tmp_path, monkeypatch):
+    from uqd_algos import cli
+
+    real_exists = Path.exists
+
+    def exists(path, **kwargs):  # as stat() in a directory without search permission
+        if path.name in cli.RUN_FILES:
+            raise PermissionError(13, "Permission denied", str(path))
+        return real_exists(path, **kwargs)
+
+    monkeypatch.setattr(Path, "exists", exists)
+    cli._refuse_to_replace_a_run("--out", tmp_path)  # no PermissionError: nothing found
+
+
 def test_a_run_whose_write_fails_keeps_its_results_and_says_where(tmp_path, capsys, monkeypatch):
     from uqd_algos import cli
 
