@@ -537,7 +537,7 @@ def _parser() -> argparse.ArgumentParser:
             "pipeline=mjx (the task checks them)",
         )
 
-    def common(sub, *, sampling_size, generations, log_every, out):
+    def common(sub, *, sampling_size, generations, log_every, out, out_help):
         task_arguments(sub)
         sub.add_argument(
             "--sampling-size",
@@ -562,7 +562,7 @@ def _parser() -> argparse.ArgumentParser:
             help="M, the corrected metrics' re-evaluations per cell",
         )
         sub.add_argument("--num-cells", type=_positive_int, default=1024, help="CVT cells")
-        sub.add_argument("--out", default=out, help="the output directory")
+        sub.add_argument("--out", default=out, help=out_help)
         sub.add_argument("--quiet", action="store_true", help="no progress bar")
         devices(sub)
 
@@ -577,7 +577,14 @@ def _parser() -> argparse.ArgumentParser:
         )
 
     run = command("run", "run one algorithm on one task")
-    common(run, sampling_size=4096, generations=500, log_every=50, out="uqd-run")
+    common(
+        run,
+        sampling_size=4096,
+        generations=500,
+        log_every=50,
+        out="uqd-run",
+        out_help="the output directory (one that holds a run is refused: see --overwrite)",
+    )
     run.add_argument("--algorithm", required=True, help="a registered algorithm (uqd algorithms)")
     run.add_argument(
         "--overwrite",
@@ -678,7 +685,14 @@ def _parser() -> argparse.ArgumentParser:
     score.set_defaults(func=_cmd_score)
 
     demo = command("demo", "compare every algorithm on the noisy Arm")
-    common(demo, sampling_size=4096, generations=100, log_every=50, out="uqd-demo")
+    common(
+        demo,
+        sampling_size=4096,
+        generations=100,
+        log_every=50,
+        out="uqd-demo",
+        out_help="the output directory (an earlier demo's files in it are replaced)",
+    )
     demo.set_defaults(func=_cmd_demo)
     return parser
 
