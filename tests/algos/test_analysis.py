@@ -265,5 +265,14 @@ def test_metrics_are_drawn_against_the_sampling_sizes_on_a_log_axis(tmp_path, mo
     assert [tick.get_text() for tick in axis.get_xticklabels()] == ["64", "256", "1024"]
     np.testing.assert_array_equal(axis.lines[0].get_xdata(), [64, 256, 1024])
     np.testing.assert_allclose(axis.lines[0].get_ydata(), [20.0, 10.0, 5.0])
+    # more sizes than plots.SPELLED_OUT_TICKS, all powers of two: labelled 2^k, not run together
+    many = [2**k for k in range(5, 5 + plots.SPELLED_OUT_TICKS + 1)]
+    records = [{**records[0], "sampling_size": size} for size in many]
+    plots.metric_vs_sampling_size(records, "arm-v0", metrics, tmp_path / "g.png")
+    (axis,) = figures[1].axes
+    assert list(axis.get_xticks()) == many
+    labels = [tick.get_text() for tick in axis.get_xticklabels()]
+    assert labels == [f"$2^{{{k}}}$" for k in range(5, 5 + len(many))]
     monkeypatch.undo()
-    plt.close(figures[0])
+    for figure in figures:
+        plt.close(figure)

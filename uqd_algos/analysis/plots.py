@@ -206,12 +206,28 @@ def metric_vs_sampling_size(
     return path
 
 
+SPELLED_OUT_TICKS = 6
+"""Up to this many sizes are labelled as integers (64, 128...); more, as powers of two."""
+
+
 def _sizes_axis(axis, sizes: Sequence[int]) -> None:
-    """A base-2 log x axis whose ticks are the ``sizes`` plotted, labelled as integers."""
+    """A base-2 log x axis whose ticks are the ``sizes`` plotted.
+
+    They are labelled as integers, or as ``2^k`` where there are more than
+    :data:`SPELLED_OUT_TICKS` and every one is a power of two (16384 and its neighbours would
+    run together); other sizes are slanted instead.
+    """
     from matplotlib.ticker import NullLocator
 
     axis.set_xscale("log", base=2)
-    axis.set_xticks(sizes, [str(int(size)) for size in sizes])
+    sizes = [int(size) for size in sizes]
+    labels, rotation = [str(size) for size in sizes], 0
+    if len(sizes) > SPELLED_OUT_TICKS:
+        if all(size > 0 and size & (size - 1) == 0 for size in sizes):
+            labels = [f"$2^{{{size.bit_length() - 1}}}$" for size in sizes]
+        else:
+            rotation = 45
+    axis.set_xticks(sizes, labels, rotation=rotation)
     axis.xaxis.set_minor_locator(NullLocator())
 
 
