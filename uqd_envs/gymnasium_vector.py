@@ -330,8 +330,7 @@ class UncertainVectorEnv(VectorEnv):
     def close_extras(self, **kwargs: Any) -> None:
         """Frees the simulations and the renderer; a closed env steps again after a reset()."""
         self._batch.close()
-        self._observations = None
-        self._autoreset[:] = False
+        self._observations = None  # (the full reset that must follow clears the autoresets)
 
 
 class _PhysicsVectorEnv(UncertainVectorEnv):
