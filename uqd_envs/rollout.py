@@ -30,6 +30,12 @@ __all__ = ["genotype_policy", "rollout"]
 Policy = Callable[..., np.ndarray]
 
 
+def _env_task_id(env: Any) -> str | None:
+    """The task of a uqdbench Gymnasium environment (single or vector, wrapped or not)."""
+    task_id = getattr(getattr(env, "unwrapped", None), "task_id", None)
+    return task_id if isinstance(task_id, str) else None
+
+
 def _task_spec(task: Any):
     import uqd_envs
     from uqd_envs.spec import TaskSpec
@@ -41,8 +47,8 @@ def _task_spec(task: Any):
         return task
     if isinstance(task, str):
         return uqd_envs.get_spec(task)
-    task_id = getattr(getattr(task, "unwrapped", None), "task_id", None)
-    if isinstance(task_id, str):  # a uqdbench Gymnasium environment, single or vector
+    task_id = _env_task_id(task)
+    if task_id is not None:
         return uqd_envs.get_spec(task_id)
     raise TypeError(
         "task must be a task id, a Task, a TaskSpec or a uqdbench Gymnasium environment, got "
@@ -160,7 +166,7 @@ def rollout(env: Any, genotype: Any, seed: int | None) -> tuple[float, np.ndarra
         TypeError: If ``env`` is not a uqdbench single environment.
         RuntimeError: If the episode ended without the QD-info (a wrapper cut it short).
     """
-    task_id = getattr(getattr(env, "unwrapped", None), "task_id", None)
+    task_id = _env_task_id(env)
     if task_id is None or not hasattr(env, "step") or hasattr(env, "num_envs"):
         raise TypeError(
             f"env must be a uqdbench environment (gymnasium.make('Uncertain...-v0')), got "
