@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from collections.abc import Sequence
 from typing import ClassVar
 
@@ -202,21 +203,26 @@ class PhysicsEpisodes(EpisodeBatch):
             self.states = states.copy()
             self.fitness = np.zeros(self.num)
             self.steps = np.zeros(self.num, np.int64)
-            self.counted = np.zeros(self.num, np.int64)
         else:
             if self.states is None:
                 raise RuntimeError("reset() every environment before resetting some of them")
             self.simulator.load(states, rows)
             self.states[rows] = states
             self.fitness[rows] = 0.0
-            self.steps[rows] = self.counted[rows] = 0
+            self.steps[rows] = 0
         # (MuJoCo's forward pass computes the sensors, for the descriptors that read them)
         sensors = self.simulator.sensors(rows) if self.descriptor_reads_sensors else None
         value = self._state_descriptor(states, sensors)
+        # an averaged descriptor keeps its running sum and count, the other its last value
         if rows is None:
-            self.last, self.summed = value.copy(), np.zeros_like(value)
+            if self.average_descriptor:
+                self.summed, self.counted = np.zeros_like(value), np.zeros(self.num, np.int64)
+            else:
+                self.last = value.copy()
+        elif self.average_descriptor:
+            self.summed[rows], self.counted[rows] = 0.0, 0
         else:
-            self.last[rows], self.summed[rows] = value, 0.0
+            self.last[rows] = value
         return self.task_model.observe(states).astype(np.float32), value
 
     def step(self, rows, actions, rngs):
@@ -227,49 +233,67 @@ class PhysicsEpisodes(EpisodeBatch):
         before = self.states if every else self.states[rows]
         after, sensors = self.simulator.step(actions, self.task_model.substeps, rows)
         reward = np.asarray(self.task_model.reward(before, after, actions), np.float64)
-        finite = np.isfinite(after).all(axis=1)
-        terminated = np.asarray(self.task_model.done(after), bool) | ~finite
+        terminated = np.asarray(self.task_model.done(after), bool)
+        # one sum tells that every state is finite (NaN and inf propagate through it; only an
+        # overflow of huge finite values sends a step to the row-wise test)
+        finite = None if math.isfinite(after.sum()) else np.isfinite(after).all(axis=1)
+        if finite is not None:
+            terminated = terminated | ~finite
         value = self._state_descriptor(after, sensors)
         if every and not terminated.any():
             self.steps += 1
             self.fitness += reward
-            self.last[:] = value
-            self.summed += value
-            self.counted += 1
+            self._accumulate(slice(None), value)
             self.states = after
             steps = self.steps
         else:
             index = _rows_index(rows, self.num)
+            running = ~terminated
             self.steps[index] += 1
-            kept = index[~terminated]  # the terminating step is not counted, as in the task
-            self.fitness[kept] += reward[~terminated]
-            self.last[kept] = value[~terminated]
-            self.summed[kept] += value[~terminated]
-            self.counted[kept] += 1
+            kept = index[running]  # the terminating step is not counted, as in the task
+            self.fitness[kept] += reward[running]
+            self._accumulate(kept, value[running])
             self.states[index] = after
             steps = self.steps[index]
-        truncated = (steps >= self.episode_length) & ~terminated
+        truncated = steps >= self.episode_length
+        truncated &= ~terminated
         ended = np.flatnonzero(terminated | truncated)
-        fitness = np.zeros(len(after))
-        descriptor = np.zeros_like(value)
-        for j in ended:
-            row = j if every else rows[j]
-            fitness[j], descriptor[j] = self._outcome(row, rngs[j])
+        fitness, descriptor = self._outcomes(ended, ended if every else rows[ended], rngs, value)
         observation = self.task_model.observe(after).astype(np.float32)
-        if not finite.all():  # a blown-up state (terminated) shows as zeros and float32's extremes
+        if finite is not None and not finite.all():
+            # a blown-up state (terminated) shows as zeros and float32's extremes
             observation = np.nan_to_num(observation)
         return StepResult(observation, reward, terminated, truncated, value, fitness, descriptor)
 
-    def _outcome(self, row: int, rng: np.random.Generator) -> tuple[float, np.ndarray]:
-        """The fitness and descriptor of the episode that just ended in ``row``."""
+    def _accumulate(self, rows, value: np.ndarray) -> None:
+        """Counts a step's state descriptors ``value`` in the episodes of ``rows``."""
         if self.average_descriptor:
-            descriptor = self.summed[row] / max(int(self.counted[row]), 1)
+            self.summed[rows] += value
+            self.counted[rows] += 1
         else:
-            descriptor = self.last[row].copy()
-        fitness = float(self.fitness[row])
-        if self.outcome_noise and not self.deterministic:  # fitness first, then descriptor
-            fitness = fitness + self.outcome_noise * rng.standard_normal()
-            descriptor = descriptor + self.outcome_noise * rng.standard_normal(descriptor.shape)
+            self.last[rows] = value
+
+    def _outcomes(self, ended, ended_rows, rngs, value) -> tuple[np.ndarray, np.ndarray]:
+        """The fitness ``(k,)`` and descriptors ``(k, d)`` of a step's ``k`` stepped rows.
+
+        Those of the episodes that just ended (positions ``ended`` among the stepped rows,
+        rows ``ended_rows`` of the batch); zero for the others. The outcome noise is drawn from
+        each ended episode's generator, fitness first, then descriptor.
+        """
+        fitness, descriptor = np.zeros(len(value)), np.zeros_like(value)
+        if not len(ended):
+            return fitness, descriptor
+        fitness[ended] = self.fitness[ended_rows]
+        if self.average_descriptor:
+            counted = np.maximum(self.counted[ended_rows], 1)
+            descriptor[ended] = self.summed[ended_rows] / counted[:, None]
+        else:
+            descriptor[ended] = self.last[ended_rows]
+        if self.outcome_noise and not self.deterministic:
+            for j in ended:
+                rng = rngs[j]
+                fitness[j] += self.outcome_noise * rng.standard_normal()
+                descriptor[j] += self.outcome_noise * rng.standard_normal(descriptor.shape[1])
         return fitness, descriptor
 
     def render(self, row):

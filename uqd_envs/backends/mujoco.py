@@ -191,8 +191,10 @@ class BatchSimulator:
                 f"qpos must be (B, {self.model.nq}) and qvel (B, {self.model.nv}); got "
                 f"{qpos.shape} and {qvel.shape}"
             )
-        states = np.tile(self._reset_state, (batch, 1))
-        states[:, self.qpos], states[:, self.qvel] = qpos, qvel
+        states = np.empty((batch, self.state_size))
+        states[:] = self._reset_state
+        states[:, self.qpos] = qpos
+        states[:, self.qvel] = qvel
         return states
 
     def load(self, states: np.ndarray, rows: np.ndarray | None = None) -> None:
