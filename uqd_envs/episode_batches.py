@@ -237,8 +237,9 @@ class PhysicsEpisodes(EpisodeBatch):
         # one sum tells that every state is finite (NaN and inf propagate through it; only an
         # overflow of huge finite values sends a step to the row-wise test)
         finite = None if math.isfinite(after.sum()) else np.isfinite(after).all(axis=1)
-        if finite is not None:
+        if finite is not None:  # a blow-up ends the episode, invalid (see the module)
             terminated = terminated | ~finite
+            reward = np.where(finite, reward, 0.0)
         value = self._state_descriptor(after, sensors)
         if every and not terminated.any():
             self.steps += 1
@@ -261,7 +262,10 @@ class PhysicsEpisodes(EpisodeBatch):
         fitness, descriptor = self._outcomes(ended, ended if every else rows[ended], rngs, value)
         observation = self.task_model.observe(after).astype(np.float32)
         if finite is not None and not finite.all():
-            # a blown-up state (terminated) shows as zeros and float32's extremes
+            # the task scores a blown-up episode invalid; its last state shows as zeros and
+            # float32's extremes
+            blown = np.flatnonzero(~finite)
+            fitness[blown], descriptor[blown] = np.nan, np.nan
             observation = np.nan_to_num(observation)
         return StepResult(observation, reward, terminated, truncated, value, fitness, descriptor)
 

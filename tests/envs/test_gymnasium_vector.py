@@ -206,3 +206,51 @@ def test_gymnasiums_vector_wrappers_and_autoreset_values_apply():
             for key in ("r", "l"):
                 _same(info["episode"][key], expected["episode"][key], f"episode {key}")
     assert episodes >= NUM_ENVS
+
+
+def _blow_up(envs, row: int) -> None:
+    """Makes environment ``row``'s simulation diverge: a NaN velocity (white-box).
+
+    MuJoCo's automatic reset is off, so the next step's state is NaN, as after any blow-up.
+    """
+    batch = envs.unwrapped._batch
+    state = batch.states[row].copy()
+    state[batch.simulator.qvel.start] = np.nan
+    batch.simulator.load(state[None], np.array([row], np.int32))
+    batch.states[row] = state
+
+
+@pytest.mark.parametrize("env_id", [i for i in ENV_IDS if _options(i) and "Determ" not in i])
+def test_a_blown_up_simulation_ends_its_episode_invalid_and_leaves_the_others_alone(
+    env_id, tmp_path, monkeypatch
+):
+    monkeypatch.chdir(tmp_path)  # MuJoCo appends its warning to ./MUJOCO_LOG.TXT
+    blown, clean = (
+        gymnasium.make_vec(env_id, NUM_ENVS, vectorization_mode="vector_entry_point", threads=1)
+        for _ in range(2)
+    )
+    blown.reset(seed=5)
+    clean.reset(seed=5)
+    _blow_up(blown, 1)
+    actions = np.zeros((NUM_ENVS, *blown.single_action_space.shape), np.float32)
+    obs, reward, terminated, truncated, info = blown.step(actions)
+    expected = clean.step(actions)
+    # the blown-up episode ends, invalid, with a finite observation and a zero reward
+    assert terminated[1] and not truncated[1] and reward[1] == 0.0
+    assert np.isfinite(obs[1]).all() and obs[1].dtype == np.float32
+    assert info["_fitness"][1] and np.isnan(info["fitness"][1])
+    assert np.isnan(info["descriptor"][1]).all()
+    assert "QVEL" in (tmp_path / "MUJOCO_LOG.TXT").read_text()  # MuJoCo saw it diverge
+    # the other environments are those of a clean run
+    others = [0, 2]
+    for got, want in zip((obs, reward, terminated, truncated), expected[:4], strict=True):
+        np.testing.assert_array_equal(got[others], want[others])
+    np.testing.assert_array_equal(
+        info["state_descriptor"][others], expected[4]["state_descriptor"][others]
+    )
+    assert not info["_fitness"][others].any()
+    # the next step starts a new episode there (NEXT_STEP), a finite one
+    obs, reward, terminated, _, info = blown.step(actions)
+    assert np.isfinite(obs).all() and reward[1] == 0.0 and not terminated[1]
+    obs, reward, *_ = blown.step(actions)
+    assert np.isfinite(obs[1]).all() and np.isfinite(reward[1])
