@@ -40,6 +40,7 @@ raises ``ValueError`` before any environment moves.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any, ClassVar
 
@@ -99,6 +100,10 @@ class _Generators(Sequence):
 
     def __getitem__(self, j):
         return self._env._generator(j if self._rows is None else int(self._rows[j]))
+
+    def __iter__(self):
+        rows = range(self._env.num_envs) if self._rows is None else self._rows.tolist()
+        return map(self._env._generator, rows)
 
 
 class UncertainVectorEnv(VectorEnv):
@@ -273,7 +278,8 @@ class UncertainVectorEnv(VectorEnv):
         if mode == AutoresetMode.NEXT_STEP and self._autoreset.any():
             resetting = self._autoreset.copy()  # these reset; the others step
             stepping = np.flatnonzero(~resetting).astype(np.int32)
-            check_finite_actions(actions[stepping])
+            if not math.isfinite(actions.sum()):  # (the resetting ones' actions are ignored)
+                check_finite_actions(actions[stepping])
         else:
             resetting, stepping = np.zeros(n, np.bool_), None  # every environment steps
             check_finite_actions(actions)

@@ -254,3 +254,28 @@ def test_a_blown_up_simulation_ends_its_episode_invalid_and_leaves_the_others_al
     assert np.isfinite(obs).all() and reward[1] == 0.0 and not terminated[1]
     obs, reward, *_ = blown.step(actions)
     assert np.isfinite(obs[1]).all() and np.isfinite(reward[1])
+
+
+def test_next_step_ignores_a_resetting_environments_action_but_refuses_a_stepping_ones_nan():
+    env = gymnasium.make_vec(
+        "UncertainWalkerDeterministic-v0",
+        2,
+        vectorization_mode="vector_entry_point",
+        episode_length=2,
+        threads=1,
+    )
+    zeros = np.zeros((2, 6))
+    env.reset(seed=0)
+    env.step(zeros)
+    env.reset(options={"reset_mask": np.array([True, False])})  # environment 0 starts again
+    truncated = env.step(zeros)[3]
+    assert truncated.tolist() == [False, True]  # environment 1 resets at the next step
+    bad = zeros.copy()
+    bad[0, 3] = np.nan
+    with pytest.raises(ValueError, match=r"action must be finite, but entries \[3\]"):
+        env.step(bad)  # environment 0 steps
+    bad = zeros.copy()
+    bad[1, 3] = np.nan
+    obs, reward, terminated, truncated, _ = env.step(bad)  # environment 1 resets: ignored
+    assert np.isfinite(obs).all() and reward[1] == 0.0
+    assert truncated.tolist() == [True, False] and not terminated.any()
