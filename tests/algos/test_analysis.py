@@ -243,6 +243,11 @@ def test_runs_of_one_task_on_two_backends_are_never_pooled(store, tmp_path):
 def test_report_of_an_empty_directory_is_a_clear_error(tmp_path, capsys):
     assert main(["report", str(tmp_path), "--out", str(tmp_path / "out")]) == 2
     assert "no runs in" in capsys.readouterr().err
+    # the directory of one `uqd run` is named for what it is
+    (tmp_path / "run.json").write_text("{}")
+    assert main(["report", str(tmp_path), "--out", str(tmp_path / "out")]) == 2
+    error = capsys.readouterr().err
+    assert "holds the results of one `uqd run`" in error and "`uqd sweep`" in error
 
 
 def test_metrics_are_drawn_against_the_sampling_sizes_on_a_log_axis(tmp_path, monkeypatch):

@@ -101,9 +101,14 @@ def load_runs(root: str | os.PathLike) -> list[RunRecord]:
     store = ResultStore(root)
     ids = store.run_ids()
     if not ids:
-        raise FileNotFoundError(
-            f"no runs in {os.fspath(root)!r} (expected {root}/runs/*/spec.json)"
-        )
+        where = os.fspath(root)
+        if os.path.isfile(os.path.join(where, "run.json")):  # the --out of `uqd run`
+            raise FileNotFoundError(
+                f"{where!r} holds the results of one `uqd run` (run.json, rows.csv): a report "
+                "reads the store of a sweep (the --out of `uqd sweep`, which runs the "
+                "algorithms, tasks and seeds of a config)"
+            )
+        raise FileNotFoundError(f"no runs in {where!r} (expected {root}/runs/*/spec.json)")
     records = []
     for run in (store.run(run_id) for run_id in ids):
         # a damaged run is left out with a DamagedFileWarning naming its file
