@@ -281,3 +281,36 @@ def test_metrics_are_drawn_against_the_sampling_sizes_on_a_log_axis(tmp_path, mo
     monkeypatch.undo()
     for figure in figures:
         plt.close(figure)
+
+
+@pytest.mark.parametrize(
+    ("seconds", "unit", "drawn"),
+    [
+        ([0.5, 7.0], "seconds", [0.5, 7.0]),
+        ([30.0, 600.0], "minutes", [0.5, 10.0]),
+        ([3600.0, 36000.0], "hours", [1.0, 10.0]),
+        ([1.0, 119.0], "seconds", [1.0, 119.0]),  # the bounds: below 120 of a unit
+        ([60.0, 120.0], "minutes", [1.0, 2.0]),
+    ],
+)
+def test_the_pareto_plot_reads_its_times_in_a_unit_that_suits_them(
+    seconds, unit, drawn, tmp_path, monkeypatch
+):
+    import matplotlib.pyplot as plt
+
+    from uqd_algos.analysis import plots
+
+    figures = []
+    monkeypatch.setattr(plt, "close", figures.append)  # keep the figure to look at it
+    records = [
+        {"task": "arm-v0", "label": label, "sampling_size": 64, "corrected_qd_score": qd}
+        | {"time_to_convergence_s": time}
+        for label, qd, time in zip(("a", "b"), (2.0, 1.0), seconds, strict=True)
+    ]
+    plots.pareto_plot(records, "arm-v0", tmp_path / "p.png")
+    (axis,) = figures[0].axes
+    assert axis.get_xlabel().startswith(f"time to convergence ({unit}, median")
+    points = np.concatenate([c.get_offsets() for c in axis.collections if len(c.get_offsets())])
+    np.testing.assert_allclose(points, np.column_stack([drawn, [100.0, 50.0]]))
+    monkeypatch.undo()
+    plt.close(figures[0])

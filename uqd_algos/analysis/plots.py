@@ -1,7 +1,8 @@
 """The paper's figures from per-run summaries (matplotlib, written to files).
 
 * :func:`pareto_plot`: corrected QD-Score (% of the best median) against the time to
-  convergence (minutes), one point per (algorithm, sampling size) at the medians over
+  convergence (in seconds, minutes or hours, whichever keeps the largest below 120 of it:
+  :func:`time_unit`), one point per (algorithm, sampling size) at the medians over
   replications, marker size growing with the sampling size, the Pareto front drawn
   (docs/methodology.md: Pareto plot).
 * :func:`tradeoff_plot`: mean corrected fitness against reproducibility of the final archives,
@@ -23,7 +24,13 @@ import numpy as np
 
 from uqd_algos.analysis.statistics import group_values, pareto_front, quartiles
 
-__all__ = ["archive_heatmaps", "metric_vs_sampling_size", "pareto_plot", "tradeoff_plot"]
+__all__ = [
+    "archive_heatmaps",
+    "metric_vs_sampling_size",
+    "pareto_plot",
+    "time_unit",
+    "tradeoff_plot",
+]
 
 
 def _pyplot():
@@ -41,6 +48,25 @@ def _colours(labels: Sequence[str]) -> dict[str, Any]:
     size = 10 if len(labels) <= 10 else 20
     cycle = plt.get_cmap(f"tab{size}")
     return {label: cycle(i % size) for i, label in enumerate(labels)}
+
+
+TIME_UNITS = (("seconds", 1.0), ("minutes", 60.0), ("hours", 3600.0))
+"""The time axes' units, each used up to 120 of it (the hours beyond)."""
+
+
+def time_unit(seconds: Sequence[float]) -> tuple[str, float]:
+    """The unit, and its length in seconds, that shows the largest finite time below 120.
+
+    Seconds below two minutes, minutes below two hours, hours beyond (and seconds where no
+    time is finite), so that a laptop's short runs and the paper's long ones both read as
+    plain numbers.
+    """
+    finite = [t for t in seconds if np.isfinite(t)]
+    largest = max(finite, default=0.0)
+    for name, length in TIME_UNITS[:-1]:
+        if largest < 120.0 * length:
+            return name, length
+    return TIME_UNITS[-1]
 
 
 def pareto_plot(
@@ -71,15 +97,17 @@ def pareto_plot(
     time = group_values(rows, ("label", "sampling_size"), time_field)
     points = sorted(qd)
     median_qd = np.array([np.median(qd[p]) for p in points])
-    median_minutes = np.array([np.median(time[p]) / 60.0 for p in points])
+    median_seconds = [np.median(time[p]) for p in points]
+    unit, length = time_unit(median_seconds)
+    median_time = np.array(median_seconds) / length
     best = np.max(np.abs(median_qd)) if len(points) else 1.0
     percent = 100.0 * median_qd / (best if best > 0 else 1.0)
-    front = pareto_front(percent, median_minutes)
+    front = pareto_front(percent, median_time)
     labels = sorted({p[0] for p in points})
     colours = _colours(labels)
     sizes = sorted({p[1] for p in points})
     figure, axis = plt.subplots(figsize=(7, 5))
-    for (label, size), x, y, on_front in zip(points, median_minutes, percent, front, strict=True):
+    for (label, size), x, y, on_front in zip(points, median_time, percent, front, strict=True):
         axis.scatter(
             x,
             y,
@@ -89,13 +117,13 @@ def pareto_plot(
             linewidths=1.5,
             zorder=3,
         )
-    order = np.argsort(median_minutes[front])
-    axis.step(median_minutes[front][order], percent[front][order], where="post", color="0.4")
+    order = np.argsort(median_time[front])
+    axis.step(median_time[front][order], percent[front][order], where="post", color="0.4")
     for label in labels:
         axis.scatter([], [], color=colours[label], label=label)
     for size in sizes:
         axis.scatter([], [], s=30 + 40 * sizes.index(size), color="0.6", label=f"S = {size}")
-    axis.set_xlabel("time to convergence (minutes, median; algorithm clock, compilation excluded)")
+    axis.set_xlabel(f"time to convergence ({unit}, median; algorithm clock, compilation excluded)")
     axis.set_ylabel(f"{quality_label} (% of the best median)")
     axis.set_title(f"{title or task}: Pareto front outlined")
     axis.legend(fontsize=7, loc="best")
