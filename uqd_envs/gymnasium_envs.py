@@ -34,8 +34,9 @@ A NaN or infinite action raises ``ValueError`` and leaves the episode as it was 
 otherwise zero the controls of that step and carry on). A simulation that blows up (a state
 turns NaN or infinite; MuJoCo's automatic reset is off, as on the MuJoCo backend) terminates its
 episode at that step with reward 0 and an observation of zeros and float32's extremes
-(``numpy.nan_to_num``); the episode's ``fitness`` and ``descriptor`` are NaN, as the task scores
-such an individual (invalid).
+(``numpy.nan_to_num``); the episode's ``fitness`` and ``descriptor`` are NaN, the backends'
+outcome of such an invalid individual (:meth:`uqd_envs.Task.evaluate` then gives it fitness
+``-inf`` and the centre of the descriptor box).
 
 The seed of the Gymnasium episode that matches individual ``i`` of a MuJoCo-backend evaluation
 with keys ``keys`` is ``episode_seeds(keys)[i]``.

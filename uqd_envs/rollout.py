@@ -160,7 +160,8 @@ def rollout(env: Any, genotype: Any, seed: int | None) -> tuple[float, np.ndarra
         seed: The ``reset`` seed (``None``: the environment's generator goes on).
 
     Returns:
-        The episode's ``fitness`` and ``descriptor (d,)``, from the final step's info.
+        The episode's ``fitness`` and ``descriptor (d,)``, from the final step's info (NaN for
+        an episode whose simulation blew up, as the backends' outcome of an invalid individual).
 
     Raises:
         TypeError: If ``env`` is not a uqdbench single environment.
