@@ -237,7 +237,7 @@ class PhysicsEpisodes(EpisodeBatch):
         # one sum tells that every state is finite (NaN and inf propagate through it; only an
         # overflow of huge finite values sends a step to the row-wise test)
         finite = None if math.isfinite(after.sum()) else np.isfinite(after).all(axis=1)
-        if finite is not None:  # a blow-up ends the episode, invalid (see the module)
+        if finite is not None:  # a blow-up ends the episode, invalid (uqd_envs.gymnasium_envs)
             terminated = terminated | ~finite
             reward = np.where(finite, reward, 0.0)
         value = self._state_descriptor(after, sensors)
