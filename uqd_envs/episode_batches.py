@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import inspect
 import math
 from collections.abc import Sequence
 from typing import ClassVar
@@ -34,6 +35,7 @@ __all__ = [
     "PhysicsEpisodes",
     "StepResult",
     "TaskEpisodes",
+    "make_batch",
 ]
 
 
@@ -118,6 +120,35 @@ class EpisodeBatch:
         The next :meth:`step` then raises ``RuntimeError`` until a :meth:`reset` of every row
         starts new episodes, as for a new batch.
         """
+
+
+def make_batch(
+    batch_class: type[EpisodeBatch],
+    num: int,
+    options: dict,
+    *,
+    owner: str,
+    owner_options: Sequence[str] = ("render_mode",),
+) -> EpisodeBatch:
+    """``batch_class(num, **options)``, refusing by name an option that it does not take.
+
+    Args:
+        batch_class: The batch.
+        num: Its episodes.
+        options: The environment's options for the batch.
+        owner: What the error calls the environment (its class).
+        owner_options: The environment's own options, which the error lists beside the batch's.
+
+    Raises:
+        TypeError: For an unknown option, naming it and every option the environment takes.
+    """
+    parameters = inspect.signature(batch_class.__init__).parameters.values()
+    accepted = [p.name for p in parameters if p.kind is p.KEYWORD_ONLY]
+    unknown = sorted(set(options) - set(accepted))
+    if unknown:
+        takes = ", ".join(sorted({*accepted, *owner_options}))
+        raise TypeError(f"{owner} takes the options {takes}; got unknown {unknown}")
+    return batch_class(num, **options)
 
 
 @functools.cache

@@ -112,7 +112,9 @@ class _BatchOfOneEnv(gymnasium.Env):
     def __init__(self, *, render_mode: str | None = None, **options: Any) -> None:
         _check_render_mode(render_mode)
         self.render_mode = render_mode
-        self._batch = self._batch_class(1, **options)
+        self._batch = episode_batches.make_batch(
+            self._batch_class, 1, options, owner=type(self).__name__
+        )
         self.deterministic = self._batch.deterministic
         self.metadata = {**self.metadata, "render_fps": self._batch.render_fps}
         self.action_space = self._batch.action_space
@@ -130,10 +132,10 @@ class _BatchOfOneEnv(gymnasium.Env):
 
     def step(self, action):
         action = np.asarray(action, np.float64)
-        size = self.action_space.shape[0]
-        if action.size != size:
-            raise ValueError(f"action must have {size} values, got shape {action.shape}")
-        action = action.reshape(1, size)
+        shape = self.action_space.shape
+        if action.shape != shape:  # (a (1, A) batch is not reshaped: that is a vector env's)
+            raise ValueError(f"action must have shape {shape}, got {action.shape}")
+        action = action[None]
         check_finite_actions(action)
         result = self._batch.step(None, action, [self.np_random])
         info: dict[str, Any] = {"state_descriptor": result.state_descriptor[0]}

@@ -159,7 +159,13 @@ class UncertainVectorEnv(VectorEnv):
         self._autoreset = np.zeros(self.num_envs, np.bool_)
 
     def _make_batch(self, num_envs: int, options: dict) -> episode_batches.EpisodeBatch:
-        return self._batch_class(num_envs, **options)
+        return episode_batches.make_batch(
+            self._batch_class,
+            num_envs,
+            options,
+            owner=type(self).__name__,
+            owner_options=("autoreset_mode", "render_envs", "render_mode"),
+        )
 
     @property
     def autoreset_mode(self) -> AutoresetMode:
@@ -341,7 +347,7 @@ class UncertainVectorEnv(VectorEnv):
 
 class _PhysicsVectorEnv(UncertainVectorEnv):
     def _make_batch(self, num_envs, options):
-        return self._batch_class(num_envs, **{"threads": None, **options})
+        return super()._make_batch(num_envs, {"threads": None, **options})
 
 
 class UncertainAntVectorEnv(_PhysicsVectorEnv):

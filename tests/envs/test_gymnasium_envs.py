@@ -146,8 +146,11 @@ def test_outcome_noise_comes_from_the_seeded_generator(env_id, std):
 def test_bad_actions_are_refused():
     env = gymnasium.make("UncertainAnt-v0").unwrapped
     env.reset(seed=0)
-    with pytest.raises(ValueError, match="action must have 8 values"):
+    with pytest.raises(ValueError, match=r"action must have shape \(8,\), got \(3,\)"):
         env.step(jnp.zeros(3))
+    for shape in ((1, 8), (8, 1)):  # the right number of values, never reshaped silently
+        with pytest.raises(ValueError, match=rf"got \({shape[0]}, {shape[1]}\)"):
+            env.step(np.zeros(shape))
     with pytest.raises(RuntimeError, match="call reset"):
         gymnasium.make("UncertainWalker-v0").unwrapped.step(np.zeros(6))
 

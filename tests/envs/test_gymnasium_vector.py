@@ -279,3 +279,18 @@ def test_next_step_ignores_a_resetting_environments_action_but_refuses_a_steppin
     obs, reward, terminated, truncated, _ = env.step(bad)  # environment 1 resets: ignored
     assert np.isfinite(obs).all() and reward[1] == 0.0
     assert truncated.tolist() == [True, False] and not terminated.any()
+
+
+def test_an_unknown_option_is_named_with_the_options_an_environment_takes():
+    with pytest.raises(TypeError, match=r"UncertainAntEnv takes the options deterministic, "):
+        gymnasium.make("UncertainAnt-v0", bogus=1)
+    message = (
+        r"UncertainAntVectorEnv takes the options autoreset_mode, deterministic, "
+        r"episode_length, render_envs, render_mode, threads; got unknown \['bogus', 'thread'\]"
+    )
+    with pytest.raises(TypeError, match=message):
+        gymnasium.make_vec(
+            "UncertainAnt-v0", 2, vectorization_mode="vector_entry_point", bogus=1, thread=2
+        )
+    with pytest.raises(TypeError, match=r"UncertainArmVectorEnv .*got unknown \['threads'\]"):
+        gymnasium.make_vec("UncertainArm-v0", 2, vectorization_mode="vector_entry_point", threads=2)
