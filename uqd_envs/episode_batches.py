@@ -20,7 +20,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import inspect
-import math
 from collections.abc import Sequence
 from typing import ClassVar
 
@@ -120,6 +119,9 @@ class EpisodeBatch:
         The next :meth:`step` then raises ``RuntimeError`` until a :meth:`reset` of every row
         starts new episodes, as for a new batch.
         """
+
+
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 
 def make_batch(
@@ -265,9 +267,10 @@ class PhysicsEpisodes(EpisodeBatch):
         after, sensors = self.simulator.step(actions, self.task_model.substeps, rows)
         reward = np.asarray(self.task_model.reward(before, after, actions), np.float64)
         terminated = np.asarray(self.task_model.done(after), bool)
-        # one sum tells that every state is finite (NaN and inf propagate through it; only an
-        # overflow of huge finite values sends a step to the row-wise test)
-        finite = None if math.isfinite(after.sum()) else np.isfinite(after).all(axis=1)
+        # one sum of magnitudes tells that every state is finite and within float32's range,
+        # the observation's (NaN and inf propagate through it); else the row-wise test
+        usual = float(np.abs(after).sum()) < _FLOAT32_MAX
+        finite = None if usual else np.isfinite(after).all(axis=1)
         if finite is not None:  # a blow-up ends the episode, invalid (uqd_envs.gymnasium_envs)
             terminated = terminated | ~finite
             reward = np.where(finite, reward, 0.0)
@@ -291,13 +294,13 @@ class PhysicsEpisodes(EpisodeBatch):
         truncated &= ~terminated
         ended = np.flatnonzero(terminated | truncated)
         fitness, descriptor = self._outcomes(ended, ended if every else rows[ended], rngs, value)
-        observation = self.task_model.observe(after).astype(np.float32)
-        if finite is not None and not finite.all():
-            # the task scores a blown-up episode invalid; its last state shows as zeros and
-            # float32's extremes
-            blown = np.flatnonzero(~finite)
+        if usual:
+            observation = self.task_model.observe(after).astype(np.float32)
+        else:  # NaN shows as 0, and what lies beyond float32's range as its extremes
+            with np.errstate(over="ignore", invalid="ignore"):
+                observation = np.nan_to_num(self.task_model.observe(after).astype(np.float32))
+            blown = np.flatnonzero(~finite)  # the task scores these episodes invalid
             fitness[blown], descriptor[blown] = np.nan, np.nan
-            observation = np.nan_to_num(observation)
         return StepResult(observation, reward, terminated, truncated, value, fitness, descriptor)
 
     def _accumulate(self, rows, value: np.ndarray) -> None:

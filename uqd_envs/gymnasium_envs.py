@@ -36,7 +36,9 @@ turns NaN or infinite; MuJoCo's automatic reset is off, as on the MuJoCo backend
 episode at that step with reward 0 and an observation of zeros and float32's extremes
 (``numpy.nan_to_num``); the episode's ``fitness`` and ``descriptor`` are NaN, the backends'
 outcome of such an invalid individual (:meth:`uqd_envs.Task.evaluate` then gives it fitness
-``-inf`` and the centre of the descriptor box).
+``-inf`` and the centre of the descriptor box). A finite state beyond float32's range (a
+runaway simulation that has not blown up) goes on, as the task scores it, and its observation
+shows those values as float32's extremes.
 
 The seed of the Gymnasium episode that matches individual ``i`` of a MuJoCo-backend evaluation
 with keys ``keys`` is ``episode_seeds(keys)[i]``.

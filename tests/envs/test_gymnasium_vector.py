@@ -208,14 +208,15 @@ def test_gymnasiums_vector_wrappers_and_autoreset_values_apply():
     assert episodes >= NUM_ENVS
 
 
-def _blow_up(envs, row: int) -> None:
-    """Makes environment ``row``'s simulation diverge: a NaN velocity (white-box).
+def _blow_up(envs, row: int, velocity: float = np.nan) -> None:
+    """Gives environment ``row``'s simulation a first velocity ``velocity`` (white-box).
 
-    MuJoCo's automatic reset is off, so the next step's state is NaN, as after any blow-up.
+    MuJoCo's automatic reset is off: with NaN, the next step's state is NaN, as after any
+    blow-up.
     """
     batch = envs.unwrapped._batch
     state = batch.states[row].copy()
-    state[batch.simulator.qvel.start] = np.nan
+    state[batch.simulator.qvel.start] = velocity
     batch.simulator.load(state[None], np.array([row], np.int32))
     batch.states[row] = state
 
@@ -254,6 +255,22 @@ def test_a_blown_up_simulation_ends_its_episode_invalid_and_leaves_the_others_al
     assert np.isfinite(obs).all() and reward[1] == 0.0 and not terminated[1]
     obs, reward, *_ = blown.step(actions)
     assert np.isfinite(obs[1]).all() and np.isfinite(reward[1])
+
+
+def test_a_state_beyond_float32s_range_shows_as_its_extremes_and_runs_on(tmp_path, monkeypatch):
+    import warnings
+
+    monkeypatch.chdir(tmp_path)  # MuJoCo appends its warning to ./MUJOCO_LOG.TXT
+    envs = gymnasium.make_vec("UncertainAnt-v0", 2, vectorization_mode="vector_entry_point")
+    envs.reset(seed=0)
+    _blow_up(envs, 1, velocity=1e200)  # finite: the Ant slides along x at 1e200 m/s
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)  # no overflow in the float32 cast
+        obs, reward, terminated, *_ = envs.step(np.zeros((2, 8), np.float32))
+    assert np.isfinite(obs).all() and obs[1].max() == np.finfo(np.float32).max
+    # the state is finite, so the episode goes on (as the task scores it), and the others too
+    assert not terminated.any() and np.isfinite(reward).all()
+    assert np.abs(obs[0]).max() < 100
 
 
 def test_next_step_ignores_a_resetting_environments_action_but_refuses_a_stepping_ones_nan():
