@@ -85,13 +85,13 @@ def as_centroids(name: str, x: Any, descriptor_size: int | None = None) -> jax.A
     return centroids
 
 
-def as_genotypes(name: str, x: Any, genotype_size: int, *, allow_nan: bool = False) -> jax.Array:
+def as_genotypes(name: str, x: Any, genotype_size: int) -> jax.Array:
     """Checks a batch of flat genotypes ``(batch, genotype_size)`` and returns it as float32.
 
     Raises:
         TypeError: If ``x`` is not a floating-point array.
         ValueError: If the shape is not ``(batch, genotype_size)`` with ``batch >= 1``, or if a
-            concrete ``x`` contains NaN (and ``allow_nan`` is false).
+            concrete ``x`` contains NaN or inf, after the cast to float32.
     """
     shape, dtype = _shape_and_dtype(name, x)
     if not jnp.issubdtype(dtype, jnp.floating):
@@ -105,15 +105,19 @@ def as_genotypes(name: str, x: Any, genotype_size: int, *, allow_nan: bool = Fal
         )
     if shape[0] < 1:
         raise ValueError(f"{name} must hold at least one genotype, got shape {shape}")
-    array = jnp.asarray(x, dtype=jnp.float32)
-    if not allow_nan and not is_traced(array) and bool(jnp.isnan(array).any()):
-        # one scalar leaves the device unless there is NaN to report
-        nan_rows = np.flatnonzero(np.asarray(jnp.isnan(array).any(axis=1)))
-        if nan_rows.size:
-            raise ValueError(
-                f"{name} must not contain NaN; rows {nan_rows[:10].tolist()} do "
-                f"({nan_rows.size} of {shape[0]})"
-            )
+    with np.errstate(over="ignore"):  # an overflow in the cast is reported below, as inf
+        array = jnp.asarray(x, dtype=jnp.float32)
+    if not is_traced(array) and not bool(jnp.isfinite(array).all()):
+        # one scalar leaves the device unless there is a NaN or inf to report
+        bad = np.asarray(~jnp.isfinite(array))
+        rows = np.flatnonzero(bad.any(axis=1))
+        cast = ""
+        if np.dtype(dtype).itemsize > 4 and np.isfinite(np.asarray(x)[bad]).any():
+            cast = f" (a {dtype} gene beyond float32's range is inf)"
+        raise ValueError(
+            f"{name} must not contain NaN or inf{cast}; rows {rows[:10].tolist()} do "
+            f"({rows.size} of {shape[0]})"
+        )
     return array
 
 

@@ -119,7 +119,7 @@ def genotype_policy(task: Any, genotypes: Any) -> Policy:
 
     Raises:
         TypeError: For a task of another type, or non-float genotypes.
-        ValueError: For an unknown task, genotypes of the wrong size or with NaN, or a task
+        ValueError: For an unknown task, genotypes of the wrong size or with NaN or inf, or a task
             with episodes whose controller uqdbench does not know (a plugin's); the policy of
             an MLP raises it for observations of another shape.
     """

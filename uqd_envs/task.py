@@ -219,8 +219,8 @@ class Task:
 
         Raises:
             TypeError: If ``params`` is not floating-point or ``keys`` are not PRNG keys.
-            ValueError: If ``params`` is not ``(B, G)``, holds NaN, or the number of keys is not
-                ``B``.
+            ValueError: If ``params`` is not ``(B, G)``, holds NaN or inf (also one that a float64
+                gene beyond float32's range becomes), or the number of keys is not ``B``.
         """
         params = _validation.as_genotypes("params", params, self._spec.genotype_size)
         keys = _validation.as_keys("keys", keys, params.shape[0], count_name="params.shape[0]")
@@ -230,7 +230,7 @@ class Task:
         """:meth:`evaluate` of inputs already checked (float32 ``(B, G)``, typed ``(B,)`` keys).
 
         For :mod:`uqd_envs.metrics`, whose per-chunk inputs are built from checked archives: the
-        NaN check would copy every chunk's genotypes to the host.
+        finiteness check would copy every chunk's genotypes to the host.
         """
         if self._spec.jittable:
             params, keys = sharding.shard_batch(params, keys, on_cpu=self._shards_on_cpu)

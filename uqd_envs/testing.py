@@ -13,7 +13,7 @@
 6. on deterministic tasks, descriptors inside the declared box and fitness inside the declared
    fitness bounds;
 7. jittable tasks compile once per input shape;
-8. bad input (wrong genotype size, wrong dtype, key count, NaN) raises a clear error.
+8. bad input (wrong genotype size, wrong dtype, key count, NaN or inf) raises a clear error.
 """
 
 from __future__ import annotations
@@ -245,4 +245,9 @@ def check_task(
         ValueError,
         lambda: task.evaluate(params.at[1, 0].set(jnp.nan), raw),
         "NaN params",
+    )
+    _expect_error(
+        ValueError,
+        lambda: task.evaluate(params.at[0, -1].set(jnp.inf), raw),
+        "inf params",
     )

@@ -2,6 +2,7 @@
 
 import dataclasses
 import math
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -218,12 +219,27 @@ def test_bad_input_raises_a_clear_error(params, keys, error, match):
         task.evaluate(params, keys)
 
 
-def test_nan_params_are_rejected_with_their_rows():
+@pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf])
+def test_non_finite_params_are_rejected_with_their_rows(value):
+    # an inf gene would otherwise be clipped to a bound by the Arm (a valid individual) and
+    # turn an MLP's output into NaN (an invalid one): refused, as NaN is
     task = uqd_envs.make("arm-v0")
     params = np.full((5, 8), 0.5, np.float32)
-    params[3, 2] = np.nan
-    with pytest.raises(ValueError, match=r"params must not contain NaN; rows \[3\]"):
+    params[3, 2] = params[1, 0] = value
+    match = r"params must not contain NaN or inf; rows \[1, 3\] do \(2 of 5\)"
+    with pytest.raises(ValueError, match=match):
         task.evaluate(params, jax.random.split(jax.random.key(0), 5))
+
+
+def test_a_float64_gene_beyond_float32s_range_is_refused_as_the_inf_it_would_become():
+    task = uqd_envs.make("arm-v0")
+    params = np.full((3, 8), 0.5)
+    params[2, 4] = 1e300
+    match = r"must not contain NaN or inf \(a float64 gene beyond float32's range is inf\)"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the cast's overflow is the error, not a warning
+        with pytest.raises(ValueError, match=match + r"; rows \[2\]"):
+            task.evaluate(params, jax.random.split(jax.random.key(0), 3))
 
 
 def test_float64_params_are_accepted_as_float32():

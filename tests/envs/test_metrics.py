@@ -475,6 +475,7 @@ def test_reevaluate_bad_input(centroids):
         (dict(genotypes=jnp.zeros((CELLS, 7))), ValueError, r"genotypes must have shape \(N, 8\)"),
         (dict(genotypes=jnp.zeros((CELLS, 8), jnp.int32)), TypeError, "floating-point"),
         (dict(genotypes=genotypes.at[3, 0].set(jnp.nan)), ValueError, "must not contain NaN"),
+        (dict(genotypes=genotypes.at[3, 0].set(-jnp.inf)), ValueError, "NaN or inf in filled"),
         (dict(occupancy=jnp.ones(CELLS - 1, bool)), ValueError, "occupancy must have shape"),
         (dict(occupancy=None), ValueError, "pass occupancy"),
         (dict(fitness=jnp.zeros(3)), ValueError, "fitness must have shape"),

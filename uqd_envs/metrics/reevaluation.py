@@ -322,8 +322,8 @@ def _check_inputs(task, genotypes, fitness, occupancy, centroids):
         slot_fitness = jnp.where(occupancy, fitness, -jnp.inf)
     if not _validation.is_traced(genotypes):
         filled = np.asarray(occupancy)
-        if np.isnan(np.asarray(genotypes)[filled]).any():
-            raise ValueError("genotypes must not contain NaN in filled rows (occupancy)")
+        if not np.isfinite(np.asarray(genotypes)[filled]).all():
+            raise ValueError("genotypes must not contain NaN or inf in filled rows (occupancy)")
     return genotypes, slot_fitness.astype(jnp.float32), centroids
 
 
@@ -381,7 +381,7 @@ def reevaluate(
 
     Raises:
         TypeError: If the task, an array dtype or the key is of the wrong kind.
-        ValueError: On a shape mismatch, NaN genotypes in filled rows, an unknown statistic,
+        ValueError: On a shape mismatch, NaN or inf genotypes in filled rows, an unknown statistic,
             a missing fitness for a deep archive, a non-positive count, or ``ground_truth``
             for a task without one or with a selector.
     """
