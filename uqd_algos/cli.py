@@ -11,6 +11,8 @@
 * ``uqd report RESULTS --out DIR``: the paper's plots and tables from a result store.
 * ``uqd reeval-study --task arm-v0 --out DIR``: the re-evaluation-count study of the paper's
   Appendix B.
+* ``uqd score ARCHIVE``: the corrected metrics of an archive saved by pyribs, QDax or us (a
+  run directory of ours scores on the task its ``run.json`` or ``spec.json`` records).
 * ``uqd demo``: every algorithm on the noisy Arm at one sampling size, a table of corrected
   QD-Score, QD-Score loss and time, and a plot of the corrected archives.
 """
@@ -80,6 +82,9 @@ def _make_task(args):
 
     return uqd_envs.make(args.task, **_task_options(args))
 
+
+DEFAULT_TASK = "arm-v0"
+"""The task of a command run without ``--task``."""
 
 RUN_FILES = ("rows.csv", "rows.parquet", "archives.npz", "run.json")
 """The files :func:`write_run` writes into a run's directory."""
@@ -443,14 +448,45 @@ def _load_centroids(path: str) -> np.ndarray:
     return np.load(path) if path.endswith(".npy") else np.loadtxt(path, delimiter=",", ndmin=2)
 
 
+RUN_RECORDS = ("run.json", "spec.json")
+"""The records of the task beside a run's archive: ``uqd run``'s, a store run's."""
+
+
+def _recorded_task(path: Path) -> tuple[str, dict, Path] | None:
+    """The task id and options recorded beside one of our archives, and the record's path.
+
+    ``path`` is the archive file or its run directory. ``None`` for another library's archive,
+    or where no record tells.
+    """
+    folder = path if path.is_dir() else path.parent if path.suffix.lower() == ".npz" else None
+    for name in RUN_RECORDS if folder is not None else ():
+        record_path = folder / name
+        try:
+            record = json.loads(record_path.read_text())
+        except (OSError, ValueError):  # none, or one that cannot tell: the default task
+            continue
+        task, options = record.get("task"), record.get("task_options") or {}
+        if isinstance(task, str) and isinstance(options, dict):
+            return task, options, record_path
+    return None
+
+
 def _cmd_score(args) -> int:
     import jax
 
+    import uqd_envs
     from uqd_envs import adapters, archive
 
-    task = _make_task(args)
-    spec = task.spec
     path = Path(args.archive)
+    recorded = _recorded_task(path) if args.task is None else None
+    if recorded is not None:  # the run's task, with the options given here on top of its own
+        task_id, options, record_path = recorded
+        task = uqd_envs.make(task_id, **{**options, **_task_options(args)})
+        origin = f" (the task of {record_path})"
+    else:
+        task = uqd_envs.make(args.task or DEFAULT_TASK, **_task_options(args))
+        origin = ""
+    spec = task.spec
     centroids = None
     if path.suffix.lower() in (".csv", ".parquet"):  # pyribs' data: the cells are not in it
         if args.centroids is not None:
@@ -492,7 +528,7 @@ def _cmd_score(args) -> int:
         }
         print(json.dumps(finite, indent=2))
         return 0
-    print(f"uqd score {path} on {spec.id}: {record['cells']} cells, M = {args.num_reevals}")
+    print(f"uqd score {path} on {spec.id}{origin}: {record['cells']} cells, M = {args.num_reevals}")
     print("| metric | as stored | corrected |")
     print("|---|---|---|")
     for name in ("qd_score", "coverage", "max_fitness"):
@@ -526,8 +562,8 @@ def _parser() -> argparse.ArgumentParser:
     )
     algorithms.set_defaults(func=_cmd_algorithms)
 
-    def task_arguments(sub):
-        sub.add_argument("--task", default="arm-v0", help="a registered task id (uqd tasks)")
+    def task_arguments(sub, *, task_help="a registered task id (uqd tasks)", default=DEFAULT_TASK):
+        sub.add_argument("--task", default=default, help=task_help)
         sub.add_argument(
             "--task-option",
             type=_task_option,
@@ -656,10 +692,16 @@ def _parser() -> argparse.ArgumentParser:
     score.add_argument(
         "archive",
         help="pyribs archive.data(return_type='pandas') as .csv/.parquet, a QDax repertoire's "
-        "directory (genotypes.npy, fitnesses.npy, descriptors.npy, centroids.npy) or our "
-        "archives.npz",
+        "directory (genotypes.npy, fitnesses.npy, descriptors.npy, centroids.npy), or our "
+        "archives.npz or result.npz (or the run directory that holds it)",
     )
-    task_arguments(score)
+    task_arguments(
+        score,
+        task_help=f"a registered task id (uqd tasks); None: the task that run.json or spec.json "
+        f"beside one of our archives records (its options under --task-option's), else "
+        f"{DEFAULT_TASK}",
+        default=None,
+    )
     score.add_argument(
         "--num-reevals", type=_positive_int, default=512, help="M, re-evaluations per solution"
     )

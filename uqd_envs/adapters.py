@@ -234,6 +234,24 @@ def _numbered(columns, prefix: str) -> list[str]:
     return sorted(found, key=lambda c: int(str(c).rsplit("_", 1)[1]))
 
 
+_OUR_ARCHIVE_FILES = ("archives.npz", "result.npz")
+"""The archives a run of ours leaves in its directory: ``uqd run``'s, a store run's."""
+
+
+def _our_archive_in(path: Any):
+    """The archive file of ours in the run directory ``path``, or ``None``.
+
+    ``None`` also for a file, a missing path, and a directory with QDax's files (a QDax
+    repertoire, whatever else it holds).
+    """
+    from pathlib import Path
+
+    path = Path(path)
+    if not path.is_dir() or all((path / name).is_file() for name in _QDAX_FILES):
+        return None
+    return next((path / n for n in _OUR_ARCHIVE_FILES if (path / n).is_file()), None)
+
+
 def load_archive(path: Any, *, centroids: Any = None) -> ArchiveArrays:
     """An archive saved by another library (or by us), as :class:`ArchiveArrays`.
 
@@ -247,7 +265,8 @@ def load_archive(path: Any, *, centroids: Any = None) -> ArchiveArrays:
       ``MapElitesRepertoire.save`` (QDax 0.5 has no ``save``: ``np.save`` each of the four
       arrays, genotypes flattened to ``(C, G)``, under those names). Empty cells hold ``-inf``.
     * ``.npz``: our own archives (``archives.npz`` of ``uqd run --out``, a store's
-      ``result.npz``): ``centroids``, ``genotypes``, ``fitness``, ``descriptors``.
+      ``result.npz``): ``centroids``, ``genotypes``, ``fitness``, ``descriptors``. The
+      directory of such a run, without QDax's files, stands for the file in it.
 
     Args:
         path: The file, directory or prefix.
@@ -261,7 +280,7 @@ def load_archive(path: Any, *, centroids: Any = None) -> ArchiveArrays:
     """
     from pathlib import Path
 
-    path = Path(path)
+    path = _our_archive_in(path) or Path(path)
     suffix = path.suffix.lower()
     if suffix in (".csv", ".parquet"):
         import pandas as pd

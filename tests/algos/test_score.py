@@ -10,6 +10,7 @@ import pytest
 import uqd_algos
 import uqd_envs
 from uqd_algos.cli import main, write_run
+from uqd_algos.experiments import RunSpec
 from uqd_envs import adapters, archive
 
 CELLS, M = 32, 8
@@ -116,10 +117,13 @@ def test_a_qdax_repertoire_saved_in_its_layout_scores_as_the_adapter_scores_it(
     _assert_scores(out, _expected(task, adapters.from_qdax(repertoire)))
 
 
-def test_our_own_archives_score_with_the_run_s_qd_score(tmp_path, capsys):
+def test_our_own_archives_score_on_the_task_their_run_records(tmp_path, capsys):
+    # a 4-joint deterministic Arm: the default task (arm-v0, 8 genes) would refuse it, and on
+    # the deterministic task a re-evaluation finds the stored fitness again (no loss)
+    task = uqd_envs.make("arm-deterministic-v0", num_joints=4)
     result = uqd_algos.run(
         "map-elites",
-        "arm-v0",
+        task,
         64,
         2,
         jax.random.key(0),
@@ -128,15 +132,32 @@ def test_our_own_archives_score_with_the_run_s_qd_score(tmp_path, capsys):
         num_cells=CELLS,
         progress=False,
     )
-    write_run(result, tmp_path / "run")
-    status, out, err = _score(
-        capsys, tmp_path / "run" / "archives.npz", "--num-reevals", M, "--json"
-    )
+    write_run(result, tmp_path / "run", task_options={"num_joints": 4})
+    for path in (tmp_path / "run" / "archives.npz", tmp_path / "run"):  # the file or its run
+        status, out, err = _score(capsys, path, "--num-reevals", M, "--json")
+        assert status == 0, err
+        record = json.loads(out)
+        assert record["task"] == "arm-deterministic-v0" and record["cells"] == CELLS
+        assert record["qd_score"] == pytest.approx(result.final.qd_score, rel=1e-6)
+        assert record["coverage"] == pytest.approx(result.final.coverage)
+        assert record["corrected_qd_score"] == pytest.approx(record["qd_score"], rel=1e-6)
+    status, out, _ = _score(capsys, tmp_path / "run", "--num-reevals", M)
+    assert status == 0 and f"on arm-deterministic-v0 (the task of {tmp_path / 'run'}" in out
+    # a store's run: result.npz beside spec.json
+    store_run = tmp_path / "runs" / "one"
+    store_run.mkdir(parents=True)
+    (tmp_path / "run" / "archives.npz").rename(store_run / "result.npz")
+    spec = RunSpec("arm-deterministic-v0", "map-elites", 64, 2, task_options={"num_joints": 4})
+    (store_run / "spec.json").write_text(json.dumps(spec.to_dict()))
+    status, out, err = _score(capsys, store_run, "--num-reevals", M, "--json")
     assert status == 0, err
-    record = json.loads(out)
-    assert record["qd_score"] == pytest.approx(result.final.qd_score, rel=1e-6)
-    assert record["coverage"] == pytest.approx(result.final.coverage)
-    assert record["cells"] == CELLS
+    assert json.loads(out)["qd_score"] == pytest.approx(result.final.qd_score, rel=1e-6)
+    # --task names another task (the recorded options are its task's, not taken over); a
+    # --task-option alone goes on top of the recorded ones
+    status, _, err = _score(capsys, store_run, "--task", "arm-v0")
+    assert status == 2 and "genotypes of 4 genes" in err and "takes 8 genes" in err
+    status, _, err = _score(capsys, store_run, "--task-option", "num_joints=5")
+    assert status == 2 and "arm-deterministic-v0 takes 5 genes" in err
 
 
 def test_an_archive_that_does_not_fit_the_task_is_refused_with_the_reason(
