@@ -90,12 +90,12 @@ RUN_FILES = ("rows.csv", "rows.parquet", "archives.npz", "run.json")
 """The files :func:`write_run` writes into a run's directory."""
 
 
-def write_run(result, out: Path, task_options=None) -> list[Path]:
+def write_run(result, out: Path) -> list[Path]:
     """Writes a :class:`~uqd_algos.RunResult` into ``out`` (created); returns the files.
 
     The files are :data:`RUN_FILES`; those of an earlier run in ``out`` are replaced.
 
-    ``task_options`` (the options the task was made with) are recorded in ``run.json``.
+    ``run.json`` records the task's id and the options it was made with.
     """
     import pyarrow as pa
     import pyarrow.parquet as pq
@@ -120,7 +120,7 @@ def write_run(result, out: Path, task_options=None) -> list[Path]:
                 "config": config_record(result.config),
                 "task": result.task_id,
                 "backend": result.backend,
-                "task_options": dict(task_options or {}),
+                "task_options": dict(result.task_options),
                 "sampling_size": result.sampling_size,
                 "generations": result.generations,
                 "final": dataclasses.asdict(result.final),
@@ -250,7 +250,7 @@ def _refuse_to_replace_a_run(flag: str, path: Path) -> None:
         )
 
 
-def _write_or_fall_back(result, out: Path, task_options) -> tuple[list[Path], int]:
+def _write_or_fall_back(result, out: Path) -> tuple[list[Path], int]:
     """``write_run``; if it fails, the results go to a fresh temporary directory instead.
 
     A finished run is never lost to a full disk or a directory removed under it.
@@ -259,10 +259,10 @@ def _write_or_fall_back(result, out: Path, task_options) -> tuple[list[Path], in
         The files and the exit status (1 when the fallback was used).
     """
     try:
-        return write_run(result, out, task_options), 0
+        return write_run(result, out), 0
     except OSError as error:
         fallback = Path(tempfile.mkdtemp(prefix="uqd-run-"))
-        files = write_run(result, fallback, task_options)
+        files = write_run(result, fallback)
         print(
             f"uqd: error: could not write the results to {out} ({error}); they are in {fallback}",
             file=sys.stderr,
@@ -276,7 +276,7 @@ def _cmd_run(args) -> int:
     out = _writable_directory("--out", Path(args.out))
     task = _make_task(args)
     result = _run(args, args.algorithm, task)
-    files, status = _write_or_fall_back(result, out, task.options)
+    files, status = _write_or_fall_back(result, out)
     final = result.final
     print(
         f"{result.algorithm} on {result.task_id}, S={result.sampling_size}, "
@@ -351,7 +351,7 @@ def _cmd_demo(args) -> int:
         result = _run(args, name, task)
         seconds.append(time.perf_counter() - start)
         results.append(result)
-        write_run(result, out / name, task.options)
+        write_run(result, out / name)
     table = Table(title=f"{args.task}, S = {args.sampling_size}, {args.generations} generations")
     for column in ("algorithm", "QD-Score", "corrected QD", "QD loss", "coverage", "time"):
         table.add_column(column, justify="right" if column != "algorithm" else "left")

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -88,6 +89,8 @@ class RunResult:
         algorithm: Registry name of the algorithm.
         config: Its config.
         task_id: The task id.
+        task_options: The options the task was made with (``uqd_envs.make(task_id,
+            **task_options)`` makes it again).
         backend: The backend the task ran on, the first of its spec's ``backends``
             (``"jax"``, ``"brax-spring"``, ``"brax-mjx"``, ``"mujoco"``...): runs of one task on
             two backends follow different dynamics.
@@ -107,6 +110,7 @@ class RunResult:
     algorithm: str
     config: AlgorithmConfig
     task_id: str
+    task_options: Mapping[str, Any]
     backend: str
     sampling_size: int
     generations: int

@@ -409,13 +409,15 @@ def _log_row(generation: int, evaluations: int, time_s: float, wall_s: float, sc
 
 
 def _run_result(
-    name, config, spec, sampling_size, generations, rows, centroids, *, store, scored, compile_s
+    name, config, task, sampling_size, generations, rows, centroids, *, store, scored, compile_s
 ) -> RunResult:
     """The :class:`RunResult` of a run, from its facts, final store and scores."""
+    spec = task.spec
     return RunResult(
         algorithm=name,
         config=config,
         task_id=spec.id,
+        task_options=dict(task.options),
         backend=spec.backends[0],
         sampling_size=sampling_size,
         generations=generations,
@@ -768,7 +770,7 @@ def run(
     return _run_result(
         built.name,
         config,
-        spec,
+        task,
         sampling_size,
         generations,
         rows,
@@ -949,7 +951,7 @@ def _run_external(
     return _run_result(
         config.name,
         config,
-        spec,
+        task,
         sampling_size,
         generations,
         rows,

@@ -273,11 +273,11 @@ def test_a_run_whose_write_fails_keeps_its_results_and_says_where(tmp_path, caps
     real_write = cli.write_run
     failures = []
 
-    def failing_once(result, out, task_options=None):
+    def failing_once(result, out):
         if not failures:
             failures.append(out)
             raise OSError(28, "No space left on device")
-        return real_write(result, out, task_options)
+        return real_write(result, out)
 
     monkeypatch.setattr(cli, "write_run", failing_once)
     argv = ["run", "--algorithm", "map-elites", "--sampling-size", "64", "--generations", "1"]

@@ -132,7 +132,7 @@ def test_our_own_archives_score_on_the_task_their_run_records(tmp_path, capsys):
         num_cells=CELLS,
         progress=False,
     )
-    write_run(result, tmp_path / "run", task_options={"num_joints": 4})
+    write_run(result, tmp_path / "run")  # run.json records the options
     for path in (tmp_path / "run" / "archives.npz", tmp_path / "run"):  # the file or its run
         status, out, err = _score(capsys, path, "--num-reevals", M, "--json")
         assert status == 0, err
