@@ -129,6 +129,7 @@ def write_run(result, out: Path) -> list[Path]:
                 "devices": sharding.device_names(),
             },
             indent=2,
+            default=repr,  # an option JSON cannot hold (a noise model object) as its repr
         )
         + "\n"
     )

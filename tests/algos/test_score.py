@@ -152,6 +152,25 @@ def test_our_own_archives_score_on_the_task_their_run_records(tmp_path, capsys):
     status, out, err = _score(capsys, store_run, "--num-reevals", M, "--json")
     assert status == 0, err
     assert json.loads(out)["qd_score"] == pytest.approx(result.final.qd_score, rel=1e-6)
+    # an option that JSON cannot hold (a noise model) is recorded as its repr; the record then
+    # cannot make the task again, and the task says why
+    noise = uqd_envs.noise.AdditiveGaussian(fitness_std=0.1, descriptor_std=0.0)
+    noisy = uqd_envs.make("arm-v0", num_joints=4, noise=noise)
+    result = uqd_algos.run(
+        "map-elites",
+        noisy,
+        64,
+        0,
+        jax.random.key(1),
+        num_reevals=M,
+        num_cells=CELLS,
+        progress=False,
+    )
+    write_run(result, tmp_path / "noisy")
+    record = json.loads((tmp_path / "noisy" / "run.json").read_text())
+    assert record["task_options"] == {"num_joints": 4, "noise": repr(noise)}
+    status, _, err = _score(capsys, tmp_path / "noisy")
+    assert status == 2 and "noise must be a uqd_envs.noise.NoiseModel, got str" in err
     # --task names another task (the recorded options are its task's, not taken over); a
     # --task-option alone goes on top of the recorded ones
     status, _, err = _score(capsys, store_run, "--task", "arm-v0")
