@@ -505,12 +505,16 @@ def _cmd_score(args) -> int:
             f"{path} holds genotypes of {genes} genes and {size}-D descriptors; {spec.id} "
             f"takes {spec.genotype_size} genes and {spec.descriptor_size}-D descriptors"
         )
+    # variation does not clip (ours, pyribs' without bounds), so genes a little beyond the
+    # bounds are an archive of the task; beyond them by more than their width, another task's
     low, high = spec.genotype_bounds
+    margin = high - low
     filled = arrays.genotypes[arrays.occupancy]
-    if filled.size and (filled.min() < low - 1e-6 or filled.max() > high + 1e-6):
+    if filled.size and (filled.min() < low - margin or filled.max() > high + margin):
         raise ValueError(
-            f"{path}: genotypes range over [{filled.min():g}, {filled.max():g}], outside "
-            f"{spec.id}'s genotype bounds [{low:g}, {high:g}]: was it built on this task?"
+            f"{path}: genotypes range over [{filled.min():g}, {filled.max():g}], beyond "
+            f"{spec.id}'s genotype bounds [{low:g}, {high:g}] by more than their width: was it "
+            "built on this task?"
         )
     scores = adapters.score_archive(
         task, arrays, key=jax.random.key(args.seed), num_reevals=args.num_reevals

@@ -205,7 +205,17 @@ def test_an_archive_that_does_not_fit_the_task_is_refused_with_the_reason(
         descriptors=descriptors[:CELLS],
     )
     status, _, err = _score(capsys, tmp_path / "bounds.npz")
-    assert status == 2 and "outside arm-v0's genotype bounds" in err
+    assert status == 2 and "beyond arm-v0's genotype bounds [0, 1] by more than" in err
+    # a little beyond the bounds is an archive of the task: variation does not clip
+    np.savez(
+        tmp_path / "drifted.npz",
+        centroids=centroids,
+        genotypes=np.clip(params[:CELLS], 0.0, 1.0) * 1.1 - 0.05,
+        fitness=fitness[:CELLS],
+        descriptors=descriptors[:CELLS],
+    )
+    status, _, err = _score(capsys, tmp_path / "drifted.npz", "--num-reevals", M)
+    assert status == 0, err
     status, _, err = _score(capsys, tmp_path / "missing.npz")
     assert status == 2 and "no archive at" in err
     (tmp_path / "other.csv").write_text("a,b\n1,2\n")
