@@ -479,6 +479,13 @@ def _cmd_score(args) -> int:
     from uqd_envs import adapters, archive
 
     path = Path(args.archive)
+    if (path / "sweep.json").is_file():
+        runs = sorted(p.name for p in (path / "runs").glob("*") if p.is_dir())
+        raise ValueError(
+            f"{path} is a sweep's result store: score one of its {len(runs)} runs "
+            f"({path / 'runs' / (runs[0] if runs else '<run id>')}, ...), or report them all "
+            f"with uqd report {path}"
+        )
     recorded = _recorded_task(path) if args.task is None else None
     if recorded is not None:  # the run's task, with the options given here on top of its own
         task_id, options, record_path = recorded

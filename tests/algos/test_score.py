@@ -177,6 +177,11 @@ def test_our_own_archives_score_on_the_task_their_run_records(tmp_path, capsys):
     assert status == 2 and "genotypes of 4 genes" in err and "takes 8 genes" in err
     status, _, err = _score(capsys, store_run, "--task-option", "num_joints=5")
     assert status == 2 and "arm-deterministic-v0 takes 5 genes" in err
+    # a whole store is reported, not scored
+    (tmp_path / "sweep.json").write_text("{}")
+    status, _, err = _score(capsys, tmp_path)
+    assert status == 2 and f"is a sweep's result store: score one of its 1 runs ({store_run}" in err
+    assert f"uqd report {tmp_path}" in err
 
 
 def test_an_archive_that_does_not_fit_the_task_is_refused_with_the_reason(
