@@ -51,6 +51,7 @@ environment ``i`` is exactly this environment reset with the ``i``-th seed.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any, ClassVar
 
 import gymnasium
@@ -128,6 +129,7 @@ class _BatchOfOneEnv(gymnasium.Env):
         return self._batch.task_id
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        check_reset_options(type(self).__name__, options)
         super().reset(seed=seed)
         observation, state_descriptor = self._batch.reset(None, [self.np_random])
         return observation[0], {"state_descriptor": state_descriptor[0]}
@@ -163,6 +165,22 @@ class _BatchOfOneEnv(gymnasium.Env):
 def _check_render_mode(render_mode: str | None) -> None:
     if render_mode is not None and render_mode != "rgb_array":
         raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+
+
+def check_reset_options(owner: str, options: dict | None, accepted: Sequence[str] = ()) -> None:
+    """Refuses a ``reset`` option that the environment ``owner`` does not take, naming it.
+
+    An ignored option (a misspelt ``reset_mask``) would reset something other than what the
+    caller asked for; an empty dict, which Gymnasium's own vector envs pass, is no option.
+    """
+    if options is None:
+        return
+    if not isinstance(options, dict):
+        raise TypeError(f"options must be a dict or None, got {type(options).__name__}")
+    unknown = sorted(map(str, set(options) - set(accepted)))
+    if unknown:
+        takes = f"the options {list(accepted)}" if accepted else "no options"
+        raise ValueError(f"{owner}.reset takes {takes}; got unknown {unknown}")
 
 
 def check_finite_actions(actions: np.ndarray) -> None:

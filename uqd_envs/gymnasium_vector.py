@@ -18,7 +18,8 @@ Gymnasium 1.x conventions:
   ``single_observation_space`` and ``single_action_space``.
 - ``reset(seed=None | int | list)``: an int seeds environment ``i`` with ``seed + i``; a list
   gives each its seed; ``None`` keeps each environment's generator (random on first use).
-  ``reset(options={"reset_mask": mask})`` resets the environments of a boolean mask only.
+  ``reset(options={"reset_mask": mask})`` resets the environments of a boolean mask only; any
+  other option raises ``ValueError``, and a bad seed leaves every generator as it was.
 - ``metadata["autoreset_mode"]`` is the ``autoreset_mode=`` argument: ``NEXT_STEP``
   (Gymnasium's default: the step after an episode's end resets that environment, ignoring its
   action, with reward 0), ``SAME_STEP`` (the ending step resets at once and returns the new
@@ -50,7 +51,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from uqd_envs import _validation, episode_batches
-from uqd_envs.gymnasium_envs import check_finite_actions
+from uqd_envs.gymnasium_envs import check_finite_actions, check_reset_options
 
 __all__ = [
     "UncertainAntVectorEnv",
@@ -204,11 +205,12 @@ class UncertainVectorEnv(VectorEnv):
         seeds = self._seeds(seed)
         mask = self._reset_mask(options)
         rows = np.flatnonzero(mask).astype(np.int32)
-        for i in rows:
-            if seeds[i] is not None:
-                self._rngs[i] = seeding.np_random(seeds[i])[0]
         if not mask.all() and self._observations is None:
             raise RuntimeError("reset() every environment before resetting some of them")
+        # every generator is made before any is replaced: a bad seed leaves the env as it was
+        seeded = [(i, seeding.np_random(seeds[i])[0]) for i in rows if seeds[i] is not None]
+        for i, rng in seeded:
+            self._rngs[i] = rng
         infos: dict[str, Any] = {}
         self._start_episodes(rows, infos)
         self._autoreset[rows] = False
@@ -241,6 +243,7 @@ class UncertainVectorEnv(VectorEnv):
         )
 
     def _reset_mask(self, options: dict[str, Any] | None) -> np.ndarray:
+        check_reset_options(type(self).__name__, options, ("reset_mask",))
         if not options or "reset_mask" not in options:
             return np.ones(self.num_envs, np.bool_)
         mask = options["reset_mask"]

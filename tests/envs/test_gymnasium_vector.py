@@ -311,3 +311,27 @@ def test_an_unknown_option_is_named_with_the_options_an_environment_takes():
         )
     with pytest.raises(TypeError, match=r"UncertainArmVectorEnv .*got unknown \['threads'\]"):
         gymnasium.make_vec("UncertainArm-v0", 2, vectorization_mode="vector_entry_point", threads=2)
+
+
+def test_a_reset_refuses_an_unknown_option_and_a_bad_seed_changes_no_generator():
+    single = gymnasium.make("UncertainAntDeterministic-v0", episode_length=3)
+    message = r"UncertainAntEnv.reset takes no options; got unknown \['reset_mask'\]"
+    with pytest.raises(ValueError, match=message):
+        single.reset(seed=0, options={"reset_mask": np.ones(1, bool)})
+    single.reset(seed=0, options={})  # what Gymnasium's SyncVectorEnv passes on
+    env, twin = (
+        gymnasium.make_vec("UncertainAnt-v0", 3, vectorization_mode="vector_entry_point", threads=1)
+        for _ in range(2)
+    )
+    env.reset(seed=[5, 6, 7])
+    twin.reset(seed=[5, 6, 7])
+    message = r"UncertainAntVectorEnv.reset takes the options \['reset_mask'\]; got unknown"
+    with pytest.raises(ValueError, match=message + r" \['reset_masks'\]"):
+        env.reset(options={"reset_masks": np.array([True, False, True])})
+    with pytest.raises(gymnasium.error.Error, match="Seed must be greater or equal to zero"):
+        env.reset(seed=[1, 2, -3])
+    # the refused resets drew nothing and replaced no generator: the next reset's noise
+    # continues the streams of seeds 5, 6 and 7, as the twin's does
+    observations, _ = env.reset()
+    expected, _ = twin.reset()
+    np.testing.assert_array_equal(observations, expected)
