@@ -58,7 +58,7 @@ def as_float_array(name: str, x: Any, *, ndim: int | None = None) -> jax.Array:
     if not jnp.issubdtype(dtype, jnp.floating):
         raise TypeError(f"{name} must be a floating-point array (float32), got dtype {dtype}")
     if ndim is not None and len(shape) != ndim:
-        raise ValueError(f"{name} must have {ndim} dimensions, got shape {shape}")
+        raise ValueError(f"{name} must be {ndim}-D, got shape {shape}")
     return jnp.asarray(x, dtype=jnp.float32)
 
 

@@ -233,7 +233,7 @@ def test_insertion_rejects_bad_shapes():
     for name, bad, error, match in [
         ("genotypes", jnp.zeros((4, 3)), ValueError, r"genotypes must have shape \(batch, 2\)"),
         ("fitness", jnp.zeros(3), ValueError, r"fitness must have 4 rows"),
-        ("fitness", jnp.zeros((4, 1)), ValueError, "fitness must have 1 dimensions"),
+        ("fitness", jnp.zeros((4, 1)), ValueError, "fitness must be 1-D"),
         ("cells", jnp.zeros(4), TypeError, "cells must be an integer array"),
         ("cells", jnp.zeros(5, jnp.int32), ValueError, "cells must have 4 rows"),
         ("descriptors", jnp.zeros((4, 3)), ValueError, r"descriptors must have shape"),
@@ -344,7 +344,7 @@ def test_fill_archive_bad_input():
         archive.fill_archive(centroids, jnp.zeros((3, 1)), jnp.zeros(3), jnp.zeros((3, 5)))
     with pytest.raises(ValueError, match="fitness must have 3 rows"):
         archive.fill_archive(centroids, jnp.zeros((3, 1)), jnp.zeros(2), jnp.zeros((3, 2)))
-    with pytest.raises(ValueError, match="centroids must have 2 dimensions"):
+    with pytest.raises(ValueError, match="centroids must be 2-D"):
         archive.fill_archive(jnp.zeros(4), jnp.zeros((3, 1)), jnp.zeros(3), jnp.zeros((3, 2)))
 
 

@@ -50,7 +50,7 @@ def test_qd_metrics_bad_input():
         metrics.qd_score(jnp.zeros(3), qd_offset=1, occupancy=jnp.ones(2, bool))
     with pytest.raises(TypeError, match="occupancy must be a boolean array"):
         metrics.coverage(jnp.zeros(3), occupancy=jnp.ones(3))
-    with pytest.raises(ValueError, match="fitness must have 1 dimensions"):
+    with pytest.raises(ValueError, match=r"fitness must be 1-D, got shape \(3, 1\)"):
         metrics.qd_score(jnp.zeros((3, 1)), qd_offset=1)
     with pytest.raises(TypeError, match="fitness must be a floating-point array"):
         metrics.max_fitness(jnp.zeros(3, jnp.int32))
@@ -521,7 +521,7 @@ def test_reproducibility_with_explicit_occupancy_and_bad_input():
     np.testing.assert_allclose(
         metrics.reproducibility_score(dispersions, occupancy), [0.0, 0.5 + 1.0]
     )
-    with pytest.raises(ValueError, match="dispersions must have 2 dimensions"):
+    with pytest.raises(ValueError, match="dispersions must be 2-D"):
         metrics.reproducibility_score(jnp.zeros(3))
     with pytest.raises(ValueError, match="finite and >= 0"):
         metrics.reproducibility_score(jnp.asarray([[-1.0, 0.0]]))
