@@ -1,5 +1,6 @@
 """``uqd score``: archives saved by pyribs, QDax and ourselves, scored from the command line."""
 
+import dataclasses
 import json
 
 import jax
@@ -155,17 +156,8 @@ def test_our_own_archives_score_on_the_task_their_run_records(tmp_path, capsys):
     # an option that JSON cannot hold (a noise model) is recorded as its repr; the record then
     # cannot make the task again, and the task says why
     noise = uqd_envs.noise.AdditiveGaussian(fitness_std=0.1, descriptor_std=0.0)
-    noisy = uqd_envs.make("arm-v0", num_joints=4, noise=noise)
-    result = uqd_algos.run(
-        "map-elites",
-        noisy,
-        64,
-        0,
-        jax.random.key(1),
-        num_reevals=M,
-        num_cells=CELLS,
-        progress=False,
-    )
+    assert uqd_envs.make("arm-v0", num_joints=4, noise=noise).options["noise"] is noise
+    result = dataclasses.replace(result, task_options={"num_joints": 4, "noise": noise})
     write_run(result, tmp_path / "noisy")
     record = json.loads((tmp_path / "noisy" / "run.json").read_text())
     assert record["task_options"] == {"num_joints": 4, "noise": repr(noise)}
