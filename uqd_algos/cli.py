@@ -10,7 +10,7 @@
   config into a result store; run it again to resume (see :mod:`uqd_algos.experiments`).
 * ``uqd report RESULTS --out DIR``: the paper's plots and tables from a result store.
 * ``uqd reeval-study --task arm-v0 --out DIR``: the re-evaluation-count study of the paper's
-  Appendix B.
+  Appendix B. A ``DIR`` that holds a study is refused, as for ``uqd run``.
 * ``uqd score ARCHIVE``: the corrected metrics of an archive saved by pyribs, QDax or us (a
   run directory of ours scores on the task its ``run.json`` or ``spec.json`` records).
 * ``uqd demo``: every algorithm on the noisy Arm at one sampling size, a table of corrected
@@ -231,14 +231,22 @@ def _writable_directory(flag: str, path: Path) -> Path:
     return path
 
 
-def _refuse_to_replace_a_run(flag: str, path: Path) -> None:
-    """Refuses an output directory that already holds a run's results (see :data:`RUN_FILES`).
+def _refuse_to_replace_a_run(
+    flag: str, path: Path, files: Sequence[str] = RUN_FILES, what: str = "a run"
+) -> None:
+    """Refuses an output directory that already holds results (by default a run's).
+
+    Args:
+        flag: The option that named the directory.
+        path: The directory.
+        files: The files that the results are (:data:`RUN_FILES` for a run's).
+        what: What the error calls those results.
 
     Raises:
         ValueError: Naming the directory and the files found in it.
     """
     found = []
-    for name in RUN_FILES:
+    for name in files:
         try:
             if (path / name).exists():
                 found.append(name)
@@ -246,24 +254,31 @@ def _refuse_to_replace_a_run(flag: str, path: Path) -> None:
             break
     if found:
         raise ValueError(
-            f"{flag} {path} already holds a run ({', '.join(found)}): choose another "
+            f"{flag} {path} already holds {what} ({', '.join(found)}): choose another "
             "directory, or pass --overwrite to replace it"
         )
 
 
-def _write_or_fall_back(result, out: Path) -> tuple[list[Path], int]:
-    """``write_run``; if it fails, the results go to a fresh temporary directory instead.
+def _write_or_fall_back(result, out: Path, write=None, prefix="uqd-run-"):
+    """``write(result, out)``; if it fails, the results go to a fresh temporary directory.
 
-    A finished run is never lost to a full disk or a directory removed under it.
+    A finished run (or study) is never lost to a full disk or a directory removed under it.
+
+    Args:
+        result: What is written.
+        out: The directory asked for.
+        write: ``write(result, directory) -> files`` (default :func:`write_run`).
+        prefix: The temporary directory's name prefix.
 
     Returns:
         The files and the exit status (1 when the fallback was used).
     """
+    write = write_run if write is None else write
     try:
-        return write_run(result, out), 0
+        return write(result, out), 0
     except OSError as error:
-        fallback = Path(tempfile.mkdtemp(prefix="uqd-run-"))
-        files = write_run(result, fallback)
+        fallback = Path(tempfile.mkdtemp(prefix=prefix))
+        files = write(result, fallback)
         print(
             f"uqd: error: could not write the results to {out} ({error}); they are in {fallback}",
             file=sys.stderr,
@@ -419,8 +434,12 @@ def _cmd_report(args) -> int:
 
 
 def _cmd_reeval_study(args) -> int:
-    from uqd_algos.analysis.reeval_study import reeval_study, write_reeval_study
+    from uqd_algos.analysis.reeval_study import STUDY_FILES, reeval_study, write_reeval_study
 
+    if not args.overwrite:
+        what = "a re-evaluation study"
+        _refuse_to_replace_a_run("--out", Path(args.out), STUDY_FILES, what)
+    out = _writable_directory("--out", Path(args.out))  # before the study, not after
     options = _task_options(args)
     if args.episode_length is not None:
         options["episode_length"] = args.episode_length
@@ -435,13 +454,13 @@ def _cmd_reeval_study(args) -> int:
         seed=args.seed,
         task_options=options,
     )
-    files = write_reeval_study(study, args.out)
+    files, status = _write_or_fall_back(study, out, write_reeval_study, "uqd-reeval-study-")
     print(f"uqd reeval-study on {study.task}: {study.solutions} solutions, M_max = {study.m_max}")
     for row in study.rows():
         if row["statistic"] == "median":
             print(f"  {row['quantity']:>10} M={row['M']:<6} median error {row['median_error']:.3g}")
     print("written: " + ", ".join(str(f) for f in files))
-    return 0
+    return status
 
 
 def _load_centroids(path: str) -> np.ndarray:
@@ -696,7 +715,17 @@ def _parser() -> argparse.ArgumentParser:
         help="physics tasks only (same as --task-option episode_length=N)",
     )
     study.add_argument("--seed", type=_seed, default=0, help="the study's seed, in [0, 2**32)")
-    study.add_argument("--out", default="uqd-reeval-study", help="the output directory")
+    study.add_argument(
+        "--out",
+        default="uqd-reeval-study",
+        help="the output directory (one that holds a study is refused: see --overwrite)",
+    )
+    study.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace the study already in --out (without it, such an --out is refused "
+        "before the study starts)",
+    )
     devices(study)
     study.set_defaults(func=_cmd_reeval_study)
 

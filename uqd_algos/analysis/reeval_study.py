@@ -27,7 +27,7 @@ import numpy as np
 from uqd_algos.core import check_int
 from uqd_algos.experiments.store import write_csv, write_text
 
-__all__ = ["PAPER_M_VALUES", "ReevalStudy", "reeval_study", "write_reeval_study"]
+__all__ = ["PAPER_M_VALUES", "STUDY_FILES", "ReevalStudy", "reeval_study", "write_reeval_study"]
 
 PAPER_M_VALUES = (16, 32, 64, 128, 256, 512, 1024, 2048, 4096, 8192, 16384)
 STATISTICS = ("mean", "median")
@@ -180,17 +180,22 @@ def reeval_study(
     )
 
 
+STUDY_FILES = ("reeval_study.csv", "reeval_study.json", "reeval_study.png")
+"""The files :func:`write_reeval_study` writes."""
+
+
 def write_reeval_study(study: ReevalStudy, out: str | os.PathLike) -> list[Path]:
     """Writes ``reeval_study.csv``, ``reeval_study.json`` and ``reeval_study.png`` into ``out``."""
     from uqd_algos.analysis.plots import _pyplot, _sizes_axis
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    csv_name, json_name, png_name = STUDY_FILES
     rows = study.rows()
     summary = {"task": study.task, "m_max": study.m_max, "solutions": study.solutions, "rows": rows}
     written = [
-        write_csv(out / "reeval_study.csv", list(rows[0]), rows),
-        write_text(out / "reeval_study.json", json.dumps(summary, indent=2)),
+        write_csv(out / csv_name, list(rows[0]), rows),
+        write_text(out / json_name, json.dumps(summary, indent=2)),
     ]
     plt = _pyplot()
     figure, axes = plt.subplots(1, 2, figsize=(10, 4))
@@ -217,8 +222,10 @@ def write_reeval_study(study: ReevalStudy, out: str | os.PathLike) -> list[Path]
         f"({study.solutions} solutions)"
     )
     figure.tight_layout()
-    path = out / "reeval_study.png"
-    figure.savefig(path, dpi=110)
-    plt.close(figure)
+    path = out / png_name
+    try:
+        figure.savefig(path, dpi=110)
+    finally:
+        plt.close(figure)
     written.append(path)
     return written
