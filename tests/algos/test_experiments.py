@@ -206,6 +206,20 @@ def test_toml_and_yaml_configs_expand_alike(tmp_path):
             {"tasks": {"arm-v0": {"generations": 1}}, "algorithms": [], "x": 1},
             r"unknown keys \['x'\]",
         ),
+        (  # a misspelt option is refused before any run, each of which would fail on it
+            {
+                "tasks": {"arm-v0": {"generations": 1, "options": {"num_joint": 3}}},
+                "algorithms": ["map-elites"],
+            },
+            r"task 'arm-v0': unknown options \['num_joint'\]; accepted: \['noise', 'num_joints'\]",
+        ),
+        (
+            {
+                "tasks": {"arm-v0": {"generations": 1, "options": [3]}},
+                "algorithms": ["map-elites"],
+            },
+            "'options' must map option names to values",
+        ),
         (
             {
                 "tasks": {"arm-v0": {"generations": 1}},

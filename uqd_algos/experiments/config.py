@@ -160,6 +160,26 @@ def _variants(entry: Any) -> list[tuple[str, dict[str, Any], str]]:
     ]
 
 
+def _check_option_names(task_id: str, options: Any) -> None:
+    """Refuses an option the task does not take before any run, as each run would fail on it.
+
+    Only the names: the values are checked by the task's factory when a run makes it (building
+    a physics task here would cost seconds per task).
+    """
+    import uqd_envs
+
+    if not options:
+        return
+    if not isinstance(options, Mapping):
+        raise ValueError(f"task {task_id!r}: 'options' must map option names to values")
+    accepted = uqd_envs.registry.entry(task_id).option_names
+    unknown = sorted(map(str, set(options) - set(accepted)))
+    if unknown:
+        raise ValueError(
+            f"task {task_id!r}: unknown options {unknown}; accepted: {sorted(accepted)}"
+        )
+
+
 def expand(config: Mapping[str, Any]) -> Sweep:
     """The runs of a config (see the module docstring).
 
@@ -193,6 +213,7 @@ def expand(config: Mapping[str, Any]) -> Sweep:
         settings = dict(settings or {})
         _unknown(f"task {task_id!r}", settings, _PER_TASK)
         uqd_envs.get_spec(task_id)  # raises for an unknown id
+        _check_option_names(task_id, settings.get("options"))
         merged = {k: settings.get(k, config.get(k)) for k in _PER_TASK - {"options"}}
         if merged["generations"] is None:
             raise ValueError(f"task {task_id!r}: 'generations' is set neither here nor on top")
