@@ -248,6 +248,24 @@ def test_report_of_an_empty_directory_is_a_clear_error(tmp_path, capsys):
     assert main(["report", str(tmp_path), "--out", str(tmp_path / "out")]) == 2
     error = capsys.readouterr().err
     assert "holds the results of one `uqd run`" in error and "`uqd sweep`" in error
+    assert main(["report", str(tmp_path / "missing"), "--out", str(tmp_path / "out")]) == 2
+    assert "no result store at" in capsys.readouterr().err
+    # a store whose runs have not finished says why: they failed, or have yet to resume
+    from uqd_algos.experiments import RunSpec
+
+    store = tmp_path / "store"
+    for seed in (0, 1):
+        spec = RunSpec("arm-v0", "map-elites", 64, 1, seed=seed)
+        (store / "runs" / spec.run_id).mkdir(parents=True)
+        (store / "runs" / spec.run_id / "spec.json").write_text(json.dumps(spec.to_dict()))
+    assert main(["report", str(store), "--out", str(tmp_path / "out")]) == 2
+    assert "no finished run" in (error := capsys.readouterr().err) and "2 unfinished" in error
+    failed = store / "runs" / spec.run_id / "error.txt"
+    failed.write_text("Traceback ...")
+    assert main(["report", str(store), "--out", str(tmp_path / "out")]) == 2
+    assert f"1 of its 2 runs failed, each with its traceback in error.txt: {failed}" in (
+        capsys.readouterr().err
+    )
 
 
 def test_metrics_are_drawn_against_the_sampling_sizes_on_a_log_axis(tmp_path, monkeypatch):

@@ -288,6 +288,18 @@ def _max_std_panels(runs, pools, task: str, backend: str, field: str):
     return panels
 
 
+def _why_none(root) -> str:
+    """Why a store has runs but no finished one: its failed runs, with one's traceback."""
+    runs = sorted(Path(root, "runs").glob("*/spec.json"))
+    failed = [p.parent / "error.txt" for p in runs if (p.parent / "error.txt").is_file()]
+    if not failed:
+        return f" ({len(runs)} unfinished: run `uqd sweep` again to resume them)"
+    return (
+        f" ({len(failed)} of its {len(runs)} runs failed, each with its traceback in error.txt: "
+        f"{failed[0]})"
+    )
+
+
 def write_report(root: str | os.PathLike, out: str | os.PathLike) -> list[Path]:
     """Writes the report of the store at ``root`` into ``out`` (see the module docstring).
 
@@ -301,7 +313,7 @@ def write_report(root: str | os.PathLike, out: str | os.PathLike) -> list[Path]:
 
     runs = load_runs(root)
     if not runs:
-        raise FileNotFoundError(f"no finished run in {os.fspath(root)!r}")
+        raise FileNotFoundError(f"no finished run in {os.fspath(root)!r}{_why_none(root)}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     pools = pool_archives(runs)

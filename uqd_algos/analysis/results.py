@@ -108,6 +108,8 @@ def load_runs(root: str | os.PathLike) -> list[RunRecord]:
                 "reads the store of a sweep (the --out of `uqd sweep`, which runs the "
                 "algorithms, tasks and seeds of a config)"
             )
+        if not os.path.exists(where):
+            raise FileNotFoundError(f"no result store at {where!r}: it does not exist")
         raise FileNotFoundError(f"no runs in {where!r} (expected {root}/runs/*/spec.json)")
     records = []
     for run in (store.run(run_id) for run_id in ids):
