@@ -425,9 +425,12 @@ def _cmd_sweep(args) -> int:
 
 def _cmd_report(args) -> int:
     from uqd_algos.analysis import write_report
+    from uqd_algos.analysis.report import left_out_runs
 
     files = write_report(args.results, args.out)
     print(f"uqd report: {len(files)} files in {args.out}")
+    if left_out := left_out_runs(args.results):
+        print(f"  left out: {left_out}", file=sys.stderr)
     for path in files:
         print(f"  {path}")
     return 0

@@ -129,6 +129,7 @@ def test_summary_takes_the_final_rows_and_pools_v_max_over_the_task(store):
 def test_report_writes_the_tables_and_figures(store, tmp_path):
     out = tmp_path / "report"
     assert main(["report", str(store), "--out", str(out)]) == 0
+    assert "Left out" not in (out / "summary.md").read_text()  # every run finished
     names = sorted(p.name for p in out.iterdir())
     assert names == [
         "archives_arm-v0.png",
@@ -188,7 +189,7 @@ def test_report_writes_the_tables_and_figures(store, tmp_path):
 
 
 @pytest.mark.xdist_group("test_analysis-store")  # one computation of the fixture
-def test_runs_of_one_task_on_two_backends_are_never_pooled(store, tmp_path):
+def test_runs_of_one_task_on_two_backends_are_never_pooled(store, tmp_path, capsys):
     # the store's S = 512 runs recorded as run on a second backend, and one run's result.json
     # as written before runs recorded their backend (it is then the task's declared one)
     mixed = tmp_path / "mixed"
@@ -220,8 +221,18 @@ def test_runs_of_one_task_on_two_backends_are_never_pooled(store, tmp_path):
             for r in mine
         ]
         np.testing.assert_allclose(got, expected)
+    # a run that failed is left out of the report, which says so
+    failed = experiments.RunSpec("arm-v0", "map-elites", 64, 1, seed=99)
+    (mixed / "runs" / failed.run_id).mkdir()
+    (mixed / "runs" / failed.run_id / "spec.json").write_text(json.dumps(failed.to_dict()))
+    (mixed / "runs" / failed.run_id / "error.txt").write_text("Traceback ...")
     out = tmp_path / "report"
+    capsys.readouterr()
     assert main(["report", str(mixed), "--out", str(out)]) == 0
+    total = len(stored.run_ids())
+    left_out = f"1 of its {total} runs has not finished: 1 failed (a traceback: {mixed / 'runs'}"
+    assert left_out in capsys.readouterr().err
+    assert f"Left out: {left_out}" in (out / "summary.md").read_text()
     names = {p.name for p in out.iterdir()}
     for backend in ("jax", "other-backend"):
         assert f"pareto_arm-v0_{backend}.png" in names
@@ -259,13 +270,13 @@ def test_report_of_an_empty_directory_is_a_clear_error(tmp_path, capsys):
         (store / "runs" / spec.run_id).mkdir(parents=True)
         (store / "runs" / spec.run_id / "spec.json").write_text(json.dumps(spec.to_dict()))
     assert main(["report", str(store), "--out", str(tmp_path / "out")]) == 2
-    assert "no finished run" in (error := capsys.readouterr().err) and "2 unfinished" in error
+    error = capsys.readouterr().err
+    assert "no finished run" in error and "2 of its 2 runs have not finished: 2 to resume" in error
     failed = store / "runs" / spec.run_id / "error.txt"
     failed.write_text("Traceback ...")
     assert main(["report", str(store), "--out", str(tmp_path / "out")]) == 2
-    assert f"1 of its 2 runs failed, each with its traceback in error.txt: {failed}" in (
-        capsys.readouterr().err
-    )
+    error = capsys.readouterr().err
+    assert f"1 failed (a traceback: {failed}), 1 to resume (run uqd sweep again)" in error
 
 
 def test_metrics_are_drawn_against_the_sampling_sizes_on_a_log_axis(tmp_path, monkeypatch):

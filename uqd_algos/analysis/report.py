@@ -5,7 +5,8 @@
 * ``summary.csv``: one row per finished run (:data:`~uqd_algos.analysis.SUMMARY_FIELDS`);
 * ``summary.md``: per task, backend, algorithm and sampling size, the median and quartiles
   over replications of the corrected QD-Score, QD-Score loss, time to convergence, RS and FRS,
-  and the algorithms' rank by median corrected QD-Score;
+  and the algorithms' rank by median corrected QD-Score; its first line names the runs left
+  out, those that failed or have yet to resume (:func:`left_out_runs`);
 * ``wilcoxon.csv`` and ``wilcoxon.md``: the pairwise rank-sum tests of every (task, backend,
   sampling size, metric) family, with Bonferroni-corrected p-values;
 * ``wilcoxon_general.csv`` and ``wilcoxon_general.md``: the "general" p-value of each pair
@@ -141,10 +142,11 @@ def _backends(records: Sequence[dict]) -> dict[str, list[str]]:
     return {task: sorted(names) for task, names in sorted(backends.items())}
 
 
-def _summary_markdown(records: Sequence[dict]) -> str:
+def _summary_markdown(records: Sequence[dict], left_out: str = "") -> str:
     lines = [
         "# Summary: median [quartiles] over replications",
         "",
+        *([f"Left out: {left_out}.", ""] if left_out else []),
         "Times are on the algorithm's clock, compilation and metrics excluded "
         "(`time_to_convergence_s`, also the Pareto plots' axis); `summary.csv` gives them on "
         "the paper's clock too, compilation included (`wall_s`, `time_to_convergence_wall_s`).",
@@ -288,16 +290,28 @@ def _max_std_panels(runs, pools, task: str, backend: str, field: str):
     return panels
 
 
-def _why_none(root) -> str:
-    """Why a store has runs but no finished one: its failed runs, with one's traceback."""
-    runs = sorted(Path(root, "runs").glob("*/spec.json"))
-    failed = [p.parent / "error.txt" for p in runs if (p.parent / "error.txt").is_file()]
-    if not failed:
-        return f" ({len(runs)} unfinished: run `uqd sweep` again to resume them)"
-    return (
-        f" ({len(failed)} of its {len(runs)} runs failed, each with its traceback in error.txt: "
-        f"{failed[0]})"
-    )
+def left_out_runs(root: str | os.PathLike) -> str:
+    """What a report of the store at ``root`` leaves out: its runs that have not finished.
+
+    Returns:
+        ``""`` when every run has finished; else one sentence, for example ``"2 of its 10 runs
+        have not finished: 1 failed (a traceback: .../error.txt), 1 to resume (run uqd sweep
+        again)"``.
+    """
+    from uqd_algos.experiments.store import ResultStore
+
+    runs = list(ResultStore(root))
+    pending = [run.path for run in runs if not run.finished]
+    if not pending:
+        return ""
+    failed = [path / "error.txt" for path in pending if (path / "error.txt").is_file()]
+    parts = []
+    if failed:
+        parts.append(f"{len(failed)} failed (a traceback: {failed[0]})")
+    if len(pending) > len(failed):
+        parts.append(f"{len(pending) - len(failed)} to resume (run uqd sweep again)")
+    verb = "has" if len(pending) == 1 else "have"
+    return f"{len(pending)} of its {len(runs)} runs {verb} not finished: " + ", ".join(parts)
 
 
 def write_report(root: str | os.PathLike, out: str | os.PathLike) -> list[Path]:
@@ -313,7 +327,10 @@ def write_report(root: str | os.PathLike, out: str | os.PathLike) -> list[Path]:
 
     runs = load_runs(root)
     if not runs:
-        raise FileNotFoundError(f"no finished run in {os.fspath(root)!r}{_why_none(root)}")
+        why = left_out_runs(root)
+        raise FileNotFoundError(
+            f"no finished run in {os.fspath(root)!r}" + (f" ({why})" * bool(why))
+        )
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     pools = pool_archives(runs)
@@ -322,7 +339,7 @@ def write_report(root: str | os.PathLike, out: str | os.PathLike) -> list[Path]:
     general = _general(tests)
     written = [
         write_csv(out / "summary.csv", SUMMARY_FIELDS, records),
-        write_text(out / "summary.md", _summary_markdown(records)),
+        write_text(out / "summary.md", _summary_markdown(records, left_out_runs(root))),
         write_csv(out / "wilcoxon.csv", _WILCOXON_FIELDS, tests),
         write_text(out / "wilcoxon.md", _wilcoxon_markdown(tests)),
         write_csv(out / "wilcoxon_general.csv", _GENERAL_FIELDS, general),
