@@ -231,7 +231,9 @@ def test_run_checks_its_out_directory_before_running(tmp_path, capsys, monkeypat
     assert calls == []
 
 
-def test_run_refuses_an_out_that_holds_a_run_unless_told_to_overwrite(tmp_path, capsys):
+def test_run_refuses_an_out_that_holds_a_run_unless_told_to_overwrite(
+    tmp_path, capsys, monkeypatch
+):
     out = tmp_path / "out"
     argv = ["run", "--algorithm", "map-elites", "--sampling-size", "64", "--generations", "1"]
     argv += ["--num-reevals", "2", "--num-cells", "8", "--out", str(out), "--quiet"]
@@ -244,9 +246,14 @@ def test_run_refuses_an_out_that_holds_a_run_unless_told_to_overwrite(tmp_path, 
     assert len(error.splitlines()) == 1, error
     assert f"--out {out} already holds a run" in error and "--overwrite" in error, error
     assert (out / "run.json").read_text() == first
-    # --overwrite replaces it
-    assert main([*argv, "--seed", "1", "--overwrite"]) == 0
+    # --overwrite replaces it; with its progress bar asked for, but off a terminal (a pipe, a
+    # log): no bar, and none of the empty lines a transient bar leaves there
+    for name in ("FORCE_COLOR", "TTY_COMPATIBLE", "TTY_INTERACTIVE"):  # (rich's overrides)
+        monkeypatch.delenv(name, raising=False)
+    assert main([*[a for a in argv if a != "--quiet"], "--seed", "1", "--overwrite"]) == 0
     assert (out / "run.json").read_text() != first
+    printed = capsys.readouterr().out
+    assert printed.startswith("map-elites on arm-v0") and "\n\n" not in printed, printed
     # an empty existing directory (or one with other files) is no run
     (tmp_path / "empty").mkdir()
     argv[argv.index(str(out))] = str(tmp_path / "empty")
