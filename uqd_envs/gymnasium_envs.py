@@ -51,7 +51,7 @@ environment ``i`` is exactly this environment reset with the ``i``-th seed.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar
 
 import gymnasium
@@ -167,7 +167,7 @@ def _check_render_mode(render_mode: str | None) -> None:
         raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
 
 
-def check_reset_options(owner: str, options: dict | None, accepted: Sequence[str] = ()) -> None:
+def check_reset_options(owner: str, options: Mapping | None, accepted: Sequence[str] = ()) -> None:
     """Refuses a ``reset`` option that the environment ``owner`` does not take, naming it.
 
     An ignored option (a misspelt ``reset_mask``) would reset something other than what the
@@ -175,7 +175,7 @@ def check_reset_options(owner: str, options: dict | None, accepted: Sequence[str
     """
     if options is None:
         return
-    if not isinstance(options, dict):
+    if not isinstance(options, Mapping):
         raise TypeError(f"options must be a dict or None, got {type(options).__name__}")
     unknown = sorted(map(str, set(options) - set(accepted)))
     if unknown:

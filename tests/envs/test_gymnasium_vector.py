@@ -319,6 +319,8 @@ def test_a_reset_refuses_an_unknown_option_and_a_bad_seed_changes_no_generator()
     with pytest.raises(ValueError, match=message):
         single.reset(seed=0, options={"reset_mask": np.ones(1, bool)})
     single.reset(seed=0, options={})  # what Gymnasium's SyncVectorEnv passes on
+    with pytest.raises(TypeError, match="options must be a dict or None, got list"):
+        single.reset(options=["reset_mask"])
     env, twin = (
         gymnasium.make_vec("UncertainAnt-v0", 3, vectorization_mode="vector_entry_point", threads=1)
         for _ in range(2)
