@@ -231,7 +231,7 @@ def _writable_directory(flag: str, path: Path) -> Path:
     return path
 
 
-def _refuse_to_replace_a_run(
+def _refuse_to_replace(
     flag: str, path: Path, files: Sequence[str] = RUN_FILES, what: str = "a run"
 ) -> None:
     """Refuses an output directory that already holds results (by default a run's).
@@ -288,7 +288,7 @@ def _write_or_fall_back(result, out: Path, write=None, prefix="uqd-run-"):
 
 def _cmd_run(args) -> int:
     if not args.overwrite:
-        _refuse_to_replace_a_run("--out", Path(args.out))
+        _refuse_to_replace("--out", Path(args.out))
     out = _writable_directory("--out", Path(args.out))
     task = _make_task(args)
     result = _run(args, args.algorithm, task)
@@ -441,7 +441,7 @@ def _cmd_reeval_study(args) -> int:
 
     if not args.overwrite:
         what = "a re-evaluation study"
-        _refuse_to_replace_a_run("--out", Path(args.out), STUDY_FILES, what)
+        _refuse_to_replace("--out", Path(args.out), STUDY_FILES, what)
     out = _writable_directory("--out", Path(args.out))  # before the study, not after
     options = _task_options(args)
     if args.episode_length is not None:

@@ -271,7 +271,7 @@ def test_an_unreadable_out_is_left_to_the_writability_check(tmp_path, monkeypatc
         return real_exists(path, **kwargs)
 
     monkeypatch.setattr(Path, "exists", exists)
-    cli._refuse_to_replace_a_run("--out", tmp_path)  # no PermissionError: nothing found
+    cli._refuse_to_replace("--out", tmp_path)  # no PermissionError: nothing found
 
 
 def test_a_run_whose_write_fails_keeps_its_results_and_says_where(tmp_path, capsys, monkeypatch):
