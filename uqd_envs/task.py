@@ -92,6 +92,25 @@ class GroundTruth(NamedTuple):
         return jnp.mean(self.descriptor_std, axis=-1)
 
 
+def _remade_task(task_id: str, overrides: dict[str, Any], spec: TaskSpec) -> Task:
+    """The unpickled :class:`Task`: ``uqd_envs.make(task_id, **overrides)``, of spec ``spec``."""
+    import uqd_envs
+
+    try:
+        task = uqd_envs.make(task_id, **overrides)
+    except ValueError as error:
+        raise ValueError(
+            f"cannot unpickle task {task_id!r}: {error} (a task registered at runtime must be "
+            "registered in the process that unpickles it too)"
+        ) from None
+    if task.spec != spec:
+        raise ValueError(
+            f"cannot unpickle task {task_id!r}: this process's registry makes it with "
+            "another spec (another version of the package or plugin?)"
+        )
+    return task
+
+
 class Task:
     """An uncertain QD task: a :class:`TaskSpec` and its batched evaluation.
 
@@ -141,6 +160,7 @@ class Task:
         self._simulate = simulate
         self._init_fn = init_fn
         self._options = MappingProxyType(dict(options or {}))
+        self._made_as: tuple[str, dict[str, Any]] | None = None  # (id, overrides) of make
         self._num_traces = 0
         self._shards_on_cpu = bool(shards_on_cpu)
         low, high = (jnp.asarray(side, jnp.float32) for side in spec.descriptor_bounds)
@@ -197,6 +217,28 @@ class Task:
         docstring).
         """
         return self._stages_evaluation
+
+    def __reduce__(self):
+        """Pickles as the registry call that makes the task again: its id and options.
+
+        A task holds compiled programs and, on a host backend, live simulators, neither of
+        which travels; a worker (a ``multiprocessing`` pool, a Ray task) that unpickles one
+        gets ``uqd_envs.make(id, **options)`` of its own process, checked to have the pickled
+        spec, and compiles afresh.
+
+        Raises:
+            pickle.PicklingError: For a task built by its constructor rather than by
+                ``uqd_envs.make``: no other process could make it again.
+        """
+        import pickle
+
+        if self._made_as is None:
+            raise pickle.PicklingError(
+                f"{self!r} was built by Task(...), not by uqd_envs.make, so no other process "
+                "can make it again: register it (uqd_envs.register, or a plugin) and make it"
+            )
+        task_id, overrides = self._made_as
+        return (_remade_task, (task_id, overrides, self._spec))
 
     def __repr__(self) -> str:
         options = ", ".join(f"{k}={v!r}" for k, v in self._options.items())

@@ -1,4 +1,5 @@
 import dataclasses
+import pickle
 
 import jax
 import numpy as np
@@ -205,3 +206,28 @@ def test_spec_normalises_and_derives():
 def test_spec_rejects_bad_fields(changes, error, match):
     with pytest.raises(error, match=match):
         _spec(**changes)
+
+
+def test_a_made_task_pickles_as_the_make_that_makes_it_again_and_a_built_one_refuses():
+    # a worker (a multiprocessing pool, a Ray task) gets the task of its own uqd_envs.make
+    arm = uqd_envs.make("arm-v0", num_joints=4)
+    assert pickle.loads(pickle.dumps(arm)) is arm  # in this process: its shared task
+    host = uqd_envs.make("walker-deterministic-v0", backend="mujoco", episode_length=3)
+    again = pickle.loads(pickle.dumps(host))  # a host task owns its simulators: a new one
+    assert again is not host and again.spec == host.spec and again.options == host.options
+    params = host.init_params(jax.random.key(0), 2)
+    keys = jax.random.split(jax.random.key(1), 2)
+    np.testing.assert_array_equal(
+        host.evaluate(params, jax.random.clone(keys))[0], again.evaluate(params, keys)[0]
+    )
+    built = Task(uqd_envs.get_spec("arm-v0"), arm.simulate_fn)
+    with pytest.raises(pickle.PicklingError, match=r"built by Task\(...\), not by uqd_envs.make"):
+        pickle.dumps(built)
+    # unpickled where the default registry does not know the id, or makes another spec
+    elsewhere = Registry()
+    elsewhere.register(dataclasses.replace(ARM_SPECS[1], id="arm-elsewhere-v0"), make_arm)
+    elsewhere.register(dataclasses.replace(ARM_SPECS[0], qd_offset=7.0), make_arm)
+    with pytest.raises(ValueError, match="cannot unpickle task 'arm-elsewhere-v0': unknown"):
+        pickle.loads(pickle.dumps(elsewhere.make("arm-elsewhere-v0")))
+    with pytest.raises(ValueError, match=r"cannot unpickle task 'arm-v0': .* another spec"):
+        pickle.loads(pickle.dumps(elsewhere.make("arm-v0")))
