@@ -129,7 +129,8 @@ def test_summary_takes_the_final_rows_and_pools_v_max_over_the_task(store):
 def test_report_writes_the_tables_and_figures(store, tmp_path):
     out = tmp_path / "report"
     assert main(["report", str(store), "--out", str(out)]) == 0
-    assert "Left out" not in (out / "summary.md").read_text()  # every run finished
+    summary = (out / "summary.md").read_text()
+    assert "Left out" not in summary and "Task options" not in summary  # finished, no options
     names = sorted(p.name for p in out.iterdir())
     assert names == [
         "archives_arm-v0.png",
@@ -232,7 +233,16 @@ def test_runs_of_one_task_on_two_backends_are_never_pooled(store, tmp_path, caps
     total = len(stored.run_ids())
     left_out = f"1 of its {total} runs has not finished: 1 failed (a traceback: {mixed / 'runs'}"
     assert left_out in capsys.readouterr().err
-    assert f"Left out: {left_out}" in (out / "summary.md").read_text()
+    summary = (out / "summary.md").read_text()
+    assert f"Left out: {left_out}" in summary
+    assert "Task options" not in summary  # the store's runs gave none
+    # a run that gave its task options is reported with them
+    spec_path = stored.run(relabelled[0]).path / "spec.json"
+    spec = json.loads(spec_path.read_text())
+    spec_path.write_text(json.dumps({**spec, "task_options": {"num_joints": 8}}))
+    assert main(["report", str(mixed), "--out", str(out)]) == 0
+    summary = (out / "summary.md").read_text()
+    assert "Task options (each task as declared otherwise): `arm-v0` with num_joints=8." in summary
     names = {p.name for p in out.iterdir()}
     for backend in ("jax", "other-backend"):
         assert f"pareto_arm-v0_{backend}.png" in names

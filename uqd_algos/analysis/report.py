@@ -6,7 +6,8 @@
 * ``summary.md``: per task, backend, algorithm and sampling size, the median and quartiles
   over replications of the corrected QD-Score, QD-Score loss, time to convergence, RS and FRS,
   and the algorithms' rank by median corrected QD-Score; its first line names the runs left
-  out, those that failed or have yet to resume (:func:`left_out_runs`);
+  out, those that failed or have yet to resume (:func:`left_out_runs`), and the next the
+  options the runs gave their tasks (``episode_length=5`` at smoke scale);
 * ``wilcoxon.csv`` and ``wilcoxon.md``: the pairwise rank-sum tests of every (task, backend,
   sampling size, metric) family, with Bonferroni-corrected p-values;
 * ``wilcoxon_general.csv`` and ``wilcoxon_general.md``: the "general" p-value of each pair
@@ -142,11 +143,25 @@ def _backends(records: Sequence[dict]) -> dict[str, list[str]]:
     return {task: sorted(names) for task, names in sorted(backends.items())}
 
 
-def _summary_markdown(records: Sequence[dict], left_out: str = "") -> str:
+def _task_options(runs: Sequence[RunRecord]) -> str:
+    """The options the runs gave their tasks, as one sentence (``""`` where none gave any)."""
+    by_task: dict[str, set[str]] = {}
+    for run in runs:
+        if run.spec.task_options:
+            text = ", ".join(f"{k}={v}" for k, v in run.spec.task_options)
+            by_task.setdefault(run.spec.task, set()).add(text)
+    if not by_task:
+        return ""
+    said = "; ".join(f"`{t}` with {' or '.join(sorted(o))}" for t, o in sorted(by_task.items()))
+    return f"Task options (each task as declared otherwise): {said}."
+
+
+def _summary_markdown(records: Sequence[dict], left_out: str = "", options: str = "") -> str:
     lines = [
         "# Summary: median [quartiles] over replications",
         "",
         *([f"Left out: {left_out}.", ""] if left_out else []),
+        *([options, ""] if options else []),
         "Times are on the algorithm's clock, compilation and metrics excluded "
         "(`time_to_convergence_s`, also the Pareto plots' axis); `summary.csv` gives them on "
         "the paper's clock too, compilation included (`wall_s`, `time_to_convergence_wall_s`).",
@@ -339,7 +354,10 @@ def write_report(root: str | os.PathLike, out: str | os.PathLike) -> list[Path]:
     general = _general(tests)
     written = [
         write_csv(out / "summary.csv", SUMMARY_FIELDS, records),
-        write_text(out / "summary.md", _summary_markdown(records, left_out_runs(root))),
+        write_text(
+            out / "summary.md",
+            _summary_markdown(records, left_out_runs(root), _task_options(runs)),
+        ),
         write_csv(out / "wilcoxon.csv", _WILCOXON_FIELDS, tests),
         write_text(out / "wilcoxon.md", _wilcoxon_markdown(tests)),
         write_csv(out / "wilcoxon_general.csv", _GENERAL_FIELDS, general),
