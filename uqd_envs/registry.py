@@ -211,7 +211,7 @@ class Registry:
             self._made.move_to_end(key)
             return made[1]
         task = entry.factory(entry.spec, **options)
-        if isinstance(task, Task):  # what a pickled task is made again with (Task.__reduce__)
+        if isinstance(task, Task) and task.spec.id == task_id:  # a pickle remakes it with this
             task._made_as = (task_id, dict(overrides))
         if key is not None and isinstance(task, Task) and task.spec.jittable:
             self._made[key] = (entry, task)
