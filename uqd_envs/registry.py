@@ -11,7 +11,7 @@ import collections
 import dataclasses
 import difflib
 import inspect
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from types import MappingProxyType
 from typing import Any
 
@@ -42,6 +42,10 @@ class TaskEntry:
     def option_names(self) -> tuple[str, ...]:
         """The keyword options that :meth:`Registry.make` accepts for this task."""
         return tuple(p.name for p in self._option_parameters())
+
+    def unknown_options(self, names: Iterable[Any]) -> list[str]:
+        """The sorted ``names`` that are not options of this task (:attr:`option_names`)."""
+        return sorted(map(str, set(names) - set(self.option_names)))
 
     @property
     def option_defaults(self) -> Mapping[str, Any]:
@@ -100,7 +104,7 @@ class Registry:
         if spec.id in self._registered:
             raise ValueError(f"task id {spec.id!r} is already registered")
         entry = TaskEntry(spec, factory, MappingProxyType(dict(options)))
-        unknown = sorted(set(options) - set(entry.option_names))
+        unknown = entry.unknown_options(options)
         if unknown:
             raise ValueError(
                 f"options {unknown} are not keywords of {getattr(factory, '__name__', factory)}; "
@@ -191,7 +195,7 @@ class Registry:
                 factory raises ``TypeError``/``ValueError`` for a bad option value.
         """
         entry = self.entry(task_id)
-        unknown = sorted(set(overrides) - set(entry.option_names))
+        unknown = entry.unknown_options(overrides)
         if unknown:
             raise ValueError(
                 f"unknown overrides {unknown} for task {task_id!r}; accepted: "

@@ -172,11 +172,11 @@ def _check_option_names(task_id: str, options: Any) -> None:
         return
     if not isinstance(options, Mapping):
         raise ValueError(f"task {task_id!r}: 'options' must map option names to values")
-    accepted = uqd_envs.registry.entry(task_id).option_names
-    unknown = sorted(map(str, set(options) - set(accepted)))
+    entry = uqd_envs.registry.entry(task_id)
+    unknown = entry.unknown_options(options)
     if unknown:
         raise ValueError(
-            f"task {task_id!r}: unknown options {unknown}; accepted: {sorted(accepted)}"
+            f"task {task_id!r}: unknown options {unknown}; accepted: {sorted(entry.option_names)}"
         )
 
 
