@@ -270,8 +270,8 @@ class PhysicsEpisodes(EpisodeBatch):
         # one sum of magnitudes tells that every state is finite and within float32's range,
         # the observation's (NaN and inf propagate through it); else the row-wise test
         usual = float(np.abs(after).sum()) < _FLOAT32_MAX
-        finite = None if usual else np.isfinite(after).all(axis=1)
-        if finite is not None:  # a blow-up ends the episode, invalid (uqd_envs.gymnasium_envs)
+        if not usual:  # a blow-up ends the episode, invalid (uqd_envs.gymnasium_envs)
+            finite = np.isfinite(after).all(axis=1)
             terminated = terminated | ~finite
             reward = np.where(finite, reward, 0.0)
         value = self._state_descriptor(after, sensors)

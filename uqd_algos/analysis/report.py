@@ -344,7 +344,7 @@ def write_report(root: str | os.PathLike, out: str | os.PathLike) -> list[Path]:
     if not runs:
         why = left_out_runs(root)
         raise FileNotFoundError(
-            f"no finished run in {os.fspath(root)!r}" + (f" ({why})" * bool(why))
+            f"no finished run in {os.fspath(root)!r}" + (f" ({why})" if why else "")
         )
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
