@@ -38,7 +38,12 @@ __all__ = [
     "Problem",
     "check_int",
     "check_sampling_size",
+    "check_sampling_size_int",
+    "MAX_SAMPLING_SIZE",
 ]
+
+MAX_SAMPLING_SIZE = 2**31 - 1
+"""The largest sampling size ``S``: the algorithms count evaluations in int32."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -170,6 +175,22 @@ class AlgorithmConfig(Protocol):
         ...
 
 
+def check_sampling_size_int(sampling_size: Any, minimum: int = 0) -> int:
+    """``sampling_size`` as an int in ``[minimum, MAX_SAMPLING_SIZE]``, or an error naming it.
+
+    Raises:
+        TypeError: If ``sampling_size`` is not an int.
+        ValueError: If it is out of range; the message gives the largest accepted value.
+    """
+    sampling_size = check_int("sampling_size", sampling_size, minimum=minimum)
+    if sampling_size > MAX_SAMPLING_SIZE:
+        raise ValueError(
+            f"sampling_size must be at most {MAX_SAMPLING_SIZE} (2**31 - 1: evaluations are "
+            f"counted in int32), got {sampling_size}"
+        )
+    return sampling_size
+
+
 def check_sampling_size(name: str, sampling_size: int, reserved: int, per_offspring: int) -> int:
     """The batch ``B = (S - reserved) // per_offspring``, or a clear error if ``B < 1``.
 
@@ -178,7 +199,7 @@ def check_sampling_size(name: str, sampling_size: int, reserved: int, per_offspr
         ValueError: If the algorithm is undefined for ``sampling_size``; the message gives the
             smallest valid size.
     """
-    sampling_size = check_int("sampling_size", sampling_size, minimum=0)
+    sampling_size = check_sampling_size_int(sampling_size)
     batch = (sampling_size - reserved) // per_offspring
     if batch < 1:
         smallest = reserved + per_offspring

@@ -8,14 +8,19 @@ sampling-size budget, one key per evaluation, the same log points with the corre
 over the same CVT cells, and the same store and report entries. Only the algorithm's own
 ``ask``/``tell`` is someone else's::
 
-    import ribs, uqd_algos
+    import numpy as np
+    import ribs
+    import uqd_algos
     from uqd_algos import external
 
     def cma_me(problem):                                  # a HostProblem -> a Scheduler
-        archive = ribs.archives.CVTArchive(solution_dim=problem.spec.genotype_size,
-                                           centroids=problem.centroids, seed=problem.seed)
+        spec = problem.spec
+        archive = ribs.archives.CVTArchive(solution_dim=spec.genotype_size,
+                                           centroids=problem.centroids,
+                                           ranges=list(zip(*spec.descriptor_bounds)),
+                                           seed=problem.seed)
         emitters = [ribs.emitters.EvolutionStrategyEmitter(
-            archive, x0=np.full(problem.spec.genotype_size, 0.5), sigma0=0.1,
+            archive, x0=np.full(spec.genotype_size, 0.5), sigma0=0.1,
             batch_size=problem.batch_size, seed=problem.seed)]
         return ribs.schedulers.Scheduler(archive, emitters)
 
@@ -42,7 +47,7 @@ from typing import Any, Protocol, runtime_checkable
 import jax
 import numpy as np
 
-from uqd_algos.core import Budget, check_int
+from uqd_algos.core import Budget, check_int, check_sampling_size_int
 from uqd_envs.adapters import ArchiveArrays, from_pyribs, from_qdax
 from uqd_envs.spec import TaskSpec
 
@@ -138,7 +143,7 @@ class ExternalConfig:
         Raises:
             ValueError: If ``batch_size > S``.
         """
-        sampling_size = check_int("sampling_size", sampling_size)
+        sampling_size = check_sampling_size_int(sampling_size, minimum=1)
         batch = sampling_size if self.batch_size is None else self.batch_size
         if batch > sampling_size:
             raise ValueError(

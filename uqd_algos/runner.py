@@ -48,7 +48,14 @@ import numpy as np
 from uqd_algos import executables
 from uqd_algos.algorithms import make_config
 from uqd_algos.containers import CellStore, top_layer
-from uqd_algos.core import Algorithm, AlgorithmConfig, Problem, check_int
+from uqd_algos.core import (
+    MAX_SAMPLING_SIZE,
+    Algorithm,
+    AlgorithmConfig,
+    Problem,
+    check_int,
+    check_sampling_size_int,
+)
 from uqd_algos.external import ExternalConfig, HostOptimizer, HostProblem
 from uqd_algos.records import BudgetExceededError, Checkpoint, LogRow, RunResult
 from uqd_envs import _validation, archive, metrics, sharding
@@ -488,7 +495,7 @@ def _setup(algorithm, task, sampling_size, num_cells) -> _Setup:
         raise TypeError(
             f"algorithm must be a registered name or an algorithm config, got {config!r}"
         )
-    sampling_size = check_int("sampling_size", sampling_size, minimum=0)  # the budget: the rest
+    sampling_size = check_sampling_size_int(sampling_size)  # the budget: the rest
     spec = task.spec
     problem = Problem(
         sampling_size=sampling_size,
@@ -653,15 +660,22 @@ def run(
         A :class:`RunResult`.
 
     Raises:
-        TypeError: For an argument of the wrong type.
-        ValueError: For an unknown task or algorithm, a non-positive count, or a sampling size
-            for which the algorithm is undefined (the message gives the smallest valid one).
+        TypeError: For an argument of the wrong type (an ``on_log`` that is not callable).
+        ValueError: For an unknown task or algorithm, a non-positive count, a sampling size
+            for which the algorithm is undefined (the message gives the smallest valid one) or
+            above :data:`~uqd_algos.core.MAX_SAMPLING_SIZE`, or more evaluations in all than
+            the int32 evaluation counter holds.
     """
     generations = check_int("generations", generations, minimum=0)
     log_every = _validation.as_positive_int("log_every", log_every)
     num_reevals = _validation.as_positive_int("num_reevals", num_reevals)
     num_cells = _validation.as_positive_int("num_cells", num_cells)
     key = _validation.as_key("key", key)
+    if on_log is not None and not callable(on_log):
+        raise TypeError(
+            f"on_log must be a callable taking a Checkpoint, or None, got {type(on_log).__name__} "
+            f"{on_log!r}"
+        )
     if resume is not None and not isinstance(resume, Checkpoint):
         raise TypeError(f"resume must be a Checkpoint, got {type(resume).__name__}")
     if resume is not None and not 0 <= resume.generation <= generations:
@@ -677,7 +691,7 @@ def run(
         return _run_external(
             algorithm,
             _task(task),
-            check_int("sampling_size", sampling_size, minimum=0),
+            check_sampling_size_int(sampling_size),
             generations,
             key,
             log_every=log_every,
@@ -690,6 +704,14 @@ def run(
         )
     task, config, built, sampling_size = _setup(algorithm, task, sampling_size, num_cells)
     spec = task.spec
+    budget = built.budget
+    most = budget.init_batch_size + generations * budget.evaluations_per_generation
+    if most > MAX_SAMPLING_SIZE:  # the state's evaluation counter is an int32
+        raise ValueError(
+            f"{built.name}: {generations} generations at sampling_size={sampling_size} count up "
+            f"to {most} evaluations, more than the int32 evaluation counter holds "
+            f"({MAX_SAMPLING_SIZE}): run fewer generations or a smaller sampling_size"
+        )
     if fused is None:
         fused = spec.jittable and spec.episode_length is None
     elif not isinstance(fused, bool):
@@ -840,6 +862,25 @@ def _external_archive(optimizer, num_cells: int, name: str):
     return elites, store
 
 
+def _check_finite_request(name: str, generation: int, genotypes: np.ndarray) -> None:
+    """Refuses an external algorithm's request ``(n, G)`` with NaN or inf genes.
+
+    :meth:`uqd_envs.Task.evaluate` refuses them from users; scored as invalid without a word,
+    they would make a broken optimizer's run look like a finished one with an empty archive.
+
+    Raises:
+        ValueError: Naming the algorithm, the generation and the rows.
+    """
+    bad = ~np.isfinite(genotypes).all(axis=1)
+    if bad.any():
+        rows = np.flatnonzero(bad)
+        raise ValueError(
+            f"{name}: ask() at generation {generation} returned genotypes with NaN or inf "
+            f"(beyond float32's range) in rows {rows[:10].tolist()} ({rows.size} of "
+            f"{genotypes.shape[0]}); a genotype must be finite"
+        )
+
+
 def _run_external(
     config: ExternalConfig,
     task: Task,
@@ -921,13 +962,15 @@ def _run_external(
     with _Progress(progress, f"{config.name} on {spec.id}", generations, done) as advance:
         while done < generations:
             start = time.perf_counter()
-            genotypes = np.asarray(optimizer.ask(), np.float32)
+            with np.errstate(over="ignore"):  # a gene beyond float32's range is inf: refused
+                genotypes = np.asarray(optimizer.ask(), np.float32)
             clock += time.perf_counter() - start
             if genotypes.ndim != 2 or genotypes.shape[1] != spec.genotype_size:
                 raise ValueError(
                     f"{config.name}: ask() must return genotypes of shape (n, "
                     f"{spec.genotype_size}), got {genotypes.shape}"
                 )
+            _check_finite_request(config.name, done + 1, genotypes)
             if genotypes.shape[0] > sampling_size:
                 raise BudgetExceededError(
                     f"{config.name}: generation {done + 1} asked for {genotypes.shape[0]} "

@@ -1,6 +1,7 @@
 """Other libraries' algorithms under our runner, against the real packages (pyribs, QDax)."""
 
 import functools
+import textwrap
 import warnings
 
 import jax
@@ -11,6 +12,7 @@ import uqd_algos
 from tests.algos.registry import PYRIBS_GROUP
 from uqd_algos import external
 from uqd_algos.experiments import RestartWarning, RunSpec, RunStore, execute_run
+from uqd_envs.adapters import ArchiveArrays
 
 ribs = pytest.importorskip("ribs", reason="pyribs is in the test extra ('.[adapters]')")
 qdax = pytest.importorskip("qdax", reason="QDax is in the test extra ('.[adapters]')")
@@ -175,3 +177,56 @@ def test_a_killed_run_resumes_a_qdax_state_and_restarts_a_pyribs_one(config, tmp
     for name in whole:
         if name not in ("time_s", "wall_s"):
             np.testing.assert_array_equal(rows[name], whole[name], err_msg=name)
+
+
+def test_the_module_docstring_example_runs_as_written(monkeypatch):
+    doc = external.__doc__
+    start = doc.index("    import numpy as np")  # the example imports what it uses
+    example = textwrap.dedent(doc[start : doc.index("How a run goes")])
+    registered = {}
+    monkeypatch.setattr(
+        uqd_algos, "register", lambda name, config: registered.update({name: config})
+    )
+    exec(compile(example, "uqd_algos.external docstring", "exec"), {})
+    config = registered["pyribs-cma-me"]
+    result = uqd_algos.run(config, "arm-v0", SIZE, 2, jax.random.key(0), **SETTINGS)
+    assert result.algorithm == "pyribs-cma-me" and result.final.coverage > 0
+
+
+class _NaNAsker:
+    """An optimizer that asks for NaN (and float32-overflowing) genes at its first ask."""
+
+    def __init__(self, problem):
+        self.problem = problem
+
+    def initialise(self, genotypes, fitness, descriptors):
+        pass
+
+    def ask(self):
+        genotypes = np.full((self.problem.batch_size, self.problem.spec.genotype_size), 0.5)
+        genotypes[3, 0] = np.nan
+        genotypes[7, 1] = 1e300  # inf as float32
+        return genotypes
+
+    def tell(self, genotypes, fitness, descriptors):
+        pass
+
+    def archive(self):  # empty: the log point of generation 0 scores it
+        cells, spec = self.problem.centroids.shape[0], self.problem.spec
+        return ArchiveArrays(
+            np.zeros((cells, spec.genotype_size), np.float32),
+            np.full(cells, -np.inf, np.float32),
+            np.full((cells, spec.descriptor_size), np.nan, np.float32),
+            np.zeros(cells, bool),
+            self.problem.centroids,
+        )
+
+
+def test_an_external_algorithm_that_asks_for_nan_genotypes_is_refused():
+    config = external.ExternalConfig("nan-asker", make_optimizer=_NaNAsker)
+    with pytest.raises(
+        ValueError,
+        match=r"nan-asker: ask\(\) at generation 1 returned genotypes "
+        r"with NaN or inf .* in rows \[3, 7\] \(2 of 64\)",
+    ):
+        uqd_algos.run(config, "arm-v0", SIZE, 2, jax.random.key(0), **SETTINGS)
