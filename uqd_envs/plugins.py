@@ -13,8 +13,9 @@ The entry points of a group are loaded once per process, when its registry is fi
 (:func:`uqd_envs.list_tasks`, :func:`uqd_envs.make`, :func:`uqd_algos.list_algorithms`,
 :func:`uqd_algos.make_config`...), so that ``uqd tasks``, ``uqd algorithms``, sweep configs and
 the workers of a sweep see them. A plugin that fails to load, or registers something invalid,
-is skipped with a :class:`PluginWarning` naming it and its package; whatever it registered
-before failing is taken out again, so the registry stays as it was. See ``docs/plugins.md``.
+is skipped with a :class:`PluginWarning` naming it and its package (a plugin that calls
+``sys.exit()`` too: only a ``KeyboardInterrupt`` goes through); whatever it registered before
+failing is taken out again, so the registry stays as it was. See ``docs/plugins.md``.
 """
 
 from __future__ import annotations
@@ -65,13 +66,18 @@ def load_entry_points(
         before = registered()
         try:
             install(entry_point.name, entry_point.load())
-        except Exception as error:  # a plugin's fault must never break the registry
+        except KeyboardInterrupt:  # the user's, not the plugin's
+            raise
+        except BaseException as error:  # a plugin's fault (sys.exit too) must never break us
             for name in registered() - before:
                 remove(name)
+            if isinstance(error, SystemExit):
+                reason = f"it called sys.exit({error.code!r})"
+            else:
+                reason = f"{type(error).__name__}: {error}"
             warnings.warn(
                 f"uqdbench plugin {entry_point.name!r} ({group} = {entry_point.value!r}) of "
-                f"package {_package(entry_point)!r} failed to load and is skipped: "
-                f"{type(error).__name__}: {error}",
+                f"package {_package(entry_point)!r} failed to load and is skipped: {reason}",
                 PluginWarning,
                 stacklevel=2,
             )

@@ -60,7 +60,7 @@ class _EntryPoint:
         self.dist = type("Dist", (), {"name": package})()
 
     def load(self):
-        if isinstance(self._loaded, Exception):
+        if isinstance(self._loaded, BaseException):
             raise self._loaded
         return self._loaded
 
@@ -120,6 +120,29 @@ def test_an_algorithm_plugin_that_fails_is_skipped_and_the_others_load(monkeypat
     assert "'pkg-f'" in messages[0] and "config.name is 'wide-map-elites-test'" in messages[0]
     assert "'pkg-g'" in messages[1] and "ValueError: bad config" in messages[1]
     assert isinstance(uqd_algos.make_config("wide-map-elites-test"), _WideMapElites)
+
+
+def test_a_plugin_that_calls_sys_exit_is_skipped_by_name_and_an_interrupt_goes_through(
+    monkeypatch,
+):
+    points = [
+        _EntryPoint("exits", SystemExit(3), package="pkg-h"),
+        _EntryPoint("exits-quietly", SystemExit(), package="pkg-i"),
+    ]
+    monkeypatch.setattr(plugins.importlib.metadata, "entry_points", lambda group: points)
+    registry = register_builtin_tasks(Registry(entry_point_group=plugins.TASKS_GROUP))
+    with pytest.warns(plugins.PluginWarning) as caught:
+        tasks = registry.list_tasks()
+    messages = [str(w.message) for w in caught]
+    assert len(messages) == 2
+    assert "plugin 'exits'" in messages[0] and "'pkg-h'" in messages[0]
+    assert messages[0].endswith("failed to load and is skipped: it called sys.exit(3)")
+    assert messages[1].endswith("it called sys.exit(None)") and "'pkg-i'" in messages[1]
+    assert set(tasks) == set(uqd_envs.list_tasks())  # the built-in tasks, nothing lost
+    interrupted = [_EntryPoint("interrupted", KeyboardInterrupt(), package="pkg-j")]
+    monkeypatch.setattr(plugins.importlib.metadata, "entry_points", lambda group: interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        register_builtin_tasks(Registry(entry_point_group=plugins.TASKS_GROUP)).list_tasks()
 
 
 SWEEP = """\
