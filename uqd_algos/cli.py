@@ -26,6 +26,7 @@ import json
 import sys
 import tempfile
 import time
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -392,8 +393,11 @@ def _cmd_sweep(args) -> int:
     from uqd_algos import experiments
 
     sweep = experiments.expand(experiments.load_config(args.config))
+    _writable_directory("--out", Path(args.out))  # a file, or a path below one: before any run
     store = experiments.ResultStore(args.out)
-    finished = sum(store.run(spec.run_id).finished for spec in sweep.runs)
+    with warnings.catch_warnings():  # a damaged run is redone, and the sweep names it then
+        warnings.simplefilter("ignore", experiments.DamagedFileWarning)
+        finished = sum(store.run(spec.run_id).check_finished(repair=False) for spec in sweep.runs)
     print(
         f"uqd sweep {sweep.name}: {len(sweep.runs)} runs ({finished} already finished), "
         f"{len(sweep.skipped)} undefined combinations skipped, into {args.out}"
@@ -427,7 +431,15 @@ def _cmd_report(args) -> int:
     from uqd_algos.analysis import write_report
     from uqd_algos.analysis.report import left_out_runs
 
-    files = write_report(args.results, args.out)
+    out = Path(args.out)
+    existed = out.is_dir()
+    _writable_directory("--out", out)  # before the report's work, not after
+    try:
+        files = write_report(args.results, out)
+    except FileNotFoundError:  # no finished run: no report, and no empty directory for it
+        if not existed and not any(out.iterdir()):
+            out.rmdir()
+        raise
     print(f"uqd report: {len(files)} files in {args.out}")
     if left_out := left_out_runs(args.results):
         print(f"  left out: {left_out}", file=sys.stderr)
@@ -808,8 +820,19 @@ def _use_cpu_devices(args, default: bool) -> None:
             warnings.warn(f"--cpu-devices ignored: {error}", RuntimeWarning, stacklevel=2)
 
 
+RESUME_HINTS = {
+    "sweep": " (the finished runs and their checkpoints are kept: run the same command again "
+    "to resume)",
+}
+"""What an error that stopped a command (an ``OSError``) leaves to do, by command."""
+
+
 def main(argv: Sequence[str] | None = None, *, default_devices: bool = False) -> int:
-    """Runs a ``uqd`` command; returns the exit status (2 for a bad argument).
+    """Runs a ``uqd`` command; returns the exit status.
+
+    Every error is one line on stderr: exit status 2 for a bad argument or a file that cannot
+    be read or written (a full disk, a read-only directory), 1 for a store another sweep holds
+    (and for a run whose results went to a fallback directory).
 
     Args:
         argv: The arguments (``sys.argv[1:]`` by default).
@@ -829,6 +852,10 @@ def main(argv: Sequence[str] | None = None, *, default_devices: bool = False) ->
     except StoreInUseError as error:
         print(f"uqd {args.command}: error: {error}", file=sys.stderr)
         return 1
+    except OSError as error:  # a full disk, a read-only or vanished directory...
+        resume = RESUME_HINTS.get(args.command, "")
+        print(f"uqd {args.command}: error: {error}{resume}", file=sys.stderr)
+        return 2
 
 
 def console() -> int:

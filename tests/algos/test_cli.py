@@ -299,3 +299,74 @@ def test_a_run_whose_write_fails_keeps_its_results_and_says_where(tmp_path, caps
         import shutil
 
         shutil.rmtree(fallback)
+
+
+TINY_SWEEP = """\
+name: tiny
+replications: 1
+sampling_sizes: [32]
+log_every: 2
+num_reevals: 2
+num_cells: 8
+tasks:
+  arm-v0: {generations: 2}
+algorithms: [map-elites]
+"""
+
+
+def _one_line_error(capsys) -> str:
+    error = capsys.readouterr().err.strip()
+    assert len(error.splitlines()) == 1, error
+    return error
+
+
+def test_sweep_and_report_refuse_an_out_on_a_file_with_one_line_and_status_2(tmp_path, capsys):
+    config = tmp_path / "tiny.yaml"
+    config.write_text(TINY_SWEEP)
+    a_file = tmp_path / "a-file"
+    a_file.write_text("x")
+    for out, message in (
+        (a_file, f"--out {a_file} exists and is not a directory"),
+        (a_file / "below", f"--out {a_file / 'below'} is not a writable directory (Not a dir"),
+    ):
+        assert main(["sweep", str(config), "--out", str(out), "--no-compilation-cache"]) == 2
+        error = _one_line_error(capsys)
+        assert error.startswith("uqd sweep: error: ") and message in error, error
+        assert main(["report", str(tmp_path), "--out", str(out)]) == 2
+        error = _one_line_error(capsys)
+        assert error.startswith("uqd report: error: ") and message in error, error
+    assert a_file.read_text() == "x"
+    # a directory without runs: refused, and no empty report directory is left behind
+    assert main(["report", str(tmp_path), "--out", str(tmp_path / "report")]) == 2
+    assert "no runs in" in _one_line_error(capsys)
+    assert not (tmp_path / "report").exists()
+
+
+def test_a_sweep_stopped_by_a_full_disk_says_so_in_one_line_and_resumes(
+    tmp_path, capsys, monkeypatch
+):
+    from uqd_algos.experiments import ResultStore
+
+    config = tmp_path / "tiny.yaml"
+    config.write_text(TINY_SWEEP)
+    store = tmp_path / "store"
+    argv = ["sweep", str(config), "--out", str(store), "--no-compilation-cache"]
+    real = ResultStore.write_index
+    calls = []
+
+    def full_after_the_run(self, records=None):  # the disk fills as the run is recorded
+        calls.append(1)
+        if len(calls) == 2:
+            raise OSError(28, "No space left on device", str(store / "index.csv"))
+        return real(self, records)
+
+    monkeypatch.setattr(ResultStore, "write_index", full_after_the_run)
+    assert main(argv) == 2
+    error = capsys.readouterr().err.strip().splitlines()[-1]
+    assert error.startswith("uqd sweep: error: [Errno 28] No space left on device: "), error
+    assert "run the same command again to resume" in error
+    monkeypatch.setattr(ResultStore, "write_index", real)
+    assert main(argv) == 0  # the run had finished: kept, and not run again
+    printed = capsys.readouterr().out
+    assert "1 runs (1 already finished)" in printed and "finished:" not in printed, printed
+    assert main(["report", str(store), "--out", str(tmp_path / "report")]) == 0
