@@ -654,8 +654,8 @@ def _parser() -> argparse.ArgumentParser:
             type=int,
             default=None,
             metavar="N",
-            help="CPU devices to shard evaluations over (None: one per core; see "
-            "uqd_envs.sharding)",
+            help="CPU devices to shard evaluations over, at most the usable cores (None: one "
+            "per core; see uqd_envs.sharding)",
         )
 
     run = command("run", "run one algorithm on one task")
@@ -795,6 +795,15 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _usable_cpus() -> int:
+    """The CPU cores this process may run on (its affinity mask, where the OS has one)."""
+    import os
+
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
 def _use_cpu_devices(args, default: bool) -> None:
     """One CPU device per core (or ``--cpu-devices``) for the single-process commands.
 
@@ -811,6 +820,14 @@ def _use_cpu_devices(args, default: bool) -> None:
     count = getattr(args, "cpu_devices", None)
     if count is not None and count < 1:
         raise ValueError(f"--cpu-devices must be a positive int, got {count}")
+    usable = _usable_cpus()
+    if count is not None and count > usable:
+        # a CPU device is a share of the cores: more devices than cores shard a batch into
+        # pieces that wait for a core, and a batch they do not divide is not sharded at all
+        raise ValueError(
+            f"--cpu-devices must be at most the {usable} CPU core(s) this process may use, "
+            f"got {count}"
+        )
     if count is None and not (default and hasattr(args, "cpu_devices")):
         return
     try:

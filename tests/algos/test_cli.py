@@ -2,6 +2,7 @@
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -101,6 +102,18 @@ def test_run_reports_bad_arguments_with_exit_status_2(tmp_path, capsys):
     out = str(tmp_path / "z")
     assert main(["run", "--algorithm", "map-elites", "--cpu-devices", "0", "--out", out]) == 2
     assert "--cpu-devices must be a positive int, got 0" in capsys.readouterr().err
+    # more devices than usable cores speed nothing up: refused before anything runs
+    argv = ["run", "--algorithm", "map-elites", "--cpu-devices", "1000", "--out", out]
+    argv += ["--sampling-size", "8", "--generations", "0", "--num-cells", "8", "--quiet"]
+    argv += ["--num-reevals", "2"]  # (small, should it run)
+    assert main(argv) == 2
+    error = capsys.readouterr().err.strip()
+    cores = len(os.sched_getaffinity(0))
+    assert error == (
+        f"uqd run: error: --cpu-devices must be at most the {cores} CPU core(s) this process "
+        "may use, got 1000"
+    )
+    assert not Path(out).exists()
     with pytest.raises(SystemExit):
         main(["run"])  # --algorithm is required: argparse exits
 
