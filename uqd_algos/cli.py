@@ -506,6 +506,11 @@ def _recorded_task(path: Path) -> tuple[str, dict, Path] | None:
     return None
 
 
+def _score_warning(message: str) -> None:
+    """One line on stderr: ``uqd score: warning: message``."""
+    print(f"uqd score: warning: {message}", file=sys.stderr)
+
+
 def _cmd_score(args) -> int:
     import jax
 
@@ -520,20 +525,37 @@ def _cmd_score(args) -> int:
             f"({path / 'runs' / (runs[0] if runs else '<run id>')}, ...), or report them all "
             f"with uqd report {path}"
         )
-    recorded = _recorded_task(path) if args.task is None else None
-    if recorded is not None:  # the run's task, with the options given here on top of its own
+    pyribs = path.suffix.lower() in (".csv", ".parquet")  # pyribs' data: the cells are not in it
+    if args.centroids is not None and not pyribs:
+        raise ValueError(
+            f"--centroids is for pyribs files (.csv, .parquet), which hold no centroids; {path} "
+            "holds its own cells' centroids, which it is scored on"
+        )
+    recorded = _recorded_task(path)
+    if recorded is not None and args.task is None:  # the run's task, the options given on top
         task_id, options, record_path = recorded
         task = uqd_envs.make(task_id, **{**options, **_task_options(args)})
         origin = f" (the task of {record_path})"
     else:
         task = uqd_envs.make(args.task or DEFAULT_TASK, **_task_options(args))
         origin = ""
+        if recorded is not None and recorded[0] != task.spec.id:
+            _score_warning(
+                f"--task {task.spec.id} scores {path} on another task than {recorded[0]}, the "
+                f"task its {recorded[2].name} records"
+            )
     spec = task.spec
     centroids = None
-    if path.suffix.lower() in (".csv", ".parquet"):  # pyribs' data: the cells are not in it
+    if pyribs:
         if args.centroids is not None:
             centroids = _load_centroids(args.centroids)
         else:
+            _score_warning(
+                f"{path} holds no centroids: it is scored on the CVT of --num-cells "
+                f"{args.num_cells} and --centroid-seed {args.centroid_seed} (a sweep's cells), "
+                "not the cells it was built on unless they are these; pass --centroids "
+                "(np.save of the pyribs archive's centroids)"
+            )
             centroids = archive.cvt_centroids(
                 jax.random.key(args.centroid_seed),
                 args.num_cells,
@@ -753,9 +775,9 @@ def _parser() -> argparse.ArgumentParser:
     )
     task_arguments(
         score,
-        task_help=f"a registered task id (uqd tasks); None: the task that run.json or spec.json "
-        f"beside one of our archives records (its options under --task-option's), else "
-        f"{DEFAULT_TASK}",
+        task_help=f"a registered task id (uqd tasks), warned about if it is not the task that "
+        f"run.json or spec.json beside one of our archives records; None: that task (its options "
+        f"under --task-option's), else {DEFAULT_TASK}",
         default=None,
     )
     score.add_argument(
@@ -768,8 +790,8 @@ def _parser() -> argparse.ArgumentParser:
     score.add_argument(
         "--centroids",
         default=None,
-        help="pyribs files only: the cells' centroids (.npy or .csv); None: the CVT of "
-        "--num-cells and --centroid-seed",
+        help="pyribs files only (the other formats hold their own): the cells' centroids "
+        "(.npy or .csv); None: the CVT of --num-cells and --centroid-seed, with a warning",
     )
     score.add_argument(
         "--num-cells", type=_positive_int, default=1024, help="pyribs files only: CVT cells"

@@ -2,6 +2,8 @@
 
 import dataclasses
 import json
+import re
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -167,6 +169,24 @@ def test_our_own_archives_score_on_the_task_their_run_records(tmp_path, capsys):
     # --task-option alone goes on top of the recorded ones
     status, _, err = _score(capsys, store_run, "--task", "arm-v0")
     assert status == 2 and "genotypes of 4 genes" in err and "takes 8 genes" in err
+    # another task that takes the archive scores it, saying in one line that it is another task
+    argv = ["--task", "arm-v0", "--task-option", "num_joints=4", "--num-reevals", M, "--json"]
+    status, out, err = _score(capsys, store_run, *argv)
+    assert status == 0 and json.loads(out)["task"] == "arm-v0", err
+    assert err == (
+        f"uqd score: warning: --task arm-v0 scores {store_run} on another task than "
+        "arm-deterministic-v0, the task its spec.json records\n"
+    )
+    status, _, err = _score(capsys, store_run, "--task", "arm-deterministic-v0", *argv[2:])
+    assert status == 0 and err == "", err  # the recorded task named: nothing to warn about
+    # an archive that holds its cells' centroids is scored on them: --centroids is refused
+    np.save(tmp_path / "centroids.npy", result.centroids)
+    status, _, err = _score(capsys, store_run, "--centroids", tmp_path / "centroids.npy")
+    assert status == 2 and err.count("\n") == 1, err
+    assert (
+        f"--centroids is for pyribs files (.csv, .parquet), which hold no centroids; {store_run}"
+        in err
+    )
     status, _, err = _score(capsys, store_run, "--task-option", "num_joints=5")
     assert status == 2 and "arm-deterministic-v0 takes 5 genes" in err
     # a whole store is reported, not scored
@@ -218,3 +238,46 @@ def test_an_archive_that_does_not_fit_the_task_is_refused_with_the_reason(
     (tmp_path / "other.csv").write_text("a,b\n1,2\n")
     status, _, err = _score(capsys, tmp_path / "other.csv")
     assert status == 2 and "not a pyribs archive's data" in err
+
+
+def _readme_snippet(needle: str) -> str:
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    blocks = re.findall(r"^```python\n(.*?)^```", readme, re.S | re.M)
+    (block,) = [b for b in blocks if needle in b]
+    return block
+
+
+def test_the_readme_saves_a_pyribs_archive_that_uqd_score_scores_on_its_own_cells(
+    arm, tmp_path, capsys, monkeypatch
+):
+    ribs = pytest.importorskip("ribs", reason="pyribs is in the test extra ('.[adapters]')")
+    task, _, params, fitness, descriptors = arm
+    built = []
+
+    class Filled(ribs.archives.CVTArchive):  # "your pyribs loop", on fewer k-means samples
+        def __init__(self, **kwargs):
+            super().__init__(samples=4096, **kwargs)
+            self.add(params, fitness, descriptors)
+            built.append(self)
+
+    monkeypatch.setattr(ribs.archives, "CVTArchive", Filled)
+    monkeypatch.chdir(tmp_path)
+    exec(compile(_readme_snippet("centroids.npy"), "README.md", "exec"), {})
+    (saved,) = built
+    expected = _expected(task, adapters.from_pyribs(saved))
+    assert 0 < expected["coverage"] < 1 and expected["qd_score_loss"] > 0
+    argv = ["archive.parquet", "--task", "arm-v0", "--num-reevals", M, "--json"]
+    status, out, err = _score(capsys, *argv, "--centroids", "centroids.npy")  # the README's
+    assert status == 0 and err == "", err
+    record = json.loads(out)
+    assert record["cells"] == 1024
+    _assert_scores(out, expected)
+    # without its centroids: our CVT, other cells, other scores, and a one-line warning
+    status, out, err = _score(capsys, *argv)
+    assert status == 0
+    assert err == (
+        "uqd score: warning: archive.parquet holds no centroids: it is scored on the CVT of "
+        "--num-cells 1024 and --centroid-seed 0 (a sweep's cells), not the cells it was built on "
+        "unless they are these; pass --centroids (np.save of the pyribs archive's centroids)\n"
+    )
+    assert json.loads(out)["corrected_qd_score"] != record["corrected_qd_score"]
