@@ -103,7 +103,49 @@ def test_every_snippet_of_a_page_runs(page, tmp_path, monkeypatch, request):
                 timeout=900,
             )
             assert done.returncode == 0, f"{page}[{number}]:\n{done.stdout}\n{done.stderr}"
+            # JAX's warning when a process that imported it forks: a snippet shows no such risk
+            assert "os.fork() was called" not in done.stderr, f"{page}[{number}]:\n{done.stderr}"
         else:
             continue
         ran += 1
     assert ran > 0
+
+
+def _python_snippets(page):
+    return [code for lang, code in snippets(ROOT / "docs" / page) if lang == "python"]
+
+
+def _bash_snippets(page):
+    return [code for lang, code in snippets(ROOT / "docs" / page) if lang == "bash"]
+
+
+def test_the_gymnasium_page_shows_return_against_fitness_rescaling_and_spawn():
+    code = "\n".join(_python_snippets("gymnasium.md"))
+    # an RL library's return (RecordEpisodeStatistics) against info["fitness"], asserted
+    assert "RecordEpisodeStatistics" in code
+    assert 'info["fitness"] == sum(rewards[:-1])' in code
+    # RescaleAction on a Hexapod and on the Arm, whose spaces are not [-1, 1]
+    assert "RescaleAction(" in code and "UncertainHexapod-v0" in code and "UncertainArm-v0" in code
+    # an async vector environment started by spawn, in a bash snippet that the page test runs
+    assert any(
+        'vector_kwargs={"context": "spawn"}' in c and 'vectorization_mode="async"' in c
+        for c in _bash_snippets("gymnasium.md")
+    )
+
+
+def test_the_action_spaces_are_the_ones_the_gymnasium_page_rescales():
+    import gymnasium
+    import numpy as np
+    from gymnasium.wrappers import RescaleAction
+
+    def normalised(space):
+        return bool((space.low == -1).all() and (space.high == 1).all())
+
+    for env_id in ("UncertainWalker-v0", "UncertainAnt-v0"):
+        assert normalised(gymnasium.make(env_id, disable_env_checker=True).action_space), env_id
+    for env_id in ("UncertainHexapod-v0", "UncertainHexapodClosedLoop-v0", "UncertainArm-v0"):
+        raw = gymnasium.make(env_id, disable_env_checker=True)
+        assert not normalised(raw.action_space), env_id
+        env = RescaleAction(raw, np.float32(-1), np.float32(1))
+        assert normalised(env.action_space), env_id
+        env.close()
