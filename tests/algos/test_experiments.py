@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import jax
@@ -506,6 +507,24 @@ def test_ray_gives_the_in_process_results(tmp_path, monkeypatch):
 # -- a store survives damage, other sweeps and bad names ---------------------------------------
 
 
+_HOLD_THE_LOCK = """
+import sys
+from uqd_algos.experiments.store import StoreLock
+with StoreLock(sys.argv[1]):
+    print("held", flush=True)
+    sys.stdin.read()
+"""
+
+
+_LOCK_BUT_WRITE_NOTHING = """
+import fcntl, os, sys
+handle = os.open(sys.argv[1], os.O_CREAT | os.O_RDWR, 0o644)
+fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+print("held", flush=True)
+sys.stdin.read()
+"""
+
+
 def test_a_second_sweep_on_a_store_in_use_is_refused_and_a_stale_lock_taken_over(tmp_path):
     import socket
 
@@ -514,15 +533,88 @@ def test_a_second_sweep_on_a_store_in_use_is_refused_and_a_stale_lock_taken_over
     with store.lock(), in_use:
         experiments.run_sweep([tiny_spec(generations=0)], tmp_path)
     assert not (tmp_path / ".lock").exists()  # released on exit
-    # a live process of this host (the parent of this one) holds it
-    (tmp_path / ".lock").write_text(f"{socket.gethostname()} {os.getppid()}\n")
-    with pytest.raises(experiments.StoreInUseError, match=f"process {os.getppid()}"):
-        experiments.run_sweep([tiny_spec(generations=0)], tmp_path)
-    # a dead process's lock (a killed sweep) is taken over
+    # a live process holds it
+    holder = subprocess.Popen(
+        [sys.executable, "-c", _HOLD_THE_LOCK, str(tmp_path / ".lock")],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert holder.stdout.readline() == "held\n"
+        with pytest.raises(experiments.StoreInUseError, match=f"process {holder.pid} on "):
+            experiments.run_sweep([tiny_spec(generations=0)], tmp_path)
+    finally:
+        holder.communicate("")
+    # a holder that has locked the file but not yet written its name (the instant at which a
+    # second process took an empty lock file for a stale one, and both held it)
+    early = subprocess.Popen(
+        [sys.executable, "-c", _LOCK_BUT_WRITE_NOTHING, str(tmp_path / ".lock")],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert early.stdout.readline() == "held\n"
+        assert (tmp_path / ".lock").read_text() == ""
+        with pytest.raises(experiments.StoreInUseError, match="in use by another process"):
+            experiments.run_sweep([tiny_spec(generations=0)], tmp_path)
+    finally:
+        early.communicate("")
+    # the lock file of a process that died holding it (a killed sweep), or one damaged by hand,
+    # is taken over: no live process holds it
     dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], **_TEXT)
-    (tmp_path / ".lock").write_text(f"{socket.gethostname()} {dead.stdout.strip()}\n")
-    assert experiments.run_sweep([tiny_spec(generations=0)], tmp_path).ok
-    assert not (tmp_path / ".lock").exists()
+    for text in (f"{socket.gethostname()} {dead.stdout.strip()}\n", "", "garbage"):
+        (tmp_path / ".lock").write_text(text)
+        assert experiments.run_sweep([tiny_spec(generations=0)], tmp_path).ok
+        assert not (tmp_path / ".lock").exists()
+
+
+_RACE_FOR_THE_LOCK = """
+import os, sys, time
+from uqd_algos.experiments.store import StoreInUseError, StoreLock
+root, start, trials = sys.argv[1], float(sys.argv[2]), int(sys.argv[3])
+held = 0
+for trial in range(trials):
+    at = start + 0.2 * trial
+    time.sleep(max(0.0, at - time.time() - 0.02))
+    while time.time() < at:  # spin the last moments: every process at one instant
+        pass
+    try:
+        with StoreLock(os.path.join(root, ".lock")):
+            # nobody else may be inside: each holder makes the marker exclusively
+            marker = os.open(os.path.join(root, "inside"), os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+            time.sleep(0.02)
+            os.close(marker)
+            os.unlink(os.path.join(root, "inside"))
+            held += 1
+    except StoreInUseError:
+        pass
+print(held)
+"""
+
+
+def test_sweeps_started_at_the_same_instant_take_the_lock_one_at_a_time(tmp_path):
+    # a job array starting several sweeps on one store: at most one holds the lock at a time
+    # (before, a second process read the holder's still-empty lock file as stale and removed
+    # it: 4 processes both held it in 6 of 40 trials)
+    processes, trials = 4, 30
+    start = time.time() + 3.0  # after every interpreter has started
+    racers = [
+        subprocess.Popen(
+            [sys.executable, "-c", _RACE_FOR_THE_LOCK, str(tmp_path), str(start), str(trials)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for _ in range(processes)
+    ]
+    outputs = [racer.communicate(timeout=120) for racer in racers]
+    for racer, (_, err) in zip(racers, outputs, strict=True):
+        assert racer.returncode == 0, err  # a FileExistsError: two holders at once
+    # a process that woke late may take the lock after the trial's holder left: that is fine
+    assert sum(int(out) for out, _ in outputs) >= trials // 2
+    assert not (tmp_path / ".lock").exists() and not (tmp_path / "inside").exists()
 
 
 _TEXT = dict(capture_output=True, text=True, check=True)
@@ -557,49 +649,113 @@ def test_a_store_refuses_a_sweep_of_another_config(tmp_path):
         experiments.run_sweep(experiments.expand(other), tmp_path)
 
 
+def _halve(path):
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+
+
 def test_damaged_files_are_redone_with_a_warning_naming_them(tmp_path):
-    specs = [tiny_spec(generations=2, seed=s) for s in (0, 1, 2)]
+    specs = [tiny_spec(generations=2, seed=s) for s in range(7)]
     assert experiments.run_sweep(specs, tmp_path).ok
     reference = {s.run_id: RunStore(tmp_path, s.run_id).read_result() for s in specs}
-    damaged_result, damaged_json, partial = (RunStore(tmp_path, s.run_id) for s in specs)
-    (damaged_result.path / "result.npz").write_bytes(b"not a zip file")
-    (damaged_json.path / "result.json").write_text("{truncated")
-    # the third becomes an unfinished run with a damaged checkpoint and rows file
+    runs = [RunStore(tmp_path, s.run_id) for s in specs]
+    not_a_zip, bad_json, partial, truncated, bad_rows, bad_spec, no_spec = runs
+    (not_a_zip.path / "result.npz").write_bytes(b"not a zip file")
+    (bad_json.path / "result.json").write_text("{truncated")
+    # an unfinished run with a truncated checkpoint (a zip without its directory) and rows file
     (partial.path / "result.json").unlink()
-    (partial.path / "checkpoint.npz").write_bytes(b"\x00" * 10)
+    (partial.path / "checkpoint.npz").write_bytes((partial.path / "result.npz").read_bytes())
+    _halve(partial.path / "checkpoint.npz")
     (partial.path / "rows.parquet").write_bytes(b"PAR1 garbage")
+    _halve(truncated.path / "result.npz")  # a zipfile.BadZipFile: it crashed the sweep
+    _halve(bad_rows.path / "rows.parquet")  # of a finished run: it was never repaired
+    (bad_spec.path / "spec.json").write_bytes(b"\xff\xfe\x00 not UTF-8")  # it stopped the sweep
+    (no_spec.path / "spec.json").unlink()
     (partial.path / ".rows.parquet.abc.tmp").write_bytes(b"left by a killed write")
     (tmp_path / ".index.csv.xyz.tmp").write_bytes(b"left by a killed write")
     with pytest.warns(experiments.DamagedFileWarning) as caught:
         outcome = experiments.run_sweep(specs, tmp_path)
-    assert outcome.ok and set(outcome.outcomes.values()) == {"finished"}, outcome.outcomes
+    assert outcome.ok, outcome.errors
+    redone = {not_a_zip, bad_json, partial, truncated, bad_rows}
+    assert outcome.outcomes == {
+        run.run_id: "finished" if run in redone else "skipped" for run in runs
+    }
     messages = " ".join(str(w.message) for w in caught)
     for path in (
-        damaged_result.path / "result.npz",
-        damaged_json.path / "result.json",
+        not_a_zip.path / "result.npz",
+        bad_json.path / "result.json",
         partial.path / "checkpoint.npz",
         partial.path / "rows.parquet",
+        truncated.path / "result.npz",
+        bad_rows.path / "rows.parquet",
+        bad_spec.path / "spec.json",
+        no_spec.path / "spec.json",
     ):
         assert str(path) in messages, path
-    for spec in specs:  # redone exactly
-        redone = RunStore(tmp_path, spec.run_id)
-        assert redone.read_rows()["generation"].tolist() == [0, 2]
-        for name, values in redone.read_result().items():
+    for spec, run in zip(specs, runs, strict=True):  # redone exactly, specs rewritten
+        assert run.read_spec() == spec
+        assert run.read_rows()["generation"].tolist() == [0, 2]
+        for name, values in run.read_result().items():
             np.testing.assert_array_equal(values, reference[spec.run_id][name], err_msg=name)
+    index = {r["run_id"]: r for r in experiments.ResultStore(tmp_path).index()}
+    assert {r["status"] for r in index.values()} == {"finished"} and len(index) == len(specs)
     assert not list(tmp_path.rglob("*.tmp"))
+    # and a sweep of a clean store warns of nothing
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", experiments.DamagedFileWarning)
+        assert set(experiments.run_sweep(specs, tmp_path).outcomes.values()) == {"skipped"}
 
 
-def test_the_report_leaves_out_a_damaged_run_with_a_warning(tmp_path):
+def test_a_checkpoint_of_another_version_restarts_its_run_with_a_warning(tmp_path):
+    spec = tiny_spec("map-elites", generations=2)
+    checkpoints = []
+    whole = experiments.run_spec(spec, on_log=checkpoints.append)
+    store = RunStore(tmp_path, spec.run_id)
+    store.write_spec(spec)
+    store.save_checkpoint(checkpoints[0])
+    with np.load(store.path / "checkpoint.npz") as data:  # an array of another shape
+        arrays = {name: data[name] for name in data.files}
+    keys = set(arrays["state_key_leaves"].tolist())
+    leaf = next(i for i in range(int(arrays["state_leaves"])) if i not in keys)
+    arrays[f"state/{leaf}"] = np.concatenate([arrays[f"state/{leaf}"].ravel()] * 2)
+    np.savez(store.path / "checkpoint.npz", **arrays)
+    with pytest.warns(experiments.RestartWarning, match="restarts from generation 0"):
+        assert experiments.execute_run(spec, tmp_path) == "finished"  # not failed, every retry
+    for name, values in experiments.result_arrays(whole).items():
+        np.testing.assert_array_equal(store.read_result()[name], values, err_msg=name)
+
+
+def test_the_report_names_every_damaged_run_it_leaves_out(tmp_path, capsys):
     from uqd_algos.analysis import load_runs
+    from uqd_algos.analysis.report import left_out_runs
+    from uqd_algos.cli import main
 
-    specs = [tiny_spec(generations=2, seed=s) for s in (0, 1)]
+    specs = [tiny_spec(generations=2, seed=s) for s in range(5)]
     assert experiments.run_sweep(specs, tmp_path).ok
-    damaged = RunStore(tmp_path, specs[1].run_id)
-    (damaged.path / "result.npz").write_bytes(b"damaged")
-    with pytest.warns(experiments.DamagedFileWarning, match=r"result.npz is unreadable.*left out"):
+    _, truncated, bad_rows, bad_spec, no_spec = (RunStore(tmp_path, s.run_id) for s in specs)
+    _halve(truncated.path / "result.npz")  # it crashed the report with zipfile.BadZipFile
+    _halve(bad_rows.path / "rows.parquet")
+    (bad_spec.path / "spec.json").write_bytes(b"\xff\xfe\x00 not UTF-8")
+    (no_spec.path / "spec.json").unlink()  # it was left out without a word
+    with pytest.warns(experiments.DamagedFileWarning) as caught:
         runs = load_runs(tmp_path)
     assert [run.spec for run in runs] == [specs[0]]
-    assert damaged.finished  # the report reads, it does not repair
+    messages = " ".join(str(w.message) for w in caught)
+    for path in (
+        truncated.path / "result.npz",
+        bad_rows.path / "rows.parquet",
+        bad_spec.path / "spec.json",
+        no_spec.path / "spec.json",
+    ):
+        assert str(path) in messages, path
+    assert truncated.finished  # the report reads, it does not repair
+    said = left_out_runs(tmp_path)
+    assert said.startswith("4 of its 5 runs are left out: 3 damaged (")
+    assert f"1 without a spec.json ({no_spec.path}; uqd sweep rewrites it)" in said
+    out = tmp_path / "report"
+    assert main(["report", str(tmp_path), "--out", str(out)]) == 0
+    assert f"Left out: {said}." in (out / "summary.md").read_text()
+    assert said in capsys.readouterr().err
 
 
 def test_store_files_get_the_usual_permissions(tmp_path):

@@ -306,27 +306,48 @@ def _max_std_panels(runs, pools, task: str, backend: str, field: str):
 
 
 def left_out_runs(root: str | os.PathLike) -> str:
-    """What a report of the store at ``root`` leaves out: its runs that have not finished.
+    """What a report of the store at ``root`` leaves out: its runs that it cannot read as finished.
 
     Returns:
-        ``""`` when every run has finished; else one sentence, for example ``"2 of its 10 runs
-        have not finished: 1 failed (a traceback: .../error.txt), 1 to resume (run uqd sweep
-        again)"``.
+        ``""`` when every run has finished with readable files; else one sentence, for example
+        ``"3 of its 10 runs are left out: 1 failed (a traceback: .../error.txt), 1 to resume
+        (run uqd sweep again), 1 damaged (.../result.npz is unreadable; uqd sweep redoes it)"``.
     """
-    from uqd_algos.experiments.store import ResultStore
+    import warnings
 
-    runs = list(ResultStore(root))
+    from uqd_algos.experiments.store import DamagedFileWarning, ResultStore
+
+    store = ResultStore(root)
+    runs = list(store)
     pending = [run.path for run in runs if not run.finished]
-    if not pending:
-        return ""
+    damaged = []
+    with warnings.catch_warnings(record=True) as caught:  # load_runs has warned already
+        warnings.simplefilter("always", DamagedFileWarning)
+        for run in runs:
+            if run.finished and (
+                run.read_spec_or_none() is None
+                or not run.check_finished(repair=False)
+                or run.read_rows_or_none() is None
+            ):
+                damaged.append(run.path)
+    unnamed = store.runs_without_spec()
+    total = len(runs) + len(unnamed)
     failed = [path / "error.txt" for path in pending if (path / "error.txt").is_file()]
     parts = []
     if failed:
         parts.append(f"{len(failed)} failed (a traceback: {failed[0]})")
     if len(pending) > len(failed):
         parts.append(f"{len(pending) - len(failed)} to resume (run uqd sweep again)")
-    verb = "has" if len(pending) == 1 else "have"
-    return f"{len(pending)} of its {len(runs)} runs {verb} not finished: " + ", ".join(parts)
+    if damaged:
+        first = str(caught[0].message).split(" (", 1)[0] if caught else str(damaged[0])
+        parts.append(f"{len(damaged)} damaged ({first}; uqd sweep redoes it)")
+    if unnamed:
+        parts.append(f"{len(unnamed)} without a spec.json ({unnamed[0]}; uqd sweep rewrites it)")
+    count = len(pending) + len(damaged) + len(unnamed)
+    if not count:
+        return ""
+    verb = "is" if count == 1 else "are"
+    return f"{count} of its {total} runs {verb} left out: " + ", ".join(parts)
 
 
 def write_report(root: str | os.PathLike, out: str | os.PathLike) -> list[Path]:

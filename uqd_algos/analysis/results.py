@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import warnings
 from collections import defaultdict
 from collections.abc import Sequence
 from typing import Any
@@ -30,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from uqd_algos.experiments.spec import RunSpec
-from uqd_algos.experiments.store import ResultStore, RunStore
+from uqd_algos.experiments.store import DamagedFileWarning, ResultStore, RunStore
 
 __all__ = ["SUMMARY_FIELDS", "PoolArchives", "RunRecord", "load_runs", "pool_archives", "summarise"]
 
@@ -92,7 +93,8 @@ class RunRecord:
 def load_runs(root: str | os.PathLike) -> list[RunRecord]:
     """The finished runs of the store at ``root``, sorted by run id.
 
-    A finished run with an unreadable result or rows file is left out, with a
+    A finished run with an unreadable result, rows or spec file, and a run directory without
+    its ``spec.json``, are left out, each with a
     :class:`~uqd_algos.experiments.store.DamagedFileWarning` naming the file.
 
     Raises:
@@ -110,14 +112,27 @@ def load_runs(root: str | os.PathLike) -> list[RunRecord]:
             )
         if not os.path.exists(where):
             raise FileNotFoundError(f"no result store at {where!r}: it does not exist")
+        unnamed = store.runs_without_spec()
+        if unnamed:
+            raise FileNotFoundError(
+                f"no runs in {where!r} with a spec: {len(unnamed)} run directories have lost "
+                f"their spec.json (for example {unnamed[0]}); run uqd sweep again to rewrite them"
+            )
         raise FileNotFoundError(f"no runs in {where!r} (expected {root}/runs/*/spec.json)")
+    for path in store.runs_without_spec():
+        warnings.warn(
+            f"{path / 'spec.json'} is missing; the run in {path} is left out (uqd sweep "
+            "rewrites it)",
+            DamagedFileWarning,
+            stacklevel=2,
+        )
     records = []
     for run in (store.run(run_id) for run_id in ids):
         # a damaged run is left out with a DamagedFileWarning naming its file
-        if run.check_finished(repair=False):
+        spec = run.read_spec_or_none()
+        if spec is not None and run.check_finished(repair=False):
             rows = run.read_rows_or_none()
             if rows is not None:
-                spec = run.read_spec()
                 backend = run.read_backend() or _declared_backend(spec)
                 records.append(RunRecord(spec, rows, run, backend))
     return records

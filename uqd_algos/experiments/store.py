@@ -22,10 +22,14 @@ so rows logged after the checkpoint by the killed process are dropped, never dup
 Arrays are stored as ``.npz`` without pickles (typed PRNG keys as their key data). Files get
 the usual permissions (``0666`` less the umask), not the ``0600`` of a temporary file.
 
-**Damage.** One unreadable file never blocks a sweep: a damaged checkpoint restarts its run from
-generation 0, a damaged ``result.json`` or ``result.npz`` runs it again, a damaged
-``rows.parquet`` of an unfinished run is rewritten from its checkpoint, and the index and the
-report leave out what they cannot read; each with a :class:`DamagedFileWarning` naming the file.
+**Damage.** One unreadable file (truncated, overwritten, not UTF-8, deleted) never blocks a
+sweep, and is never passed over in silence: each is named in a :class:`DamagedFileWarning`.
+A damaged checkpoint restarts its run from generation 0; a finished run whose ``result.json``,
+``result.npz`` (every array is read, so a truncated or bit-flipped one is found) or
+``rows.parquet`` cannot be read runs again (runs are deterministic: it gives the same results);
+a damaged ``rows.parquet`` of an unfinished run is rewritten from its checkpoint; a damaged or
+missing ``spec.json`` is rewritten by the next sweep, which knows the run's spec. The index and
+the report leave out what they cannot read, and say so.
 A store belongs to one sweep config: :meth:`ResultStore.write_sweep` refuses another, so that
 runs of different configs are never pooled as replications.
 """
@@ -36,6 +40,7 @@ import dataclasses
 import json
 import os
 import tempfile
+import zipfile
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -103,8 +108,20 @@ class StoreInUseError(RuntimeError):
     """Another live process holds the store's lock."""
 
 
-# what reading a damaged .npz, .json or .parquet file raises
-_DAMAGE = (OSError, ValueError, KeyError, EOFError)
+def _damage_errors() -> tuple[type[BaseException], ...]:
+    """What reading a damaged ``.npz``, ``.json`` or ``.parquet`` file raises.
+
+    ``OSError`` (a missing or unreadable file, a corrupt compressed page), ``ValueError`` (bad
+    JSON, text that is not UTF-8, a parquet file without its footer, an array of the wrong
+    size), ``KeyError`` (a missing array or field), ``EOFError``, ``zipfile.BadZipFile`` (a
+    truncated ``.npz``, or one whose CRC fails) and pyarrow's own errors.
+    """
+    import pyarrow as pa
+
+    return (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, pa.ArrowException)
+
+
+_DAMAGE = _damage_errors()
 
 
 def atomic_write(path: Path, write: Any) -> Path:
@@ -293,28 +310,47 @@ class RunStore:
         if damage is None:
             return True
         path, error = damage
-        if repair:
+        if repair:  # unmarked, and its rows dropped: it runs again from generation 0
             _warn_damaged(path, error, f"run {self.run_id} runs again")
             (self.path / "result.json").unlink(missing_ok=True)
+            (self.path / "rows.parquet").unlink(missing_ok=True)
         else:
             _warn_damaged(path, error, f"run {self.run_id} is left out")
         return False
 
     def _unreadable_result(self) -> tuple[Path, BaseException] | None:
-        """The first result file that cannot be read, and why; ``None`` if both can."""
+        """The first file of a finished run that cannot be read, and why; ``None`` if all can.
+
+        Its ``result.json`` (with the final row), every array of its ``result.npz`` (reading
+        them checks each one's CRC) and its ``rows.parquet`` (ending at the final row's
+        generation).
+        """
         path = self.path / "result.json"
         try:
-            json.loads(path.read_text())["final"]  # a missing final row is damage too
-        except _DAMAGE as error:
+            final = json.loads(path.read_text())["final"]  # a missing final row is damage too
+            last_generation = int(final["generation"])
+        except (*_DAMAGE, TypeError) as error:
             return path, error
         path = self.path / "result.npz"
         try:
-            with np.load(path, allow_pickle=False) as data:
-                # a result stored before runs kept standard deviations lacks them: rerun
-                missing = RESULT_ARRAYS - set(data.files)
+            arrays = _read_npz(path)
         except _DAMAGE as error:
             return path, error
-        return (path, KeyError(f"no {sorted(missing)}")) if missing else None
+        # a result stored before runs kept standard deviations lacks them: rerun
+        missing = RESULT_ARRAYS - set(arrays)
+        if missing:
+            return path, KeyError(f"no {sorted(missing)}")
+        path = self.path / "rows.parquet"
+        try:
+            generations = self.read_rows()["generation"]
+        except _DAMAGE as error:
+            return path, error
+        if not len(generations) or int(generations[-1]) != last_generation:
+            return path, ValueError(
+                f"its rows end at generation {generations[-1] if len(generations) else None}, "
+                f"the final row is at {last_generation}"
+            )
+        return None
 
     @property
     def status(self) -> str:
@@ -335,14 +371,42 @@ class RunStore:
         """
         path = self.path / "spec.json"
         if path.exists():
-            if self.read_spec() != spec:
-                raise ValueError(f"{path} holds another run's spec")
-            return
+            try:
+                stored = self.read_spec()
+            except _DAMAGE as error:  # the run's id says which spec it is: write it again
+                _warn_damaged(path, error, f"it is rewritten from run {self.run_id}'s spec")
+            else:
+                if stored != spec:
+                    raise ValueError(f"{path} holds another run's spec")
+                return
+        elif self.path.is_dir() and any(self.path.iterdir()):
+            import warnings
+
+            warnings.warn(
+                f"{path} was missing beside the run's other files; it is rewritten from run "
+                f"{self.run_id}'s spec",
+                DamagedFileWarning,
+                stacklevel=2,
+            )
         _write_json(path, spec.to_dict())
 
     def read_spec(self) -> RunSpec:
-        """The run's spec."""
+        """The run's spec.
+
+        Raises:
+            OSError, ValueError, KeyError: If ``spec.json`` is missing or damaged.
+        """
         return RunSpec.from_dict(json.loads((self.path / "spec.json").read_text()))
+
+    def read_spec_or_none(self) -> RunSpec | None:
+        """:meth:`read_spec`, or ``None`` (with a :class:`DamagedFileWarning`) if unreadable."""
+        try:
+            return self.read_spec()
+        except (*_DAMAGE, TypeError) as error:
+            _warn_damaged(
+                self.path / "spec.json", error, "the run is left out (uqd sweep rewrites it)"
+            )
+            return None
 
     def read_backend(self) -> str:
         """The backend a finished run's task ran on, ``""`` if its ``result.json`` has none."""
@@ -377,14 +441,16 @@ class RunStore:
         path = self.path / "checkpoint.npz"
         if not path.exists():
             return None
-        try:
+        try:  # every array is read, so a truncated or bit-flipped file is found here
             arrays = _read_npz(path)
             stored = {name[5:]: a for name, a in arrays.items() if name.startswith("rows/")}
             columns = _with_later_columns(stored)
             columns = {name: columns[name] for name in ROW_FIELDS}
             generation, time_s = int(arrays["generation"]), float(arrays["time_s"])
             wall_s = float(arrays["wall_s"]) if "wall_s" in arrays else time_s
-        except _DAMAGE as error:  # a damaged checkpoint: the run starts again
+            if any(f"state/{i}" not in arrays for i in range(int(arrays["state_leaves"]))):
+                raise KeyError("state arrays are missing")
+        except (*_DAMAGE, TypeError) as error:  # a damaged checkpoint: the run starts again
             _warn_damaged(path, error, f"run {self.run_id} starts again from generation 0")
             self.discard_checkpoint()
             return None
@@ -474,6 +540,21 @@ class ResultStore:
     def __iter__(self) -> Iterator[RunStore]:
         return (self.run(run_id) for run_id in self.run_ids())
 
+    def runs_without_spec(self) -> list[Path]:
+        """The run directories that hold files but no ``spec.json`` (deleted or never written).
+
+        A sweep rewrites the spec of each of its runs; until then a report cannot say which run
+        the directory holds.
+        """
+        runs = self.root / "runs"
+        if not runs.is_dir():
+            return []
+        return sorted(
+            path
+            for path in runs.iterdir()
+            if path.is_dir() and not (path / "spec.json").exists() and any(path.iterdir())
+        )
+
     def write_sweep(self, sweep) -> None:
         """Writes ``sweep.json``: the config, its run ids and the skipped combinations.
 
@@ -512,10 +593,15 @@ class ResultStore:
         """The store's lock (``ROOT/.lock``), a context manager; see :class:`StoreLock`."""
         return StoreLock(self.root / ".lock")
 
-    def index_record(self, run_id: str) -> dict[str, Any]:
-        """The index record of one run: spec fields, status, last generation, final metrics."""
+    def index_record(self, run_id: str) -> dict[str, Any] | None:
+        """The index record of one run: spec fields, status, last generation, final metrics.
+
+        ``None`` (with a :class:`DamagedFileWarning`) if its ``spec.json`` cannot be read.
+        """
         store = self.run(run_id)
-        spec = store.read_spec()
+        spec = store.read_spec_or_none()
+        if spec is None:
+            return None
         record = {
             "run_id": run_id,
             **{k: v for k, v in spec.to_dict().items() if k not in ("task_options", "params")},
@@ -539,8 +625,9 @@ class ResultStore:
         return record
 
     def index(self) -> list[dict[str, Any]]:
-        """One :meth:`index_record` per run, sorted by run id."""
-        return [self.index_record(run_id) for run_id in self.run_ids()]
+        """One :meth:`index_record` per run with a readable spec, sorted by run id."""
+        records = (self.index_record(run_id) for run_id in self.run_ids())
+        return [record for record in records if record is not None]
 
     def write_index(self, records: list[dict[str, Any]] | None = None) -> list[dict[str, Any]]:
         """Writes ``index.parquet`` and ``index.csv``.
@@ -559,63 +646,66 @@ class ResultStore:
 
 
 class StoreLock:
-    """One sweep at a time on a store: a lock file holding the holder's host and PID.
+    """One sweep at a time on a store: an advisory ``flock`` on a lock file naming its holder.
 
-    Entering creates ``path`` exclusively. If it exists and names a live process of this host,
-    :class:`StoreInUseError` says which; a lock of a dead process (a killed sweep) is taken over.
-    A lock of another host cannot be checked from here and is refused too (delete the file once
-    that sweep is known to be gone). Leaving removes the lock if it is still this process's.
+    Entering opens (or creates) ``path`` and takes an exclusive, non-blocking ``fcntl.flock`` on
+    it: the kernel gives it to one process only, however many start at the same instant (a job
+    array of sweeps on one store), and releases it when its holder exits, however it exits, so a
+    killed sweep's lock is simply taken over. The holder then writes its host and PID into the
+    file, which :class:`StoreInUseError` quotes to the others. Leaving removes the file and
+    releases the lock; a process that locked the file just as it was removed sees that the path
+    now names another file (or none) and tries again, so two processes never hold locks on
+    two files of one path. On NFS, Linux implements ``flock`` with the server's byte-range locks,
+    so a shared store is locked across the nodes of a cluster too.
     """
 
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
+        self._handle: int | None = None
 
-    def _holder(self) -> tuple[str, int] | None:
+    def _holder(self) -> str:
         try:
             host, pid = self.path.read_text().split()
-            return host, int(pid)
-        except (OSError, ValueError):
-            return None
-
-    @staticmethod
-    def _alive(pid: int) -> bool:
-        try:
-            os.kill(pid, 0)
-        except ProcessLookupError:
-            return False
-        except PermissionError:  # someone else's live process
-            return True
-        return True
+            return f"process {int(pid)} on {host}"
+        except (OSError, ValueError):  # it has not written its name yet
+            return "another process"
 
     def __enter__(self) -> StoreLock:
+        import fcntl
         import socket
 
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        me = f"{socket.gethostname()} {os.getpid()}\n"
-        for _ in range(3):
+        for _ in range(100):
+            handle = os.open(self.path, os.O_CREAT | os.O_RDWR, 0o644)
             try:
-                handle = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
-            except FileExistsError:
-                holder = self._holder()
-                if holder is not None:
-                    host, pid = holder
-                    if host != socket.gethostname() or self._alive(pid):
-                        raise StoreInUseError(
-                            f"{self.path.parent} is in use by process {pid} on {host} (its lock "
-                            f"{self.path}); wait for that sweep, or delete the lock if it is "
-                            "gone"
-                        ) from None
-                self.path.unlink(missing_ok=True)  # a dead holder's (or unreadable) lock
+                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                os.close(handle)
+                raise StoreInUseError(
+                    f"{self.path.parent} is in use by {self._holder()} (its lock {self.path}); "
+                    "wait for that sweep to end"
+                ) from None
+            except BaseException:
+                os.close(handle)
+                raise
+            try:
+                same = os.stat(self.path).st_ino == os.fstat(handle).st_ino
+            except FileNotFoundError:  # its holder removed it as we locked it
+                same = False
+            if not same:
+                os.close(handle)
                 continue
-            with os.fdopen(handle, "w") as stream:
-                stream.write(me)
-            self._mine = me
+            os.ftruncate(handle, 0)
+            os.write(handle, f"{socket.gethostname()} {os.getpid()}\n".encode())
+            self._handle = handle
             return self
         raise StoreInUseError(f"could not take the lock {self.path}: other processes race for it")
 
     def __exit__(self, *exc) -> None:
+        if self._handle is None:
+            return
         try:
-            if self.path.read_text() == self._mine:
-                self.path.unlink()
-        except OSError:
-            pass
+            self.path.unlink(missing_ok=True)  # still locked: no one else holds this file
+        finally:
+            os.close(self._handle)  # releases the lock
+            self._handle = None

@@ -150,7 +150,17 @@ def execute_run(spec: RunSpec, root: str | os.PathLike, *, progress: bool = Fals
                 stacklevel=2,
             )
     else:
-        checkpoint = store.load_checkpoint(template)
+        try:
+            checkpoint = store.load_checkpoint(template)
+        except ValueError as error:  # the state of another version of the algorithm
+            warnings.warn(
+                f"run {spec.run_id}: its checkpoint does not fit this version's state ({error}); "
+                "the run restarts from generation 0",
+                RestartWarning,
+                stacklevel=2,
+            )
+            store.discard_checkpoint()
+            checkpoint = None
     result = run_spec(spec, progress=progress, on_log=store.save_checkpoint, resume=checkpoint)
     store.write_result(result)
     return "finished" if checkpoint is None else "resumed"
@@ -315,26 +325,28 @@ def _run_locked(sweep, runs, store, root, cache, executor, workers, on_done) -> 
         store.write_sweep(sweep)
     for spec in runs:  # every run is listed in the index from the start
         store.run(spec.run_id).write_spec(spec)
-    index = {record["run_id"]: record for record in store.index()}
-    store.write_index(list(index.values()))
     outcomes: dict[str, str] = {}
     errors: dict[str, str] = {}
+    pending = []
+    for spec in runs:  # before the index, so that it lists a damaged run as the rerun it is
+        if store.run(spec.run_id).check_finished():
+            outcomes[spec.run_id] = "skipped"
+        else:
+            pending.append(spec)
+    index = {record["run_id"]: record for record in store.index()}
+    store.write_index(list(index.values()))
 
     def record(run_id: str, outcome: str, error: str) -> None:
         outcomes[run_id] = outcome
         if error:
             errors[run_id] = error
-        index[run_id] = store.index_record(run_id)  # only this run changed
+        changed = store.index_record(run_id)  # only this run changed
+        if changed is not None:
+            index[run_id] = changed
         store.write_index(list(index.values()))
         if on_done is not None:
             on_done(run_id, outcome)
 
-    pending = []
-    for spec in runs:
-        if store.run(spec.run_id).check_finished():
-            outcomes[spec.run_id] = "skipped"
-        else:
-            pending.append(spec)
     if executor == "ray":
         _run_on_ray(pending, root, cache, record)
     elif workers == 1 or len(pending) <= 1:
