@@ -951,6 +951,67 @@ def test_malformed_or_unsafe_yaml_is_a_one_line_error_with_exit_status_2(
         experiments.load_config(tmp_path / "bad.toml")
 
 
+_DRIVER_KILLED_WHILE_ITS_INSTANCE_STARTS = """
+import subprocess, sys, time
+from uqd_algos.experiments import watchdog
+guard = watchdog.start()
+# the instance's first processes: a tree, and the driver is killed before it names them
+tree = subprocess.Popen(["sh", "-c", "sleep 60 & wait"])
+while not watchdog.children(tree.pid):
+    time.sleep(0.01)
+time.sleep(0.2)  # the watchdog looks every STARTING_PERIOD_S
+print(tree.pid, *watchdog.children(tree.pid), flush=True)
+time.sleep(60)
+"""
+
+
+def test_a_driver_killed_while_its_ray_instance_starts_leaves_nothing_behind():
+    # the watchdog starts before ray.init: a driver killed in the middle of it (before it could
+    # name the instance's processes) used to leave Ray's agents running (4 of 6 kills)
+    driver = subprocess.Popen(
+        [sys.executable, "-c", _DRIVER_KILLED_WHILE_ITS_INSTANCE_STARTS],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    pids = []
+    try:
+        pids = [int(pid) for pid in driver.stdout.readline().split()]
+        assert len(pids) == 2, pids  # the shell and its sleep
+        driver.kill()
+        driver.wait(timeout=30)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and any(_alive(pid) for pid in pids):
+            time.sleep(0.05)
+        assert not [pid for pid in pids if _alive(pid)], "the instance outlived its driver"
+    finally:
+        if driver.poll() is None:
+            driver.kill()
+        for pid in pids:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+
+
+def test_the_watchdog_keeps_to_the_roots_it_is_told_once_the_instance_has_started():
+    import threading
+
+    from uqd_algos.experiments import watchdog
+
+    ours = subprocess.Popen(["sleep", "60"])  # the driver's child that is not Ray's
+    theirs = subprocess.Popen(["sleep", "60"])
+    try:
+        read_end, write_end = os.pipe()
+        os.write(write_end, f"roots {theirs.pid}\n".encode())
+        threading.Timer(0.5, os.close, (write_end,)).start()  # the driver exits
+        killed = watchdog.watch(None, stdin_fd=read_end, parent=os.getpid())
+        os.close(read_end)
+        assert killed == [theirs.pid]
+        assert theirs.wait(timeout=10) == -signal.SIGKILL and ours.poll() is None
+    finally:
+        for process in (ours, theirs):
+            process.kill()
+            process.wait()
+
+
 def test_the_ray_watchdog_kills_what_it_watched_once_its_pipe_closes():
     import threading
 

@@ -400,11 +400,14 @@ def _run_on_ray(pending: Sequence[RunSpec], root: str, cache: str | None, record
         else:  # a local instance, reachable from this machine only
             from uqd_algos.experiments import watchdog
 
+            # what Ray's fate sharing leaves behind when this driver is killed, even while the
+            # instance starts (see watchdog)
             before = watchdog.children()
+            guard = watchdog.start(before)
+            _WATCHDOGS.append(guard)
             with _loopback_node_address():
                 ray.init(**LOCAL_RAY, log_to_driver=False)
-            # what Ray's fate sharing leaves behind when this driver is killed (see watchdog)
-            _WATCHDOGS.append(watchdog.start(watchdog.children() - before))
+            watchdog.tell_roots(guard, watchdog.children() - before - {getattr(guard, "pid", 0)})
     attempt = ray.remote(num_cpus=1)(_attempt)
     waiting = {attempt.remote(spec, root, cache): spec for spec in pending}
     while waiting:
