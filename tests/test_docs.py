@@ -149,3 +149,11 @@ def test_the_action_spaces_are_the_ones_the_gymnasium_page_rescales():
         env = RescaleAction(raw, np.float32(-1), np.float32(1))
         assert normalised(env.action_space), env_id
         env.close()
+
+
+def test_the_metrics_page_scores_rs_over_a_pool_of_two_runs():
+    code = "\n".join(_python_snippets("metrics.md"))
+    text = (ROOT / "docs" / "metrics.md").read_text()
+    # its RS printed [0.] over one run without a word (a pool of one run always scores 0)
+    assert "reproducibility_score(pool)" in code and "[dispersion.descriptor," in code
+    assert "a pool of one run" in text and "scores 0" in text
