@@ -633,6 +633,26 @@ def test_the_cli_says_which_process_holds_the_store(tmp_path, capsys):
     assert f"is in use by process {os.getpid()}" in capsys.readouterr().err
 
 
+def test_the_sweep_counts_a_redone_damaged_run_once(tmp_path, capsys):
+    from uqd_algos.cli import main
+
+    config = tmp_path / "two.yaml"
+    config.write_text(
+        "sampling_sizes: [64]\nnum_cells: 8\nnum_reevals: 2\nreplications: 2\n"
+        "tasks: {arm-v0: {generations: 0}}\nalgorithms: [map-elites]\n"
+    )
+    store = tmp_path / "store"
+    assert main(["sweep", str(config), "--out", str(store)]) == 0
+    damaged = next((store / "runs").iterdir()) / "result.npz"
+    damaged.write_bytes(b"damaged")
+    capsys.readouterr()
+    with pytest.warns(experiments.DamagedFileWarning, match="runs again"):
+        assert main(["sweep", str(config), "--out", str(store)]) == 0
+    out = capsys.readouterr().out
+    # it read "[3/2] finished": the damaged run was counted as finished, then again
+    assert "(1 already finished)" in out and f"[2/2] finished: {damaged.parent.name}" in out
+
+
 def test_a_store_refuses_a_sweep_of_another_config(tmp_path):
     config = {
         "name": "a",
