@@ -31,12 +31,17 @@ task, not counted); the noisy Arm and Hexapod add their outcome noise to the fit
 descriptor in ``info`` only, never to the per-step rewards.
 
 A NaN or infinite action raises ``ValueError`` and leaves the episode as it was (MuJoCo would
-otherwise zero the controls of that step and carry on). A simulation that blows up (a state
-turns NaN or infinite; MuJoCo's automatic reset is off, as on the MuJoCo backend) terminates its
-episode at that step with reward 0 and an observation of zeros and float32's extremes
-(``numpy.nan_to_num``); the episode's ``fitness`` and ``descriptor`` are NaN, the backends'
-outcome of such an invalid individual (:meth:`uqd_envs.Task.evaluate` then gives it fitness
-``-inf`` and the centre of the descriptor box). A finite state beyond float32's range (a
+otherwise zero the controls of that step and carry on). A finite action outside the action space
+is clipped to it (:func:`clip_actions`) before the step, rewards included: MuJoCo clamps the
+controls to their ``ctrlrange`` anyway, but the control cost of the reward was computed on the
+raw action (an action of ``1e30`` gave a reward of ``-4e60``); the tasks clip a genotype to its
+bounds in the same way (:mod:`uqd_envs.task`). An action inside the space is unchanged. A
+simulation that blows up (a state turns NaN or infinite; MuJoCo's automatic reset is off, as on
+the MuJoCo backend) terminates its episode at that step with reward 0 and an observation of
+zeros and float32's extremes (``numpy.nan_to_num``); the episode's ``fitness`` and
+``descriptor`` are NaN, the backends' outcome of such an invalid individual
+(:meth:`uqd_envs.Task.evaluate` then gives it fitness ``-inf`` and the centre of the descriptor
+box). A finite state beyond float32's range (a
 runaway simulation that has not blown up) goes on, as the task scores it, and its observation
 shows those values as float32's extremes.
 
@@ -63,6 +68,7 @@ __all__ = [
     "ENV_IDS",
     "UncertainTaskEnv",
     "check_finite_actions",
+    "clip_actions",
     "episode_seeds",
     "register_gymnasium_envs",
 ]
@@ -141,7 +147,7 @@ class _BatchOfOneEnv(gymnasium.Env):
             raise ValueError(f"action must have shape {shape}, got {action.shape}")
         action = action[None]
         check_finite_actions(action)
-        result = self._batch.step(None, action, [self.np_random])
+        result = self._batch.step(None, clip_actions(action, self.action_space), [self.np_random])
         info: dict[str, Any] = {"state_descriptor": result.state_descriptor[0]}
         if result.ended[0]:
             info.update(fitness=float(result.fitness[0]), descriptor=result.descriptor[0])
@@ -181,6 +187,14 @@ def check_reset_options(owner: str, options: Mapping | None, accepted: Sequence[
     if unknown:
         takes = f"the options {list(accepted)}" if accepted else "no options"
         raise ValueError(f"{owner}.reset takes {takes}; got unknown {unknown}")
+
+
+def clip_actions(actions: np.ndarray, space: gymnasium.spaces.Box) -> np.ndarray:
+    """Finite actions ``(k, A)`` clipped to one environment's action space ``space``.
+
+    An action inside the space comes back unchanged, bit for bit (see the module docstring).
+    """
+    return np.clip(actions, space.low, space.high)
 
 
 def check_finite_actions(actions: np.ndarray) -> None:

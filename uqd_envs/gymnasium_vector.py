@@ -36,7 +36,8 @@ Gymnasium 1.x conventions:
   as a new one (so does a closed single environment).
 
 Unlike ``SyncVectorEnv``, a step with a NaN or infinite action for an environment that it steps
-raises ``ValueError`` before any environment moves.
+raises ``ValueError`` before any environment moves; finite actions outside the action space are
+clipped to it, as in the single environments (:mod:`uqd_envs.gymnasium_envs`).
 """
 
 from __future__ import annotations
@@ -51,7 +52,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from uqd_envs import _validation, episode_batches
-from uqd_envs.gymnasium_envs import check_finite_actions, check_reset_options
+from uqd_envs.gymnasium_envs import check_finite_actions, check_reset_options, clip_actions
 
 __all__ = [
     "UncertainAntVectorEnv",
@@ -298,7 +299,9 @@ class UncertainVectorEnv(VectorEnv):
         if stepping is None or len(stepping):
             result = self._batch.step(
                 stepping,
-                actions if stepping is None else actions[stepping],
+                clip_actions(
+                    actions if stepping is None else actions[stepping], self.single_action_space
+                ),
                 _Generators(self, stepping),
             )
             where = slice(None) if stepping is None else stepping

@@ -321,11 +321,11 @@ class SelectedParameterGaussian(NoiseModel):
 class BiVarianceDescriptor(NoiseModel):
     """Descriptor noise whose std depends on a regime (``gaussian_desc_bi_variance``).
 
-    ``d += N(0, diag(s)^2)`` with ``s = std_nonnegative`` where the product of the raw
-    (unclipped) genes minus ``centre`` is ``>= 0`` and ``s = std_negative`` otherwise. With
-    ``zero_fitness`` the fitness is set to 0. The defaults are the UQD benchmark's config, where
-    both stds are equal and the centre is 0; the trade-off paper's Two-Var Arm has stds 0.01 and
-    0.1 about the centre 0.5.
+    ``d += N(0, diag(s)^2)`` with ``s = std_nonnegative`` where the product of the genes (as the
+    evaluation passes them, clipped to the genotype bounds) minus ``centre`` is ``>= 0`` and
+    ``s = std_negative`` otherwise. With ``zero_fitness`` the fitness is set to 0. The defaults
+    are the UQD benchmark's config, where both stds are equal and the centre is 0; the trade-off
+    paper's Two-Var Arm has stds 0.01 and 0.1 about the centre 0.5.
     """
 
     std_nonnegative: float | tuple[float, ...] = 0.01

@@ -238,7 +238,9 @@ class Registry:
             "",
             "Generated from the registry by `uqd tasks --markdown`; a test keeps it in sync.",
             "Every task is `evaluate(params, keys) -> (fitness, descriptor)` over float32 "
-            "genotypes `(batch, genes)`, one key per individual.",
+            "genotypes `(batch, genes)`, one key per individual. Genes outside their bounds are "
+            "clipped to them before every evaluation, on every backend: such a genotype scores "
+            "as the clipped one.",
             "",
             "| id | genes (bounds) | descriptor box | fitness bounds | QD offset | noise | "
             "episode | backends | options |",

@@ -49,8 +49,9 @@ class TaskSpec:
         id: Versioned task id, lower-case words joined by ``-`` and ending in ``-vN``
             (for example ``"arm-v0"``).
         genotype_size: Number of genes ``G`` of the flat float32 genotype ``(batch, G)``.
-        genotype_bounds: ``(low, high)`` of every gene, used by the uniform random emitter and
-            for clipping.
+        genotype_bounds: ``(low, high)`` of every gene, used by the uniform random emitter;
+            every evaluation clips the genes to them first, so that a genotype outside them
+            scores as the clipped one (:mod:`uqd_envs.task`).
         init_bounds: ``(low, high)`` of the uniform initial-population sampler (for
             ``init_sampler="uniform"``).
         init_sampler: How :meth:`Task.init_params` draws the initial population: ``"uniform"``

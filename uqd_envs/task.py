@@ -21,6 +21,15 @@ instead of one copy fused into each caller's program. A task without an episode 
 evaluates as one fused program: its simulation compiles in well under a second, and three
 dispatches would cost more than it runs.
 
+**Genotypes outside the bounds.** Every evaluation clips each gene to ``spec.genotype_bounds``
+first, on every task and backend: the genotype outside the bounds evaluates exactly as the
+clipped one (the noise models, the simulation and the outcome noise all see the clipped genes).
+Variation operators (Gaussian mutation, iso+line) may step beyond the bounds, and the
+algorithms do not clip, so a refusal would end their runs; left unclipped, a policy's genes of
+``1e30`` overflowed a physics simulation (whose backends then disagreed). A genotype inside the
+bounds is unchanged, bit for bit. Parameter noise acts on the clipped genotype and may take it
+beyond the bounds, as it may an interior one.
+
 **Invalid simulations.** An individual whose simulated (or noisy) fitness or descriptor is NaN or
 infinite gets fitness ``-inf`` and the centre of the descriptor box as its descriptor. Archives
 treat ``-inf`` as "dead" and never insert it; the other individuals of the batch are unaffected.
@@ -250,7 +259,8 @@ class Task:
         """Evaluates a batch once, with one key per individual.
 
         Args:
-            params: ``(B, G)`` floating-point genotypes (converted to float32).
+            params: ``(B, G)`` floating-point genotypes (converted to float32), clipped to
+                ``spec.genotype_bounds`` before they are evaluated (see the module docstring).
             keys: ``(B,)`` typed PRNG keys or ``(B, 2)`` raw uint32 key data.
 
         Returns:
@@ -262,7 +272,8 @@ class Task:
         Raises:
             TypeError: If ``params`` is not floating-point or ``keys`` are not PRNG keys.
             ValueError: If ``params`` is not ``(B, G)``, holds NaN or inf (also one that a float64
-                gene beyond float32's range becomes), or the number of keys is not ``B``.
+                gene beyond float32's range becomes), or the number of keys is not ``B``; or
+                if the simulator returns outcomes of other shapes than ``(B,)`` and ``(B, d)``.
         """
         params = _validation.as_genotypes("params", params, self._spec.genotype_size)
         keys = _validation.as_keys("keys", keys, params.shape[0], count_name="params.shape[0]")
@@ -287,13 +298,14 @@ class Task:
         """The pure evaluation ``(params (B, G), keys (B,)) -> (fitness, descriptor)``.
 
         It does no input checking, so it can be traced inside ``jit``/``vmap``/``scan`` by
-        algorithms and metrics. Prefer :meth:`evaluate` everywhere else.
+        algorithms and metrics (it clips the genotypes to ``spec.genotype_bounds``, as
+        :meth:`evaluate` does). Prefer :meth:`evaluate` everywhere else.
         """
         return self._traced_evaluate
 
     @property
     def simulate_fn(self) -> SimulateFn:
-        """The noiseless batched simulator (no noise model, no invalid-value handling)."""
+        """The noiseless batched simulator: no clipping, no noise model, no invalid-value rule."""
         return self._simulate
 
     @property
@@ -314,6 +326,7 @@ class Task:
     def _traced_evaluate(self, params: jax.Array, keys: jax.Array) -> tuple[jax.Array, jax.Array]:
         if not self._stages_evaluation:  # counted by the simulation of a staged task
             self._num_traces += 1
+        params = self.clip_params(params)
         simulated, simulation_keys, outcome_keys = self.simulation_inputs(params, keys)
         fitness, descriptor = self._simulate(simulated, simulation_keys)
         return self.apply_outcome_noise(outcome_keys, params, fitness, descriptor)
@@ -327,17 +340,18 @@ class Task:
         (``simulation_inputs``, then :attr:`simulate_stage`, then :meth:`apply_outcome_noise`).
 
         Args:
-            params: ``(B, G)`` genotypes.
+            params: ``(B, G)`` genotypes, clipped here to ``spec.genotype_bounds`` (see the
+                module docstring).
             keys: ``(B,)`` typed keys, one per individual.
 
         Returns:
-            The simulated genotypes ``(B, G)`` (perturbed when the noise model perturbs
-            parameters), the simulation keys ``(B,)`` and the outcome keys ``(B,)``; each key
-            array is ``None`` where the spec draws nothing from it (deterministic simulation,
+            The simulated genotypes ``(B, G)``: the clipped ones, perturbed when the noise model
+            perturbs parameters, the simulation keys ``(B,)`` and the outcome keys ``(B,)``; each
+            key array is ``None`` where the spec draws nothing from it (deterministic simulation,
             deterministic outcome noise).
         """
         noise = self._spec.noise
-        simulated = params
+        simulated = params = self.clip_params(params)
         if noise.perturbs_params:
             simulated = jax.vmap(noise.perturb_params)(subkeys(keys, PARAMS_STREAM), params)
         simulation_keys = None
@@ -361,15 +375,19 @@ class Task:
         Args:
             outcome_keys: ``(B,)`` typed keys, ``subkeys(keys, OUTCOME_STREAM)``; ignored (and
                 may be ``None``) when the noise model is deterministic.
-            params: ``(B, G)`` unperturbed genotypes.
+            params: ``(B, G)`` unperturbed genotypes (clipped here to ``spec.genotype_bounds``).
             fitness: ``(B,)`` noiseless fitness.
             descriptor: ``(B, d)`` noiseless descriptor.
 
         Returns:
             The noisy float32 ``(fitness (B,), descriptor (B, d))``.
+
+        Raises:
+            ValueError: If ``fitness`` is not ``(B,)`` or ``descriptor`` not ``(B, d)`` (a
+                simulator's output of another shape is refused, never broadcast).
         """
-        fitness = jnp.asarray(fitness, jnp.float32)
-        descriptor = jnp.asarray(descriptor, jnp.float32)
+        fitness, descriptor = self._checked_outcome(params.shape[0], fitness, descriptor)
+        params = self.clip_params(params)
         valid = jnp.isfinite(fitness) & jnp.all(jnp.isfinite(descriptor), axis=-1)
         noise = self._spec.noise
         if not noise.is_deterministic:
@@ -413,10 +431,28 @@ class Task:
             )
         return GroundTruth(*self._ground_truth(params))
 
-    def _true_outcome(self, params: jax.Array) -> tuple[jax.Array, ...]:
-        fitness, descriptor = self._simulate(params, None)
+    def _checked_outcome(self, batch: int, fitness: Any, descriptor: Any) -> tuple[jax.Array, ...]:
+        """The simulator's ``fitness (B,)`` and ``descriptor (B, d)`` as float32, shapes checked.
+
+        Raises:
+            ValueError: If a shape is not exactly the declared one (``(B, 1)`` broadcast into a
+                2-D descriptor would duplicate its column).
+        """
         fitness = jnp.asarray(fitness, jnp.float32)
         descriptor = jnp.asarray(descriptor, jnp.float32)
+        expected = ((batch,), (batch, self._spec.descriptor_size))
+        if (fitness.shape, descriptor.shape) != expected:
+            raise ValueError(
+                f"the simulator of task {self._spec.id!r} returned fitness of shape "
+                f"{fitness.shape} and descriptor of shape {descriptor.shape} for {batch} "
+                f"genotypes; the spec declares fitness {expected[0]} and descriptor "
+                f"{expected[1]} (descriptor_size={self._spec.descriptor_size})"
+            )
+        return fitness, descriptor
+
+    def _true_outcome(self, params: jax.Array) -> tuple[jax.Array, ...]:
+        params = self.clip_params(params)
+        fitness, descriptor = self._checked_outcome(params.shape[0], *self._simulate(params, None))
         valid = jnp.isfinite(fitness) & jnp.all(jnp.isfinite(descriptor), axis=-1)
         truth = jax.vmap(self._spec.noise.true_outcome)(params, fitness, descriptor)
         fitness, descriptor, fitness_std, descriptor_std = (
@@ -470,6 +506,10 @@ class Task:
         )
 
     def clip_params(self, params: jax.Array) -> jax.Array:
-        """Clips genotypes to ``spec.genotype_bounds`` (pure, traceable)."""
+        """Clips genotypes to ``spec.genotype_bounds`` (pure, traceable).
+
+        Every evaluation does this first (see the module docstring): ``evaluate(p, k)`` equals
+        ``evaluate(clip_params(p), k)``.
+        """
         low, high = self._spec.genotype_bounds
         return jnp.clip(params, low, high)

@@ -5,7 +5,9 @@
 1. ``init_params``/``random_params``: shape ``(n, G)``, float32, inside their declared bounds,
    the same for the same key;
 2. ``evaluate``: shapes ``(B,)``/``(B, d)`` and float32; typed and raw keys agree;
-3. the same key gives the same sample;
+3. the same key gives the same sample; a genotype outside ``spec.genotype_bounds`` (genes of
+   ``+-1e30`` and genes just beyond a bound) gives the same sample as the clipped genotype,
+   bit for bit (every evaluation clips, see :mod:`uqd_envs.task`);
 4. batch invariance: an individual's sample depends on its own genotype and key only: the same
    at another position of a batch of the same size among other batch-mates, and alone in a
    batch of one (``evaluate(p, k)[i] == evaluate(p[i:i+1], k[i:i+1])``, ``batch_of_one``);
@@ -138,6 +140,19 @@ def check_task(
     assert np.array_equal(fitness, again_fitness) and np.array_equal(
         descriptor, again_descriptor
     ), "the same keys gave different samples"
+    low, high = spec.genotype_bounds
+    outside = np.array(params)
+    outside[0::4, 0::2], outside[1::4, 1::2] = 1e30, -1e30  # far beyond the bounds
+    outside[2::4, 0::2], outside[3::4, 1::2] = high + 1e-3, low - 1e-3  # just beyond them
+    outside_fitness, outside_descriptor = task.evaluate(outside, raw)
+    clipped_fitness, clipped_descriptor = task.evaluate(np.clip(outside, low, high), raw)
+    assert np.array_equal(outside_fitness, clipped_fitness, equal_nan=True) and np.array_equal(
+        outside_descriptor, clipped_descriptor, equal_nan=True
+    ), (
+        "genotypes outside genotype_bounds did not evaluate as the clipped genotypes: "
+        f"fitness {np.asarray(outside_fitness)[:4].tolist()} against "
+        f"{np.asarray(clipped_fitness)[:4].tolist()}"
+    )
 
     # 4. batch invariance: individual i at position batch_size - 1 - i among fresh batch-mates
     # (with fresh keys), then alone

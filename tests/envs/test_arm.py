@@ -129,9 +129,11 @@ def test_selected_joint_noise_is_applied_to_joint_6_before_the_kinematics():
 
 
 def test_bivariance_descriptor_noise_uses_the_sign_of_the_product():
-    model = noise.BiVarianceDescriptor(std_nonnegative=0.01, std_negative=0.05)
-    positive = GENOTYPE
-    negative = [-0.1, *GENOTYPE[1:]]  # the product of the raw genes is negative
+    # about the centre 0.5: the genes are clipped to [0, 1] first, so about 0 no product of
+    # genes is negative
+    model = noise.BiVarianceDescriptor(std_nonnegative=0.01, std_negative=0.05, centre=0.5)
+    positive = [0.75] * 8
+    negative = [0.25, *positive[1:]]  # the product of the genes minus 0.5 is negative
     _, d_pos = _evaluate_many("arm-bivariance-desc-v0", positive, noise=model)
     f_neg, d_neg = _evaluate_many("arm-bivariance-desc-v0", negative, noise=model)
     np.testing.assert_allclose(d_pos.std(0), [0.01, 0.01], rtol=0.03)

@@ -142,3 +142,16 @@ def test_check_task_rejects_non_tasks():
         check_task("arm-v0")
     with pytest.raises(TypeError, match="batch_of_one must be a bool, got 'no'"):
         check_task(_arm_like(_arm), batch_of_one="no")
+
+
+def test_check_task_catches_a_task_that_evaluates_genes_beyond_its_bounds():
+    def linear(params, keys):  # no clipping of its own
+        del keys
+        return jnp.mean(params, axis=1), jnp.clip(params[:, :2], 0.0, 1.0)
+
+    task = _arm_like(linear, noise=noise.NoNoise(), fitness_bounds=(0.0, 1.0))
+    check_task(task)  # the task core clips
+    task.clip_params = lambda params: params  # as before every evaluation clipped
+    task._jitted_evaluate = jax.jit(task._traced_evaluate)
+    with pytest.raises(AssertionError, match="did not evaluate as the clipped genotypes"):
+        check_task(task)

@@ -13,7 +13,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import uqd_envs
-from uqd_envs.gymnasium_envs import ENV_IDS, episode_seeds
+from uqd_envs.gymnasium_envs import ENV_IDS, clip_actions, episode_seeds
 
 
 def test_every_task_has_a_noisy_and_a_deterministic_environment():
@@ -175,3 +175,32 @@ def test_a_non_finite_action_is_refused_and_the_episode_goes_on(env_id, bad):
         assert (reward, terminated, truncated) == expected[1:4]
         if terminated or truncated:
             break
+
+
+@pytest.mark.parametrize("vector", [False, True])
+def test_an_action_beyond_the_action_space_steps_as_the_clipped_one(vector):
+    # an action of 1e30 was stepped raw: MuJoCo clamps the controls, but the Ant's control cost
+    # gave a reward of -4e60
+    def make():
+        if vector:
+            return gymnasium.make_vec("UncertainAnt-v0", num_envs=2, episode_length=3)
+        return gymnasium.make("UncertainAnt-v0", episode_length=3)
+
+    raw_env, clipped_env = make(), make()
+    space = raw_env.action_space
+    inside = np.linspace(-0.9, 0.9, np.prod(space.shape)).reshape(space.shape)
+    beyond = inside.copy()
+    beyond.reshape(-1)[0::2], beyond.reshape(-1)[1::3] = 1e30, -1.5
+    raw_env.reset(seed=4)
+    clipped_env.reset(seed=4)
+    for action in (beyond, inside):
+        raw = raw_env.step(action)
+        clipped = clipped_env.step(np.clip(action, space.low, space.high))
+        np.testing.assert_array_equal(raw[0], clipped[0])
+        np.testing.assert_array_equal(raw[1], clipped[1])
+        assert np.all(np.abs(raw[1]) < 10)
+    # an action inside the space is stepped as given, bit for bit
+    single_space = raw_env.single_action_space if vector else space
+    assert np.array_equal(clip_actions(inside, single_space), inside)
+    raw_env.close()
+    clipped_env.close()

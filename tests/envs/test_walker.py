@@ -144,3 +144,21 @@ def test_a_physics_blow_up_is_an_invalid_individual_only():
     others = np.delete(np.arange(16), 1)
     np.testing.assert_allclose(np.asarray(fitness)[others], np.asarray(clean[0])[others])
     np.testing.assert_allclose(np.asarray(descriptor)[others], np.asarray(clean[1])[others])
+
+
+@pytest.mark.xdist_group(physics_group("walker-deterministic-v0"))
+@pytest.mark.parametrize("backend", ["brax", "mujoco"])
+def test_a_genotype_beyond_the_bounds_scores_as_the_clipped_one_on_every_backend(backend):
+    # genes of 3e38 overflowed the policy (MuJoCo scored -inf, Brax 13.44) and 1e30 scored
+    # 10.99639 where the clipped genotype scores 10.99637; batch 16: the conformance check's
+    # compiled Brax episode is reused
+    options = {"backend": "mujoco", "threads": 1} if backend == "mujoco" else {}
+    task = uqd_envs.make("walker-deterministic-v0", episode_length=SHORT_EPISODE, **options)
+    params = np.array(task.init_params(jax.random.key(1), 16))
+    params[0::2, 0::3], params[1::2, 1::3] = 3e38, -1e30
+    keys = np.asarray(jax.random.key_data(jax.random.split(jax.random.key(2), 16)))
+    outside = task.evaluate(params, keys)
+    clipped = task.evaluate(np.clip(params, -5.0, 5.0), keys)
+    np.testing.assert_array_equal(outside[0], clipped[0])
+    np.testing.assert_array_equal(outside[1], clipped[1])
+    assert np.isfinite(np.asarray(outside[0])).all()

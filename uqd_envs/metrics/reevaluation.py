@@ -209,6 +209,7 @@ def _chunk_fn(task: Task, num_reevals: int, statistic: Statistic, selector, fast
         select_keys, sample_keys = _sample_keys(row_keys, num_reevals)
         slot_index = _slots(select_keys, slot_fitness, selector, num_reevals)  # (n, M)
         params = jnp.take_along_axis(slot_genotypes, slot_index[..., None], axis=1)
+        params = task.clip_params(params)  # as every evaluation does (uqd_envs.task)
         return slot_index, params.reshape(n * num_reevals, genes), sample_keys.reshape(-1)
 
     def noisy(outcomes, flat_params, flat_keys):
@@ -238,7 +239,8 @@ def _chunk_fn(task: Task, num_reevals: int, statistic: Statistic, selector, fast
         if fast and num_reevals < num_slots:  # fewer samples than slots: simulate the samples
             outcome = noisy_stage(simulate(flat_params, None), flat_params, flat_keys)
         elif fast:
-            slot_outcomes = simulate(slot_genotypes.reshape(n * num_slots, genes), None)
+            slot_params = task.clip_params(slot_genotypes.reshape(n * num_slots, genes))
+            slot_outcomes = simulate(slot_params, None)
             outcome = finish_stage(slot_outcomes, slot_index, flat_params, flat_keys)
         else:
             outcome = evaluate(flat_params, flat_keys)
