@@ -5,7 +5,9 @@
 * ``uqd run --task arm-v0 --algorithm archive-sampling --sampling-size 4096 --generations 500
   --seed 0 --out DIR``: one run; writes ``rows.csv``, ``rows.parquet``, ``archives.npz`` and
   ``run.json`` into ``DIR``. A ``DIR`` that already holds a run is refused before the run
-  starts, unless ``--overwrite``.
+  starts, unless ``--overwrite``. At every log point the rows so far, a checkpoint and a line
+  on stderr: an interrupted run (Ctrl-C, SIGTERM) exits with one line and keeps its rows, and
+  the same command run again resumes it from its last log point, as a sweep resumes its runs.
 * ``uqd sweep CONFIG --out DIR [--workers N | --executor ray]``: every run of a YAML/TOML
   config into a result store; run it again to resume (see :mod:`uqd_algos.experiments`).
 * ``uqd report RESULTS --out DIR``: the paper's plots and tables from a result store.
@@ -20,9 +22,12 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import dataclasses
 import json
+import os
+import signal
 import sys
 import tempfile
 import time
@@ -191,7 +196,7 @@ def _cmd_algorithms(args) -> int:
     return 0
 
 
-def _run(args, algorithm: str, task):
+def _run(args, algorithm: str, task, *, on_log=None, resume=None):
     """One run with the options shared by ``uqd run`` and ``uqd demo``.
 
     It is the run a sweep makes of the same task, options, algorithm, sampling size and seed
@@ -212,7 +217,136 @@ def _run(args, algorithm: str, task):
         num_cells=args.num_cells,
         centroid_seed=RunSpec.centroid_seed,  # the default of a sweep's runs
         progress=not args.quiet,
+        on_log=on_log,
+        resume=resume,
     )
+
+
+def _run_spec(args):
+    """The :class:`~uqd_algos.experiments.RunSpec` of ``uqd run``'s arguments (see :func:`_run`)."""
+    from uqd_algos.experiments import RunSpec
+
+    return RunSpec(
+        task=args.task,
+        algorithm=args.algorithm,
+        sampling_size=args.sampling_size,
+        generations=args.generations,
+        seed=args.seed,
+        task_options=_task_options(args),
+        log_every=args.log_every,
+        num_reevals=args.num_reevals,
+        num_cells=args.num_cells,
+    )
+
+
+CHECKPOINT = "checkpoint.npz"
+"""An unfinished ``uqd run``'s checkpoint in its ``--out`` (removed when the run finishes)."""
+
+SPEC = "spec.json"
+"""The :class:`~uqd_algos.experiments.RunSpec` of a ``uqd run``, beside its results."""
+
+
+def _run_directory(out: Path):
+    """A result store's run directory at ``out`` itself: its checkpoint methods, for ``uqd run``."""
+    from uqd_algos.experiments import RunStore
+
+    directory = RunStore(out, "")
+    directory.path, directory.run_id = out, str(out)
+    return directory
+
+
+def _interrupted(out: Path) -> bool:
+    """Whether ``out`` holds an interrupted ``uqd run``: a checkpoint, no ``run.json``."""
+    try:
+        return (out / CHECKPOINT).is_file() and not (out / "run.json").exists()
+    except OSError:  # an unreadable directory: _writable_directory says why
+        return False
+
+
+def _check_same_run(out: Path, spec) -> None:
+    """Refuses to resume the interrupted run in ``out`` with other arguments.
+
+    Raises:
+        ValueError: Naming the arguments that differ (or the unreadable ``spec.json``).
+    """
+    from uqd_algos.experiments import RunSpec
+
+    again = "pass --overwrite to start a new run there"
+    try:
+        stored = RunSpec.from_dict(json.loads((out / SPEC).read_text()))
+    except (OSError, ValueError, TypeError) as error:
+        raise ValueError(
+            f"--out {out} holds an interrupted run whose {SPEC} cannot be read ({error}): {again}"
+        ) from None
+    if stored != spec:
+        mine, theirs = spec.to_dict(), stored.to_dict()
+        differ = ", ".join(
+            f"{name} {theirs[name]!r} (given {mine[name]!r})"
+            for name in mine
+            if mine[name] != theirs[name]
+        )
+        raise ValueError(
+            f"--out {out} holds an interrupted run of other arguments ({differ}): give its "
+            f"arguments to resume it, or {again}"
+        )
+
+
+def _resume_point(directory, spec):
+    """The checkpoint the interrupted run in ``directory`` resumes from, or ``None``.
+
+    A damaged checkpoint (a :class:`~uqd_algos.experiments.store.DamagedFileWarning`) and
+    an external algorithm without checkpointable state restart the run from generation 0.
+    """
+    from uqd_algos.experiments.sweep import state_template
+
+    template = state_template(spec)
+    if template is None:
+        directory.discard_checkpoint()
+        config = spec.make_config()
+        print(
+            f"uqd run: warning: {config.library or 'external'} algorithm {config.name!r} keeps no "
+            "checkpointable state; the run restarts from generation 0",
+            file=sys.stderr,
+        )
+        return None
+    return directory.load_checkpoint(template)
+
+
+def _kept(out: Path) -> str:
+    """What an interrupted ``uqd run`` keeps in ``out``: its checkpoint's rows, as on disk."""
+    try:
+        with np.load(out / CHECKPOINT, allow_pickle=False) as checkpoint:
+            generation = int(checkpoint["generation"])
+            rows = int(checkpoint["rows/generation"].shape[0])
+    except (OSError, ValueError, KeyError):  # none yet (or the interrupt damaged nothing else)
+        return "nothing was logged yet"
+    return (
+        f"the rows of {rows} log point(s), to generation {generation}, are in {out} "
+        f"(rows.parquet, rows.csv); run the same command again to resume from generation "
+        f"{generation}"
+    )
+
+
+def _log_point(directory, out: Path, generations: int):
+    """``on_log`` of ``uqd run``: checkpoint, rows into ``out``, one progress line on stderr."""
+    from uqd_algos.experiments.store import write_csv
+    from uqd_algos.records import ROW_FIELDS
+
+    def on_log(checkpoint) -> None:
+        records = [dataclasses.asdict(row) for row in checkpoint.rows]
+        with _INTERRUPTS.deferred():  # a log point's files are all written, or none is begun
+            write_csv(out / "rows.csv", ROW_FIELDS, records)
+            directory.save_checkpoint(checkpoint)  # with rows.parquet
+        row = checkpoint.rows[-1]
+        print(
+            f"uqd run: generation {row.generation}/{generations}: {row.evaluations} "
+            f"evaluations, {row.time_s:.1f} s, QD-Score {row.qd_score:.2f}, corrected "
+            f"{row.corrected_qd_score:.2f}, loss {100 * row.qd_score_loss:.1f}%",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    return on_log
 
 
 def _writable_directory(flag: str, path: Path) -> Path:
@@ -288,12 +422,34 @@ def _write_or_fall_back(result, out: Path, write=None, prefix="uqd-run-"):
 
 
 def _cmd_run(args) -> int:
-    if not args.overwrite:
-        _refuse_to_replace("--out", Path(args.out))
-    out = _writable_directory("--out", Path(args.out))
+    from uqd_algos.experiments.store import write_text
+
+    out, spec = Path(args.out), _run_spec(args)
+    resuming = not args.overwrite and _interrupted(out)
+    if resuming:
+        _check_same_run(out, spec)
+    elif not args.overwrite:
+        _refuse_to_replace("--out", out)
+    out = _writable_directory("--out", out)
     task = _make_task(args)
-    result = _run(args, args.algorithm, task)
+    directory = _run_directory(out)
+    checkpoint = _resume_point(directory, spec) if resuming else None
+    if not resuming:  # an earlier run's files, which --overwrite replaces, go now: no mixture
+        for name in (*RUN_FILES, CHECKPOINT):
+            (out / name).unlink(missing_ok=True)
+    write_text(out / SPEC, json.dumps(spec.to_dict(), indent=2, sort_keys=True) + "\n")
+    args.interrupted[:] = [lambda: _kept(out)]
+    if checkpoint is not None:
+        print(
+            f"uqd run: resuming {out} from its checkpoint at generation {checkpoint.generation}"
+            f"/{spec.generations}",
+            file=sys.stderr,
+        )
+    on_log = _log_point(directory, out, spec.generations)
+    result = _run(args, args.algorithm, task, on_log=on_log, resume=checkpoint)
     files, status = _write_or_fall_back(result, out)
+    if status == 0:  # finished and written: nothing to resume
+        (out / CHECKPOINT).unlink(missing_ok=True)
     final = result.final
     print(
         f"{result.algorithm} on {result.task_id}, S={result.sampling_size}, "
@@ -641,7 +797,7 @@ def _parser() -> argparse.ArgumentParser:
             "pipeline=mjx (the task checks them)",
         )
 
-    def common(sub, *, sampling_size, generations, log_every, out, out_help):
+    def common(sub, *, sampling_size, generations, log_every, out, out_help, quiet_help):
         task_arguments(sub)
         sub.add_argument(
             "--sampling-size",
@@ -667,7 +823,7 @@ def _parser() -> argparse.ArgumentParser:
         )
         sub.add_argument("--num-cells", type=_positive_int, default=1024, help="CVT cells")
         sub.add_argument("--out", default=out, help=out_help)
-        sub.add_argument("--quiet", action="store_true", help="no progress bar")
+        sub.add_argument("--quiet", action="store_true", help=quiet_help)
         devices(sub)
 
     def devices(sub):
@@ -687,14 +843,19 @@ def _parser() -> argparse.ArgumentParser:
         generations=500,
         log_every=50,
         out="uqd-run",
-        out_help="the output directory (one that holds a run is refused: see --overwrite)",
+        out_help="the output directory: its rows and a checkpoint are written at every log "
+        "point, so an interrupted run (Ctrl-C, SIGTERM, a crash) keeps its rows, and the same "
+        "command run again resumes it (bit for bit, times aside); one that holds a finished "
+        "run, or an interrupted run of other arguments, is refused: see --overwrite",
+        quiet_help="no progress bar; the line per log point on stderr stays",
     )
     run.add_argument("--algorithm", required=True, help="a registered algorithm (uqd algorithms)")
     run.add_argument(
         "--overwrite",
         action="store_true",
-        help="replace the results of a run already in --out (without it, such an --out is "
-        "refused before the run starts)",
+        help="replace the run already in --out, finished or interrupted: its files are "
+        "removed as the new run starts (without it, a finished run's --out is refused before "
+        "the run starts, and an interrupted one is resumed)",
     )
     run.set_defaults(func=_cmd_run)
 
@@ -812,6 +973,7 @@ def _parser() -> argparse.ArgumentParser:
         log_every=50,
         out="uqd-demo",
         out_help="the output directory (an earlier demo's files in it are replaced)",
+        quiet_help="no progress bar",
     )
     demo.set_defaults(func=_cmd_demo)
     return parser
@@ -819,8 +981,6 @@ def _parser() -> argparse.ArgumentParser:
 
 def _usable_cpus() -> int:
     """The CPU cores this process may run on (its affinity mask, where the OS has one)."""
-    import os
-
     if hasattr(os, "sched_getaffinity"):
         return len(os.sched_getaffinity(0))
     return os.cpu_count() or 1
@@ -859,6 +1019,75 @@ def _use_cpu_devices(args, default: bool) -> None:
             warnings.warn(f"--cpu-devices ignored: {error}", RuntimeWarning, stacklevel=2)
 
 
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, raised as an interrupt so that ``uqd run`` stops as it does for Ctrl-C."""
+
+    signal = signal.SIGTERM
+
+
+class _Interrupts:
+    """SIGINT and SIGTERM as interrupts for ``uqd run``, held back while its files are written.
+
+    Only for ``uqd run``: a sweep's driver killed by SIGTERM must end at once (its workers
+    watch it), not wait for its pool's runs. A signal that comes in a :meth:`deferred` block
+    (a log point's rows and checkpoint being written) is raised as the block ends.
+    """
+
+    def __init__(self) -> None:
+        self.held, self.pending = 0, None
+
+    def _raise(self, signum: int) -> None:
+        raise _Terminated if signum == signal.SIGTERM else KeyboardInterrupt
+
+    def _handle(self, signum, frame) -> None:
+        if self.held:
+            self.pending = signum
+        else:
+            self._raise(signum)
+
+    @contextlib.contextmanager
+    def installed(self, enabled: bool):
+        """Handles both signals while the block runs (in the main thread only)."""
+        import threading
+
+        if not enabled or threading.current_thread() is not threading.main_thread():
+            yield
+            return
+        previous = {sig: signal.signal(sig, self._handle) for sig in self.SIGNALS}
+        try:
+            yield
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+            self.held, self.pending = 0, None
+
+    @contextlib.contextmanager
+    def deferred(self):
+        """A signal that comes while the block runs is raised as it ends."""
+        self.held += 1
+        try:
+            yield
+        finally:
+            self.held -= 1
+            if not self.held and self.pending is not None:
+                signum, self.pending = self.pending, None
+                self._raise(signum)
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+_INTERRUPTS = _Interrupts()
+
+INTERRUPTED = (128 + signal.SIGINT, 128 + signal.SIGTERM)
+"""The exit statuses of an interrupted command (130 for Ctrl-C, 143 for SIGTERM)."""
+
+
+INTERRUPT_HINTS = {
+    "sweep": "the finished runs and their checkpoints are kept: run the same command again "
+    "to resume",
+}
+"""What an interrupted command keeps, by command (``uqd run`` reads it off its checkpoint)."""
+
 RESUME_HINTS = {
     "sweep": " (the finished runs and their checkpoints are kept: run the same command again "
     "to resume)",
@@ -882,9 +1111,16 @@ def main(argv: Sequence[str] | None = None, *, default_devices: bool = False) ->
     from uqd_algos.experiments.store import StoreInUseError
 
     args = _parser().parse_args(argv)
+    args.interrupted = []  # what an interrupted command keeps: uqd run puts a function here
     try:
-        _use_cpu_devices(args, default_devices)
-        return args.func(args)
+        with _INTERRUPTS.installed(args.command == "run"):
+            _use_cpu_devices(args, default_devices)
+            return args.func(args)
+    except KeyboardInterrupt as interrupt:  # Ctrl-C, or SIGTERM for uqd run: one line
+        kept = args.interrupted[0]() if args.interrupted else INTERRUPT_HINTS.get(args.command)
+        kept = f": {kept}" if kept else ""
+        print(f"uqd {args.command}: interrupted{kept}", file=sys.stderr)
+        return 128 + int(getattr(interrupt, "signal", signal.SIGINT))
     except (ValueError, TypeError, FileNotFoundError) as error:
         print(f"uqd {args.command}: error: {error}", file=sys.stderr)
         return 2
@@ -898,8 +1134,18 @@ def main(argv: Sequence[str] | None = None, *, default_devices: bool = False) ->
 
 
 def console() -> int:
-    """The ``uqd`` executable (and ``python -m uqd_algos.cli``)."""
-    return main(default_devices=True)
+    """The ``uqd`` executable (and ``python -m uqd_algos.cli``).
+
+    An interrupted command ends here without the interpreter's teardown: its files are written
+    (atomically, flushed), and JAX interrupted in the middle of tracing or compiling can crash
+    in its teardown (a segmentation fault after the one-line message).
+    """
+    status = main(default_devices=True)
+    if status in INTERRUPTED:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(status)
+    return status
 
 
 if __name__ == "__main__":

@@ -383,3 +383,107 @@ def test_a_sweep_stopped_by_a_full_disk_says_so_in_one_line_and_resumes(
     printed = capsys.readouterr().out
     assert "1 runs (1 already finished)" in printed and "finished:" not in printed, printed
     assert main(["report", str(store), "--out", str(tmp_path / "report")]) == 0
+
+
+def _small_run(out) -> list[str]:
+    argv = ["run", "--algorithm", "map-elites", "--sampling-size", "32", "--generations", "4"]
+    return [*argv, "--log-every", "2", "--num-reevals", "2", "--num-cells", "8", "--out", str(out)]
+
+
+def _without_times(rows: dict) -> dict:
+    return {k: v for k, v in rows.items() if k not in ("time_s", "wall_s")}
+
+
+def test_an_interrupted_run_keeps_its_rows_and_the_same_command_resumes_it_bit_for_bit(
+    tmp_path, capsys, monkeypatch
+):
+    from uqd_algos.experiments import RunStore
+
+    whole, out = tmp_path / "whole", tmp_path / "out"
+    assert main([*_small_run(whole), "--quiet"]) == 0
+    # --quiet hides the bar, not the progress: a line per log point on stderr
+    lines = capsys.readouterr().err.splitlines()
+    progress = [line.split(":")[1] for line in lines]
+    assert progress == [" generation 0/4", " generation 2/4", " generation 4/4"], lines
+    assert lines[0].startswith("uqd run: generation 0/4: 32 evaluations, ")
+    assert "corrected" in lines[0]
+    assert not (whole / "checkpoint.npz").exists()  # a finished run keeps no checkpoint
+
+    save = RunStore.save_checkpoint
+
+    def interrupted_after_generation_two(self, checkpoint):  # Ctrl-C just after a log point
+        save(self, checkpoint)
+        if checkpoint.generation == 2:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(RunStore, "save_checkpoint", interrupted_after_generation_two)
+    assert main([*_small_run(out), "--quiet"]) == 130
+    error = capsys.readouterr().err
+    assert "Traceback" not in error and error.splitlines()[-1] == (
+        f"uqd run: interrupted: the rows of 2 log point(s), to generation 2, are in {out} "
+        "(rows.parquet, rows.csv); run the same command again to resume from generation 2"
+    ), error
+    assert pq.read_table(out / "rows.parquet").to_pydict()["generation"] == [0, 2]
+    assert [line.split(",")[0] for line in (out / "rows.csv").read_text().splitlines()] == [
+        "generation",
+        "0",
+        "2",
+    ]
+    assert not (out / "run.json").exists()
+    monkeypatch.setattr(RunStore, "save_checkpoint", save)
+    # other arguments do not resume it: refused in one line, the checkpoint kept
+    assert main([*_small_run(out), "--seed", "1", "--quiet"]) == 2
+    error = capsys.readouterr().err.strip()
+    assert error == (
+        f"uqd run: error: --out {out} holds an interrupted run of other arguments (seed 0 "
+        "(given 1)): give its arguments to resume it, or pass --overwrite to start a new run there"
+    )
+    # the same command resumes it from generation 2, to the uninterrupted run's results
+    assert main([*_small_run(out), "--quiet"]) == 0
+    error = capsys.readouterr().err.splitlines()
+    assert error[0] == f"uqd run: resuming {out} from its checkpoint at generation 2/4"
+    assert [line.split(":")[1] for line in error[1:]] == [" generation 4/4"]
+    assert not (out / "checkpoint.npz").exists()
+    rows, expected = (pq.read_table(d / "rows.parquet").to_pydict() for d in (out, whole))
+    assert rows["generation"] == [0, 2, 4] and _without_times(rows) == _without_times(expected)
+    with np.load(out / "archives.npz") as resumed, np.load(whole / "archives.npz") as uncut:
+        assert sorted(resumed.files) == sorted(uncut.files)
+        for name in uncut.files:
+            np.testing.assert_array_equal(resumed[name], uncut[name], err_msg=name)
+    final, uncut_final = (json.loads((d / "run.json").read_text())["final"] for d in (out, whole))
+    assert _without_times(final) == _without_times(uncut_final)
+    # a finished run is refused again; --overwrite starts afresh, here with another seed
+    assert main([*_small_run(out), "--quiet"]) == 2
+    assert "already holds a run" in capsys.readouterr().err
+    assert main([*_small_run(out), "--seed", "1", "--overwrite", "--quiet"]) == 0
+    assert json.loads((out / "spec.json").read_text())["seed"] == 1
+
+
+def test_a_run_stopped_by_sigterm_exits_with_one_line_and_keeps_its_rows(tmp_path):
+    import signal
+    import time
+
+    out = tmp_path / "out"
+    argv = _small_run(out)
+    argv[argv.index("--generations") + 1] = "100000"  # long: it is stopped after a log point
+    argv[argv.index("--log-every") + 1] = "1"
+    process = subprocess.Popen(  # as the uqd executable runs
+        [sys.executable, "-m", "uqd_algos.cli", *argv, "--quiet", "--cpu-devices", "1"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        while not (out / "checkpoint.npz").exists() and process.poll() is None:
+            time.sleep(0.1)
+        process.send_signal(signal.SIGTERM)
+        _, error = process.communicate(timeout=120)
+    finally:
+        process.kill()
+    assert process.returncode == 143, error
+    assert "Traceback" not in error, error
+    last = error.strip().splitlines()[-1]
+    assert last.startswith("uqd run: interrupted: the rows of ") and "to resume from" in last
+    generations = pq.read_table(out / "rows.parquet").to_pydict()["generation"]
+    assert generations == list(range(len(generations))) and len(generations) >= 1
+    assert f"to generation {generations[-1]}, are in {out}" in last
