@@ -231,7 +231,7 @@ def test_runs_of_one_task_on_two_backends_are_never_pooled(store, tmp_path, caps
     capsys.readouterr()
     assert main(["report", str(mixed), "--out", str(out)]) == 0
     total = len(stored.run_ids())
-    left_out = f"1 of its {total} runs is left out: 1 failed (a traceback: {mixed / 'runs'}"
+    left_out = f"1 of its {total} runs: 1 failed (a traceback: {mixed / 'runs'}"
     assert left_out in capsys.readouterr().err
     summary = (out / "summary.md").read_text()
     assert f"Left out: {left_out}" in summary
@@ -281,7 +281,7 @@ def test_report_of_an_empty_directory_is_a_clear_error(tmp_path, capsys):
         (store / "runs" / spec.run_id / "spec.json").write_text(json.dumps(spec.to_dict()))
     assert main(["report", str(store), "--out", str(tmp_path / "out")]) == 2
     error = capsys.readouterr().err
-    assert "no finished run" in error and "2 of its 2 runs are left out: 2 to resume" in error
+    assert "no finished run" in error and "2 of its 2 runs: 2 to resume" in error
     failed = store / "runs" / spec.run_id / "error.txt"
     failed.write_text("Traceback ...")
     assert main(["report", str(store), "--out", str(tmp_path / "out")]) == 2

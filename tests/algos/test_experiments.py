@@ -770,7 +770,7 @@ def test_the_report_names_every_damaged_run_it_leaves_out(tmp_path, capsys):
         assert str(path) in messages, path
     assert truncated.finished  # the report reads, it does not repair
     said = left_out_runs(tmp_path)
-    assert said.startswith("4 of its 5 runs are left out: 3 damaged (")
+    assert said.startswith("4 of its 5 runs: 3 damaged (")
     assert f"1 without a spec.json ({no_spec.path}; uqd sweep rewrites it)" in said
     out = tmp_path / "report"
     assert main(["report", str(tmp_path), "--out", str(out)]) == 0

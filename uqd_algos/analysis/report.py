@@ -310,7 +310,7 @@ def left_out_runs(root: str | os.PathLike) -> str:
 
     Returns:
         ``""`` when every run has finished with readable files; else one sentence, for example
-        ``"3 of its 10 runs are left out: 1 failed (a traceback: .../error.txt), 1 to resume
+        ``"3 of its 10 runs: 1 failed (a traceback: .../error.txt), 1 to resume
         (run uqd sweep again), 1 damaged (.../result.npz is unreadable; uqd sweep redoes it)"``.
     """
     import warnings
@@ -346,8 +346,7 @@ def left_out_runs(root: str | os.PathLike) -> str:
     count = len(pending) + len(damaged) + len(unnamed)
     if not count:
         return ""
-    verb = "is" if count == 1 else "are"
-    return f"{count} of its {total} runs {verb} left out: " + ", ".join(parts)
+    return f"{count} of its {total} runs: " + ", ".join(parts)
 
 
 def write_report(root: str | os.PathLike, out: str | os.PathLike) -> list[Path]:
