@@ -4,7 +4,9 @@
 
 1. ``init_params``/``random_params``: shape ``(n, G)``, float32, inside their declared bounds,
    the same for the same key;
-2. ``evaluate``: shapes ``(B,)``/``(B, d)`` and float32; typed and raw keys agree;
+2. the simulator returns exactly ``(B,)`` and ``(B, d)`` (a ``(B, 1)`` descriptor, which would
+   broadcast, is caught); ``evaluate``: shapes ``(B,)``/``(B, d)`` and float32; typed and raw
+   keys agree;
 3. the same key gives the same sample; a genotype outside ``spec.genotype_bounds`` (genes of
    ``+-1e30`` and genes just beyond a bound) gives the same sample as the clipped genotype,
    bit for bit (every evaluation clips, see :mod:`uqd_envs.task`);
@@ -122,7 +124,20 @@ def check_task(
     keys = jax.random.split(key_a, batch_size)
     raw = np.asarray(jax.random.key_data(keys))
 
-    # 2. shapes, dtypes; typed and raw keys agree
+    # 2. the simulator's shapes, exactly (evaluate refuses others, but name the simulator here);
+    # evaluate's shapes, dtypes; typed and raw keys agree
+    simulated, simulation_keys, _ = task.simulation_inputs(params, jax.random.wrap_key_data(raw))
+    if task.stages_evaluation:  # the compiled simulation that evaluate runs next
+        simulated_shapes = task.simulate_stage(simulated, simulation_keys)
+    else:  # traced only: the fused evaluation compiles it
+        simulated_shapes = jax.eval_shape(task.simulate_fn, simulated, simulation_keys)
+    simulated_shapes = tuple(
+        tuple(x.shape) if hasattr(x, "shape") else np.shape(x) for x in simulated_shapes
+    )
+    assert simulated_shapes == ((batch_size,), (batch_size, dims)), (
+        f"the simulator returned fitness and descriptor of shapes {simulated_shapes} for "
+        f"{batch_size} genotypes, expected {((batch_size,), (batch_size, dims))}"
+    )
     fitness, descriptor = task.evaluate(params, jax.random.clone(keys))
     assert fitness.shape == (batch_size,), f"fitness shape {fitness.shape}, not ({batch_size},)"
     assert descriptor.shape == (batch_size, dims), (

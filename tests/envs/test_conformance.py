@@ -155,3 +155,26 @@ def test_check_task_catches_a_task_that_evaluates_genes_beyond_its_bounds():
     task._jitted_evaluate = jax.jit(task._traced_evaluate)
     with pytest.raises(AssertionError, match="did not evaluate as the clipped genotypes"):
         check_task(task)
+
+
+@pytest.mark.parametrize("jittable", [True, False])
+def test_a_simulator_output_of_another_shape_is_refused_never_broadcast(jittable):
+    # a (B, 1) descriptor for a 2-D spec was broadcast into two equal columns, and passed
+    def one_column(params, keys):
+        fitness, descriptor = _arm(params, keys)
+        return fitness, descriptor[:, :1]
+
+    task = _arm_like(one_column, noise=noise.NoNoise(), jittable=jittable)
+    with pytest.raises(AssertionError, match=r"shapes \(\(16,\), \(16, 1\)\) for 16 genotypes"):
+        check_task(task)
+    params = task.random_params(jax.random.key(0), 4)
+    with pytest.raises(ValueError, match=r"descriptor of shape \(4, 1\) .* descriptor \(4, 2\)"):
+        task.evaluate(params, jax.random.split(jax.random.key(1), 4))
+
+    def fitness_column(params, keys):
+        fitness, descriptor = _arm(params, keys)
+        return fitness[:, None], descriptor
+
+    task = _arm_like(fitness_column, noise=noise.NoNoise(), jittable=jittable)
+    with pytest.raises(ValueError, match=r"fitness of shape \(4, 1\)"):
+        task.evaluate(params, jax.random.split(jax.random.key(1), 4))
