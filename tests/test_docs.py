@@ -157,3 +157,62 @@ def test_the_metrics_page_scores_rs_over_a_pool_of_two_runs():
     # its RS printed [0.] over one run without a word (a pool of one run always scores 0)
     assert "reproducibility_score(pool)" in code and "[dispersion.descriptor," in code
     assert "a pool of one run" in text and "scores 0" in text
+
+
+@pytest.mark.parametrize("path", DOCS, ids=lambda p: p.name)
+def test_no_snippet_leaves_a_file_open(path):
+    # a reader copies the snippet: every open() is a with statement's (tutorial-pyribs.md's
+    # print(open(...).read()) left two files to the garbage collector)
+    import ast
+
+    for number, (lang, code) in enumerate(snippets(path)):
+        if lang != "python":
+            continue
+        tree = ast.parse(code)
+        managed = {
+            id(item.context_expr)
+            for node in ast.walk(tree)
+            if isinstance(node, ast.With)
+            for item in node.items
+        }
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Call) and getattr(node.func, "id", None) == "open":
+                assert id(node) in managed, f"{path.name}[{number}] line {node.lineno}: open()"
+
+
+@pytest.mark.xdist_group(PYRIBS_GROUP)
+def test_the_pyribs_tutorial_scheduler_repeats_its_run(request):
+    # its CVTArchive had no seed: an emitter's restart drew its elite from the OS's entropy,
+    # so the tutorial's CMA-ME runs (and the numbers its text quotes) changed from run to run
+    pytest.importorskip("ribs", reason="the tutorial needs pyribs, the 'adapters' extra")
+    import jax
+    import numpy as np
+
+    from uqd_algos import external
+    from uqd_envs import archive
+
+    algorithms = dict(uqd_algos.ALGORITHMS)
+    request.addfinalizer(
+        lambda: uqd_algos.ALGORITHMS.clear() or uqd_algos.ALGORITHMS.update(algorithms)
+    )
+    namespace = {"__name__": "__docs__"}
+    exec(_python_snippets("tutorial-pyribs.md")[0], namespace)  # defines cma_me
+    task = uqd_envs.make("arm-v0")
+    bounds = task.spec.descriptor_bounds
+    centroids = np.asarray(archive.cvt_centroids(jax.random.key(0), 64, descriptor_bounds=bounds))
+    asked = []
+    for _ in range(2):
+        problem = external.HostProblem(
+            task.spec, centroids, seed=0, batch_size=256, sampling_size=256
+        )
+        scheduler = namespace["cma_me"](problem)
+        key = jax.random.key(1)
+        for _generation in range(10):  # an emitter restarts at generation 7
+            solutions = scheduler.ask().astype(np.float32)
+            key, evaluation_key = jax.random.split(key)
+            fitness, descriptors = task.evaluate(
+                solutions, jax.random.split(evaluation_key, len(solutions))
+            )
+            scheduler.tell(np.asarray(fitness), np.asarray(descriptors))
+        asked.append(solutions)
+    np.testing.assert_array_equal(asked[0], asked[1])
