@@ -71,6 +71,7 @@ def cma_me(problem):
         solution_dim=spec.genotype_size,
         centroids=problem.centroids,
         ranges=list(zip(*spec.descriptor_bounds, strict=True)),
+        seed=problem.seed,  # it draws the elites an emitter restarts from: seeded, runs repeat
     )
     emitters = [
         EvolutionStrategyEmitter(
