@@ -128,6 +128,7 @@ class _BatchOfOneEnv(gymnasium.Env):
         self.metadata = {**self.metadata, "render_fps": self._batch.render_fps}
         self.action_space = self._batch.action_space
         self.observation_space = self._batch.observation_space
+        self._closed = False  # by close(), until the next reset
 
     @property
     def task_id(self) -> str:
@@ -138,9 +139,15 @@ class _BatchOfOneEnv(gymnasium.Env):
         check_reset_options(type(self).__name__, options)
         super().reset(seed=seed)
         observation, state_descriptor = self._batch.reset(None, [self.np_random])
+        self._closed = False
         return observation[0], {"state_descriptor": state_descriptor[0]}
 
     def step(self, action):
+        if self._closed:
+            raise RuntimeError(
+                f"this {type(self).__name__} is closed (close() was called): reset() it to run "
+                "it again as a new one"
+            )
         action = np.asarray(action, np.float64)
         shape = self.action_space.shape
         if action.shape != shape:  # (a (1, A) batch is not reshaped: that is a vector env's)
@@ -166,6 +173,7 @@ class _BatchOfOneEnv(gymnasium.Env):
 
     def close(self) -> None:
         self._batch.close()
+        self._closed = True
 
 
 def _check_render_mode(render_mode: str | None) -> None:

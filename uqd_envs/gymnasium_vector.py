@@ -32,8 +32,8 @@ Gymnasium 1.x conventions:
 - ``render()`` returns the frames of the first ``render_envs`` environments (default 1) as a
   tuple, with ``render_mode="rgb_array"``.
 - ``close()`` frees the simulations and the renderer and ends the episodes: a ``step()`` then
-  raises ``RuntimeError`` until a ``reset()`` of every environment, after which the env runs
-  as a new one (so does a closed single environment).
+  raises ``RuntimeError`` saying the env is closed, until a ``reset()`` of every environment,
+  after which the env runs as a new one (so does a closed single environment).
 
 Unlike ``SyncVectorEnv``, a step with a NaN or infinite action for an environment that it steps
 raises ``ValueError`` before any environment moves; finite actions outside the action space are
@@ -159,6 +159,7 @@ class UncertainVectorEnv(VectorEnv):
         self._rngs: list[np.random.Generator | None] = [None] * self.num_envs
         self._observations: np.ndarray | None = None
         self._autoreset = np.zeros(self.num_envs, np.bool_)
+        self._closed = False  # by close(), until the next full reset
 
     def _make_batch(self, num_envs: int, options: dict) -> episode_batches.EpisodeBatch:
         return episode_batches.make_batch(
@@ -215,6 +216,7 @@ class UncertainVectorEnv(VectorEnv):
         infos: dict[str, Any] = {}
         self._start_episodes(rows, infos)
         self._autoreset[rows] = False
+        self._closed = False
         return self._observations.copy(), infos
 
     def _start_episodes(self, rows: np.ndarray, infos: dict[str, Any]) -> None:
@@ -272,6 +274,11 @@ class UncertainVectorEnv(VectorEnv):
         Returns:
             Observations, rewards (float64), terminations, truncations and the vector info.
         """
+        if self._closed:
+            raise RuntimeError(
+                f"this {type(self).__name__} is closed (close() was called): reset() every "
+                "environment to run it again as a new one"
+            )
         if self._observations is None:
             raise RuntimeError("call reset() before step()")
         actions = np.asarray(actions, np.float64)
@@ -349,6 +356,7 @@ class UncertainVectorEnv(VectorEnv):
         """Frees the simulations and the renderer; a closed env steps again after a reset()."""
         self._batch.close()
         self._observations = None  # (the full reset that must follow clears the autoresets)
+        self._closed = True
 
 
 class _PhysicsVectorEnv(UncertainVectorEnv):

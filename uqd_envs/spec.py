@@ -17,7 +17,7 @@ from uqd_envs.noise import NoiseModel
 
 __all__ = ["TaskSpec", "check_preference"]
 
-_ID_PATTERN = re.compile(r"^[a-z0-9]+(?:-[a-z0-9]+)*-v(\d+)$")
+_ID_PATTERN = re.compile(r"[a-z0-9]+(?:-[a-z0-9]+)*-v(\d+)")  # the whole id (re.fullmatch)
 
 InitSampler = Literal["uniform", "half-normal", "mlp-lecun-uniform"]
 
@@ -53,7 +53,7 @@ class TaskSpec:
             every evaluation clips the genes to them first, so that a genotype outside them
             scores as the clipped one (:mod:`uqd_envs.task`).
         init_bounds: ``(low, high)`` of the uniform initial-population sampler (for
-            ``init_sampler="uniform"``).
+            ``init_sampler="uniform"``), inside ``genotype_bounds``.
         init_sampler: How :meth:`Task.init_params` draws the initial population: ``"uniform"``
             in ``init_bounds``, ``"half-normal"`` (``|N(0, init_std^2)|`` per gene, clipped to
             ``init_bounds``) or ``"mlp-lecun-uniform"`` (lecun-uniform weights, zero biases).
@@ -63,7 +63,8 @@ class TaskSpec:
             ``d``: the box in which CVT centroids are drawn. Noisy descriptors may leave it.
         fitness_bounds: ``(low, high)`` of the noiseless fitness (maximised).
         qd_offset: Added to the fitness of every filled cell in the QD-Score, so that each filled
-            cell contributes a non-negative amount.
+            cell contributes a non-negative amount: at least ``-fitness_bounds[0]`` (checked
+            where that bound is finite).
         noise: The declared noise model (see :mod:`uqd_envs.noise`).
         deterministic_simulation: ``True`` when the simulator itself uses no randomness, so that
             all uncertainty comes from ``noise`` (this enables the re-evaluation fast path).
@@ -99,7 +100,7 @@ class TaskSpec:
     description: str = ""
 
     def __post_init__(self) -> None:
-        if not isinstance(self.id, str) or not _ID_PATTERN.match(self.id):
+        if not isinstance(self.id, str) or not _ID_PATTERN.fullmatch(self.id):
             raise ValueError(
                 f"id must look like 'name-v0' (lower-case words, a version suffix), got {self.id!r}"
             )
@@ -115,6 +116,12 @@ class TaskSpec:
         object.__setattr__(
             self, "init_bounds", _validation.as_float_pair("init_bounds", self.init_bounds)
         )
+        (gene_low, gene_high), (init_low, init_high) = self.genotype_bounds, self.init_bounds
+        if init_low < gene_low or init_high > gene_high:
+            raise ValueError(
+                f"init_bounds must lie inside genotype_bounds {self.genotype_bounds} (every "
+                f"evaluation clips genes to them), got {self.init_bounds}"
+            )
         object.__setattr__(
             self, "fitness_bounds", _validation.as_float_pair("fitness_bounds", self.fitness_bounds)
         )
@@ -149,6 +156,13 @@ class TaskSpec:
         if not math.isfinite(float(self.qd_offset)):
             raise ValueError(f"qd_offset must be finite, got {self.qd_offset!r}")
         object.__setattr__(self, "qd_offset", float(self.qd_offset))
+        lowest = self.fitness_bounds[0]
+        if math.isfinite(lowest) and self.qd_offset < -lowest:
+            # (with no finite lower bound no offset could promise it)
+            raise ValueError(
+                f"qd_offset must be at least -fitness_bounds[0] = {-lowest:g}, so that every "
+                f"filled cell adds fitness + qd_offset >= 0 to the QD-Score, got {self.qd_offset:g}"
+            )
         if not isinstance(self.noise, NoiseModel):
             raise TypeError(
                 f"noise must be a uqd_envs.noise.NoiseModel, got {type(self.noise).__name__}"

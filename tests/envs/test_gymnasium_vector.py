@@ -102,10 +102,15 @@ def test_a_closed_env_steps_only_after_a_reset_and_then_as_a_new_one(env_id):
     closed.close()
     single.reset(seed=5)
     single.close()
-    with pytest.raises(RuntimeError, match=r"reset\(\) before step\(\)"):
+    # it says so (it said "call reset() before step()", as before a first reset)
+    with pytest.raises(RuntimeError, match=r"VectorEnv is closed \(close\(\) was called\): reset"):
         closed.step(actions)
-    with pytest.raises(RuntimeError, match=r"reset\(\) before step\(\)"):
+    with pytest.raises(RuntimeError, match=r"Env is closed \(close\(\) was called\): reset"):
         single.step(actions[0])
+    never_reset = gymnasium.make_vec(env_id, num_envs=NUM_ENVS, **options)
+    with pytest.raises(RuntimeError, match=r"call reset\(\) before step\(\)"):
+        never_reset.step(actions)
+    never_reset.close()
     with pytest.raises(RuntimeError, match=r"reset\(\) every environment"):
         closed.reset(options={"reset_mask": np.array([True] + [False] * (NUM_ENVS - 1))})
     _same(closed.reset(seed=7), fresh.reset(seed=7), "reset after close")

@@ -68,6 +68,12 @@ def test_qd_score_loss_closed_form():
     np.testing.assert_allclose(metrics.qd_score_loss([10.0, 0.0], [5.0, 0.0]), [0.5, 0.0])
     with pytest.raises(ValueError, match="same shape"):
         metrics.qd_score_loss([1.0, 2.0], 1.0)
+    assert float(metrics.qd_score_loss(2, np.float32(1.0))) == 0.5  # any real numbers
+    # a string gave JAX's conversion error, naming no argument
+    with pytest.raises(TypeError, match="qd must be a real number or an array of them, got str"):
+        metrics.qd_score_loss("a", 1.0)
+    with pytest.raises(TypeError, match=r"corrected_qd must be a real number .* got dtype bool"):
+        metrics.qd_score_loss(1.0, True)
 
 
 # -- the corrected archive ------------------------------------------------------------------------
@@ -668,6 +674,17 @@ def test_qd_offsets_may_be_numpy_numbers_but_not_bools():
         metrics.qd_score(fitness, qd_offset=True)
     with pytest.raises(ValueError, match="qd_offset must be finite"):
         metrics.qd_score(fitness, qd_offset=np.float32(np.inf))
+    # a JAX scalar NaN gave a NaN QD-Score where a Python NaN is refused
+    for offset in (jnp.float32(jnp.nan), jnp.asarray(jnp.inf), jnp.asarray(-jnp.inf)):
+        with pytest.raises(ValueError, match="qd_offset must be finite"):
+            metrics.qd_score(fitness, qd_offset=offset)
+        with pytest.raises(ValueError, match="qd_offset must be finite"):
+            metrics.qd_metrics(fitness, qd_offset=offset)
+    with pytest.raises(ValueError, match=r"qd_offset must be one number, got .* shape \(2,\)"):
+        metrics.qd_score(fitness, qd_offset=jnp.ones(2))
+    assert float(metrics.qd_score(fitness, qd_offset=jnp.float32(2.0))) == 3.0
+    traced = jax.jit(lambda offset: metrics.qd_score(fitness, qd_offset=offset))
+    assert float(traced(jnp.float32(2.0))) == 3.0  # a traced offset is not checked
 
 
 def test_nan_centroids_are_refused():
@@ -699,6 +716,28 @@ def test_reevaluating_an_archive_with_no_filled_row_gives_an_empty_corrected_arc
     )
     assert np.all(np.asarray(result.corrected.fitness) == -np.inf)
     assert float(metrics.qd_score(result.corrected.fitness, qd_offset=1.0)) == 0.0
+
+
+@pytest.mark.parametrize("uncorrected", ["matched", "authors"])
+def test_reevaluating_an_archive_of_no_rows_gives_empty_results(uncorrected):
+    # zero rows gave a gather TypeError from inside JAX
+    task = uqd_envs.make("arm-v0")
+    centroids = archive.cvt_centroids(jax.random.key(0), 8, descriptor_bounds=((0, 0), (1, 1)))
+    result = metrics.reevaluate(
+        task,
+        np.zeros((0, 8), np.float32),
+        key=jax.random.key(1),
+        centroids=centroids,
+        fitness=np.zeros(0, np.float32),
+        descriptors=np.zeros((0, 2), np.float32),
+        num_reevals=4,
+        uncorrected=uncorrected,
+    )
+    assert result.fitness.shape == result.fitness_std.shape == result.occupancy.shape == (0,)
+    assert result.descriptors.shape == result.descriptor_std.shape == (0, 2)
+    for built in (result.corrected, result.uncorrected):
+        assert built.fitness.shape == (8,) and built.genotypes.shape == (8, 8)
+        assert np.all(np.asarray(built.fitness) == -np.inf)
 
 
 def test_reproducibility_scores_refuse_an_empty_pool():

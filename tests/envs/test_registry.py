@@ -1,4 +1,5 @@
 import dataclasses
+import math
 import pickle
 
 import jax
@@ -191,6 +192,7 @@ def test_spec_normalises_and_derives():
     [
         ({"id": "Arm"}, ValueError, "id must look like"),
         ({"id": "arm-v"}, ValueError, "id must look like"),
+        ({"id": "x-v0\n"}, ValueError, "id must look like"),  # `$` admitted the newline
         ({"genotype_size": 0}, ValueError, "genotype_size must be a positive int"),
         ({"descriptor_size": True}, ValueError, "descriptor_size must be a positive int"),
         ({"genotype_bounds": (1, 0)}, ValueError, "genotype_bounds must satisfy"),
@@ -198,6 +200,10 @@ def test_spec_normalises_and_derives():
         ({"descriptor_bounds": ((0,), (1,))}, ValueError, "2 values per side"),
         ({"descriptor_bounds": ((0, 1), (1, 1))}, ValueError, "low < high"),
         ({"qd_offset": float("inf")}, ValueError, "qd_offset must be finite"),
+        # fitness -1 + offset 0.5 < 0: a filled cell would lower the QD-Score
+        ({"qd_offset": 0.5}, ValueError, r"qd_offset must be at least -fitness_bounds\[0\] = 1"),
+        ({"init_bounds": (-0.5, 1)}, ValueError, r"init_bounds must lie inside genotype_bounds"),
+        ({"init_bounds": (0, 2)}, ValueError, r"init_bounds must lie inside genotype_bounds"),
         ({"noise": "gaussian"}, TypeError, "noise must be a uqd_envs.noise.NoiseModel"),
         ({"init_sampler": "normal"}, ValueError, "init_sampler must be"),
         ({"backends": ()}, ValueError, "backends must be a non-empty tuple"),
@@ -206,6 +212,27 @@ def test_spec_normalises_and_derives():
 def test_spec_rejects_bad_fields(changes, error, match):
     with pytest.raises(error, match=match):
         _spec(**changes)
+
+
+def test_every_registered_spec_passes_the_checks_again_at_every_episode_length():
+    # the specs were built at import; rebuilt here, the offset and init-bounds checks included
+    # (the Walker's fitness bounds are infinite: no offset can promise a non-negative cell)
+    for task_id in uqd_envs.list_tasks():
+        spec = uqd_envs.get_spec(task_id)
+        assert dataclasses.replace(spec) == spec
+        if spec.episode_length is not None:
+            made = uqd_envs.make(task_id, episode_length=100_000)  # the longest: the offset
+            assert made.spec.episode_length == 100_000
+    assert _spec(qd_offset=1.0, fitness_bounds=(-1, 0)).qd_offset == 1.0  # the least offset
+    assert _spec(fitness_bounds=(-math.inf, 0), qd_offset=0).qd_offset == 0.0
+
+
+def test_a_physics_episode_length_beyond_the_declared_maximum_is_refused():
+    # 10**9 was accepted: the Walker's Brax rollout keeps a float32 per step and individual
+    with pytest.raises(ValueError, match=r"episode_length must be at most 100_000 control steps"):
+        uqd_envs.make("walker-v0", episode_length=10**9)
+    with pytest.raises(ValueError, match=r"at most 100_000 control steps, got 100_001"):
+        uqd_envs.make("hexapod-v0", episode_length=100_001, backend="mujoco")
 
 
 def test_a_made_task_pickles_as_the_make_that_makes_it_again_and_a_built_one_refuses():

@@ -62,7 +62,33 @@ def _check_offset(qd_offset: Any) -> float | jax.Array:
         qd_offset = float(qd_offset)
         if not math.isfinite(qd_offset):
             raise ValueError(f"qd_offset must be finite, got {qd_offset!r}")
+        return qd_offset
+    if qd_offset.ndim != 0:
+        raise ValueError(f"qd_offset must be one number, got an array of shape {qd_offset.shape}")
+    if not jnp.issubdtype(qd_offset.dtype, jnp.floating) and not jnp.issubdtype(
+        qd_offset.dtype, jnp.integer
+    ):
+        raise TypeError(f"qd_offset must be a real number, got dtype {qd_offset.dtype}")
+    if not _validation.is_traced(qd_offset) and not bool(jnp.isfinite(qd_offset)):
+        # a JAX scalar is checked as a Python number is (a traced one cannot be)
+        raise ValueError(f"qd_offset must be finite, got {qd_offset!r}")
     return qd_offset
+
+
+def _as_real(name: str, value: Any) -> jax.Array:
+    """A real number or array (float or int, not bool) as float32; ``TypeError`` naming ``name``."""
+    if isinstance(value, np.generic):
+        value = np.asarray(value)
+    if not isinstance(value, jax.Array | np.ndarray | list | tuple | int | float):
+        raise TypeError(
+            f"{name} must be a real number or an array of them, got {type(value).__name__}"
+        )
+    dtype = value.dtype if isinstance(value, jax.Array | np.ndarray) else np.asarray(value).dtype
+    if not (jnp.issubdtype(dtype, jnp.floating) or jnp.issubdtype(dtype, jnp.integer)) or (
+        dtype == np.bool_
+    ):
+        raise TypeError(f"{name} must be a real number or an array of them, got dtype {dtype}")
+    return jnp.asarray(value, jnp.float32)
 
 
 def qd_score(fitness: Any, *, qd_offset: float, occupancy: Any | None = None) -> jax.Array:
@@ -74,8 +100,11 @@ def qd_score(fitness: Any, *, qd_offset: float, occupancy: Any | None = None) ->
         occupancy: Optional bool ``(C,)``; by default ``fitness > -inf``.
 
     Raises:
-        TypeError: If ``fitness`` is not floating-point or ``occupancy`` not boolean.
-        ValueError: If a shape is wrong or a filled cell has a non-finite fitness.
+        TypeError: If ``fitness`` is not floating-point, ``occupancy`` not boolean or
+            ``qd_offset`` not a real number.
+        ValueError: If a shape is wrong, a filled cell has a non-finite fitness, or
+            ``qd_offset`` is not finite (a Python, NumPy or concrete JAX number alike; an offset
+            traced inside ``jit`` cannot be checked).
     """
     fitness, occupancy = _fitness_and_occupancy(fitness, occupancy)
     qd_offset = _check_offset(qd_offset)
@@ -114,9 +143,13 @@ def qd_score_loss(qd: Any, corrected_qd: Any) -> jax.Array:
     Args:
         qd: QD-Score of the archive (scalar or array).
         corrected_qd: Corrected QD-Score, same shape.
+
+    Raises:
+        TypeError: If a value is not a real number or array (a string, a bool).
+        ValueError: If the shapes differ.
     """
-    qd = jnp.asarray(qd, jnp.float32)
-    corrected_qd = jnp.asarray(corrected_qd, jnp.float32)
+    qd = _as_real("qd", qd)
+    corrected_qd = _as_real("corrected_qd", corrected_qd)
     if qd.shape != corrected_qd.shape:
         raise ValueError(
             f"qd and corrected_qd must have the same shape, got {qd.shape} and {corrected_qd.shape}"

@@ -60,7 +60,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from uqd_envs import _validation, compiled, sharding
-from uqd_envs.archive import Archive, cell_index, fill_archive
+from uqd_envs.archive import Archive, cell_index, empty_archive, fill_archive
 from uqd_envs.task import OUTCOME_STREAM, Task, subkeys
 
 __all__ = [
@@ -378,8 +378,9 @@ def reevaluate(
             ``spec.has_ground_truth`` and no ``selector``.
 
     Returns:
-        A :class:`ReevaluationResult`. An archive with no filled row re-evaluates nothing and
-        gives an empty corrected archive (every fitness ``-inf``).
+        A :class:`ReevaluationResult`. An archive with no filled row (or no row at all,
+        ``N = 0``) re-evaluates nothing and gives an empty corrected archive (every fitness
+        ``-inf``) and, for ``N = 0``, per-row results of ``N = 0`` rows.
 
     Raises:
         TypeError: If the task, an array dtype or the key is of the wrong kind.
@@ -511,7 +512,7 @@ def reevaluate(
 
     best_slot = jnp.argmax(slot_fitness, axis=1)
     top_genotypes = jnp.take_along_axis(genotypes, best_slot[:, None, None], axis=1)[:, 0]
-    corrected = fill_archive(centroids, top_genotypes, estimate_f, estimate_d)
+    corrected = _filled_archive(centroids, top_genotypes, estimate_f, estimate_d)
     uncorrected_archive = None
     if stored_descriptors is not None:
         if uncorrected == "matched":
@@ -538,7 +539,7 @@ def reevaluate(
             stored_estimate_f = _add_all_cap(
                 stored_estimate_f, stored_estimate_d, centroids, num_slots
             )
-        uncorrected_archive = fill_archive(
+        uncorrected_archive = _filled_archive(
             centroids, top_genotypes, stored_estimate_f, stored_estimate_d
         )
     return ReevaluationResult(
@@ -550,6 +551,13 @@ def reevaluate(
         occupancy=jnp.asarray(row_occupancy),
         uncorrected=uncorrected_archive,
     )
+
+
+def _filled_archive(centroids, genotypes, fitness, descriptors) -> Archive:
+    """:func:`~uqd_envs.archive.fill_archive`, or the empty archive for no rows at all."""
+    if genotypes.shape[0] == 0:
+        return empty_archive(centroids.shape[0], genotypes.shape[1], centroids.shape[1])
+    return fill_archive(centroids, genotypes, fitness, descriptors)
 
 
 def _first_keys(key: jax.Array, count: int) -> np.ndarray:

@@ -11,7 +11,16 @@ from uqd_envs import _validation
 from uqd_envs.policies import MLPPolicy
 from uqd_envs.spec import TaskSpec
 
-__all__ = ["mujoco_policy_simulate", "resolve_options"]
+__all__ = ["MAX_EPISODE_LENGTH", "mujoco_policy_simulate", "resolve_options"]
+
+MAX_EPISODE_LENGTH = 100_000
+"""The longest episode a physics task is made with: 100 times the Walker's 1000 steps.
+
+Past it the episode's buffers stop fitting in memory: the Brax rollout of the Walker and the Ant
+keeps one float32 per step and individual (256 MB for a batch of 64 at 10^6 steps, 4 GB per
+individual at 10^9), the Hexapod's one int32 step index per step, and XLA indexes the steps in
+int32 (2^31 - 1 at most); and a float32 return summed over more steps loses its last digits.
+"""
 
 
 def resolve_options(
@@ -37,12 +46,19 @@ def resolve_options(
         The task's spec, its options (for provenance) and whether it runs on MuJoCo.
 
     Raises:
-        ValueError: For a bad episode length, backend, pipeline or thread count.
+        ValueError: For a bad episode length (not a positive int, or more than
+            :data:`MAX_EPISODE_LENGTH`), backend, pipeline or thread count.
     """
     options: dict[str, object] = {}
     changes: dict[str, object] = {}
     if episode_length is not None:
         episode_length = _validation.as_positive_int("episode_length", episode_length)
+        if episode_length > MAX_EPISODE_LENGTH:
+            raise ValueError(
+                f"episode_length must be at most {MAX_EPISODE_LENGTH:_} control steps, got "
+                f"{episode_length:_}: the episode buffers grow with it (the Brax rollout keeps "
+                "a float32 per step and individual: 4 GB per individual at 10^9 steps)"
+            )
         options["episode_length"] = episode_length
         changes.update(bounds(episode_length))
     on_mujoco = _validation.as_backend(backend, pipeline, threads) == "mujoco"

@@ -107,8 +107,8 @@ def make_ant(
 
     Args:
         spec: The registered spec.
-        episode_length: Control steps (default ``spec.episode_length``, 250); the fitness
-            bounds and the QD offset follow it.
+        episode_length: Control steps, at most 100_000 (default ``spec.episode_length``, 250);
+            the fitness bounds and the QD offset follow it.
         pipeline: Brax pipeline: ``"spring"`` (default), ``"mjx"``, ``"positional"`` or
             ``"generalized"``.
         backend: ``"brax"`` (default) or ``"mujoco"`` (MuJoCo C on the host).

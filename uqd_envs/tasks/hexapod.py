@@ -235,8 +235,8 @@ def make_hexapod(
 
     Args:
         spec: The registered spec.
-        episode_length: Control steps of 0.02 s (default ``spec.episode_length``, 250); the
-            fitness bounds and the QD offset follow it.
+        episode_length: Control steps of 0.02 s, at most 100_000 (default
+            ``spec.episode_length``, 250); the fitness bounds and the QD offset follow it.
         pipeline: Brax pipeline: ``"spring"`` (default) or ``"mjx"``.
         backend: ``"brax"`` (default) or ``"mujoco"`` (MuJoCo C on the host, with the model's
             own solver settings and MuJoCo's default iteration limits).
@@ -406,8 +406,8 @@ def make_hexapod_closed_loop(
 
     Args:
         spec: The registered spec.
-        episode_length: Control steps of 0.02 s (default ``spec.episode_length``, 250); the
-            fitness bounds and the QD offset follow it.
+        episode_length: Control steps of 0.02 s, at most 100_000 (default
+            ``spec.episode_length``, 250); the fitness bounds and the QD offset follow it.
         pipeline: Brax pipeline: ``"spring"`` (default) or ``"mjx"``.
         backend: ``"brax"`` (default) or ``"mujoco"`` (MuJoCo C on the host; the reset noise is
             drawn by ``numpy.random.default_rng(seed)`` from the individual's key, as the

@@ -215,8 +215,8 @@ def make_walker(
 
     Args:
         spec: The registered spec.
-        episode_length: Control steps (default ``spec.episode_length``, 1000); the QD offset
-            follows it.
+        episode_length: Control steps, at most 100_000 (default ``spec.episode_length``,
+            1000); the QD offset follows it.
         pipeline: Brax pipeline: ``"spring"`` (default), ``"mjx"``, ``"positional"`` or
             ``"generalized"``.
         backend: ``"brax"`` (default) or ``"mujoco"`` (MuJoCo C on the host).
