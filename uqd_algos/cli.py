@@ -1133,13 +1133,20 @@ def main(argv: Sequence[str] | None = None, *, default_devices: bool = False) ->
         return 2
 
 
+def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """Shows a warning as one line naming its kind (Python's shows a file, a line and code)."""
+    print(f"uqd: {category.__name__}: {message}", file=sys.stderr if file is None else file)
+
+
 def console() -> int:
     """The ``uqd`` executable (and ``python -m uqd_algos.cli``).
 
-    An interrupted command ends here without the interpreter's teardown: its files are written
-    (atomically, flushed), and JAX interrupted in the middle of tracing or compiling can crash
-    in its teardown (a segmentation fault after the one-line message).
+    Warnings (a damaged store file that is redone, a plugin that failed) are one line each on
+    stderr. An interrupted command ends here without the interpreter's teardown: its files are
+    written (atomically, flushed), and JAX interrupted in the middle of tracing or compiling can
+    crash in its teardown (a segmentation fault after the one-line message).
     """
+    warnings.showwarning = _one_line_warning
     status = main(default_devices=True)
     if status in INTERRUPTED:
         sys.stdout.flush()

@@ -5,6 +5,7 @@ import dataclasses
 import json
 import os
 import pickle
+import re
 import signal
 import subprocess
 import sys
@@ -430,6 +431,20 @@ def test_a_killed_sweep_resumes_without_duplicate_or_lost_rows(tmp_path):
     )
     index = experiments.ResultStore(root).index()
     assert [r["status"] for r in index] == ["finished"] * 3
+    # the uqd executable names a damaged file in one line (it showed Python's file, line and
+    # code) and redoes its run
+    damaged = left.path / "result.npz"
+    _halve(damaged)
+    redo = subprocess.run(command, capture_output=True, text=True, check=False)
+    assert redo.returncode == 0, redo.stderr
+    said = [line for line in redo.stderr.splitlines() if "DamagedFileWarning" in line]
+    assert said == [
+        f"uqd: DamagedFileWarning: {damaged} is unreadable (BadZipFile: File is not a zip "
+        f"file); run {resumed} runs again"
+    ], redo.stderr
+    assert not re.search(r"\.py:\d+: ", redo.stderr), redo.stderr  # no warning shown as Python's
+    for name, values in right.read_result().items():
+        np.testing.assert_array_equal(left.read_result()[name], values, err_msg=name)
 
 
 # -- executors ---------------------------------------------------------------------------------
