@@ -247,6 +247,22 @@ SYNTHETIC_SPECS: tuple[tuple[TaskSpec, object], ...] = (
 )
 
 
+# The Brax physics tasks' batch-invariance tolerances (TaskSpec.batch_invariance_rtol/atol), for
+# episodes of up to spec.BATCH_INVARIANCE_STEPS = 20 control steps at XLA's default settings on
+# the spring pipeline: about 5-20 times the largest difference measured between an individual
+# alone (a batch of one) and at another position of a batch of 16 (among 16 individuals, 2
+# cores, on 20 steps; the fitness, then the descriptor): Walker 3.8e-6 (|f| <= 26), 0; Ant
+# 8.5e-4 (|f| <= 60), 3.5e-5; Hexapod 2.2e-3 (|f| <= 44), 2.2e-6; closed-loop Hexapod 1.7e-2
+# (|f| <= 52), 1.6e-5. Over full episodes the simulations amplify them without bound (Ant,
+# 250 steps: 167 and 5.3; see docs/methodology.md: Batch invariance).
+_BATCH_INVARIANCE = {
+    "walker": {"batch_invariance_rtol": 1e-5, "batch_invariance_atol": 1e-4},
+    "ant": {"batch_invariance_rtol": 1e-4, "batch_invariance_atol": 5e-3},
+    "hexapod": {"batch_invariance_rtol": 5e-4, "batch_invariance_atol": 1e-2},
+    "hexapod-closed-loop": {"batch_invariance_rtol": 2e-3, "batch_invariance_atol": 5e-2},
+}
+
+
 def _hexapod_spec(task_id: str, noise_model: noise.NoiseModel, description: str) -> TaskSpec:
     return TaskSpec(
         id=task_id,
@@ -264,6 +280,7 @@ def _hexapod_spec(task_id: str, noise_model: noise.NoiseModel, description: str)
         jittable=True,
         description=description,
         **hexapod_bounds(250),
+        **_BATCH_INVARIANCE["hexapod"],
     )
 
 
@@ -283,6 +300,7 @@ def _hexapod_closed_loop_spec(task_id: str, *, deterministic: bool, description:
         jittable=True,
         description=description,
         **hexapod_bounds(250),
+        **_BATCH_INVARIANCE["hexapod-closed-loop"],
     )
 
 
@@ -303,6 +321,7 @@ def _walker_spec(task_id: str, *, deterministic: bool, description: str) -> Task
         jittable=True,
         description=description,
         **walker_bounds(1000),
+        **_BATCH_INVARIANCE["walker"],
     )
 
 
@@ -323,6 +342,7 @@ def _ant_spec(task_id: str, *, deterministic: bool, description: str) -> TaskSpe
         jittable=True,
         description=description,
         **ant_bounds(250),
+        **_BATCH_INVARIANCE["ant"],
     )
 
 

@@ -15,7 +15,10 @@ from typing import Literal
 from uqd_envs import _validation
 from uqd_envs.noise import NoiseModel
 
-__all__ = ["TaskSpec", "check_preference"]
+__all__ = ["BATCH_INVARIANCE_STEPS", "TaskSpec", "check_preference"]
+
+BATCH_INVARIANCE_STEPS = 20
+"""The episode length up to which a physics task's declared batch-invariance tolerance holds."""
 
 _ID_PATTERN = re.compile(r"[a-z0-9]+(?:-[a-z0-9]+)*-v(\d+)")  # the whole id (re.fullmatch)
 
@@ -78,6 +81,18 @@ class TaskSpec:
         backends: Names of the backends that implement the task; the first is the default.
         jittable: ``True`` when ``evaluate`` is a pure JAX function (jit, vmap, scan).
         description: One-line human description.
+        batch_invariance_rtol: Relative tolerance of the batch invariance (see
+            :mod:`uqd_envs.task`): how far an individual's sample may move when the batch
+            around it changes (its batch-mates, its position, the batch size), at XLA's default
+            settings. ``0`` (bit for bit) for every task but the Brax physics tasks, which
+            declare it for episodes of up to :data:`BATCH_INVARIANCE_STEPS` control steps (the
+            conformance checks'): XLA compiles one program per batch size, whose vectorised
+            float32 arithmetic rounds the physics differently by batch size and by position,
+            and the simulation amplifies those last-bit differences step by step; over a full
+            episode an individual's outcome then depends on its batch as much as on its noise,
+            and no tolerance bounds it (docs/methodology.md: Batch invariance).
+        batch_invariance_atol: Absolute tolerance of the batch invariance, as
+            ``batch_invariance_rtol``.
     """
 
     id: str
@@ -98,6 +113,8 @@ class TaskSpec:
     backends: tuple[str, ...] = ("jax",)
     jittable: bool = True
     description: str = ""
+    batch_invariance_rtol: float = 0.0
+    batch_invariance_atol: float = 0.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.id, str) or not _ID_PATTERN.fullmatch(self.id):
@@ -169,6 +186,13 @@ class TaskSpec:
             )
         if self.preference is not None:
             object.__setattr__(self, "preference", check_preference("preference", self.preference))
+        for name in ("batch_invariance_rtol", "batch_invariance_atol"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise TypeError(f"{name} must be a number, got {value!r}")
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
+            object.__setattr__(self, name, float(value))
         if not self.backends or not all(isinstance(b, str) for b in self.backends):
             raise ValueError(f"backends must be a non-empty tuple of names, got {self.backends!r}")
         object.__setattr__(self, "backends", tuple(self.backends))

@@ -10,7 +10,9 @@
 and outcome-noise keys are ``fold_in(keys[i], 0)``, ``fold_in(keys[i], 1)`` and
 ``fold_in(keys[i], 2)`` (each derived only when the task needs it; ``keys[i]`` itself never
 draws). The same ``(params[i], keys[i])`` therefore gives the same sample whatever the batch
-around it.
+around it: bit for bit, except on the Brax physics tasks, whose float32 rounding XLA compiles
+differently by batch size (within ``spec.batch_invariance_rtol``/``atol`` on short episodes;
+docs/methodology.md: Batch invariance).
 
 **Staged evaluation.** A task with a simulated episode (and a host-simulated task) evaluates in
 three compiled stages: :meth:`Task.simulation_inputs`, :attr:`Task.simulate_stage` and

@@ -12,7 +12,9 @@
    bit for bit (every evaluation clips, see :mod:`uqd_envs.task`);
 4. batch invariance: an individual's sample depends on its own genotype and key only: the same
    at another position of a batch of the same size among other batch-mates, and alone in a
-   batch of one (``evaluate(p, k)[i] == evaluate(p[i:i+1], k[i:i+1])``, ``batch_of_one``);
+   batch of one (``evaluate(p, k)[i] == evaluate(p[i:i+1], k[i:i+1])``, ``batch_of_one``),
+   within the task's declared ``spec.batch_invariance_rtol``/``atol`` (bit for bit where they
+   are 0, as on every task but the Brax physics tasks);
 5. noisy tasks vary across keys; deterministic ones (``spec.is_deterministic``) do not;
 6. on deterministic tasks, descriptors inside the declared box and fitness inside the declared
    fitness bounds;
@@ -58,8 +60,8 @@ def check_task(
     *,
     batch_size: int = 16,
     seed: int = 0,
-    rtol: float = 1e-5,
-    atol: float = 1e-6,
+    rtol: float | None = None,
+    atol: float | None = None,
     min_varying_fraction: float = 0.5,
     batch_of_one: bool = True,
 ) -> None:
@@ -69,9 +71,11 @@ def check_task(
         task: The task to check (use short episodes for physics tasks).
         batch_size: Batch used by the checks (at least 4).
         seed: Seed of the parameters and keys drawn by the checks.
-        rtol: Relative tolerance of the batch-invariance comparisons (XLA may vectorise a
-            batch of one differently from a larger batch).
-        atol: Absolute tolerance of the batch-invariance comparisons.
+        rtol: Relative tolerance of the batch-invariance comparisons; by default the task's
+            declared ``spec.batch_invariance_rtol`` (XLA compiles one program per batch size,
+            and the physics tasks' float32 rounding differs between them).
+        atol: Absolute tolerance of the batch-invariance comparisons; by default the task's
+            declared ``spec.batch_invariance_atol``.
         min_varying_fraction: For noisy tasks, the fraction of individuals whose sample must
             change when the keys change (of those with a declared spread, for a task with a
             ground truth, where the others must not change at all).
@@ -91,6 +95,8 @@ def check_task(
     if not isinstance(batch_of_one, bool):
         raise TypeError(f"batch_of_one must be a bool, got {batch_of_one!r}")
     spec = task.spec
+    rtol = spec.batch_invariance_rtol if rtol is None else rtol
+    atol = spec.batch_invariance_atol if atol is None else atol
     genes, dims = spec.genotype_size, spec.descriptor_size
     root = jax.random.key(seed)
     (init_key, random_key, key_a, key_b, key_c, key_d, params_key) = jax.random.split(root, 7)

@@ -1,13 +1,16 @@
 """Conformance checks generated from the registry: every registered task is checked."""
 
 import dataclasses
+import os
+import subprocess
+import sys
 
 import jax
 import jax.numpy as jnp
 import pytest
 
 import uqd_envs
-from tests.envs.tasks import SHORT_EPISODE, backends, task_group
+from tests.envs.tasks import SHORT_EPISODE, backends, physics_group, task_group
 from uqd_envs import noise
 from uqd_envs.task import Task
 from uqd_envs.testing import check_task
@@ -178,3 +181,62 @@ def test_a_simulator_output_of_another_shape_is_refused_never_broadcast(jittable
     task = _arm_like(fitness_column, noise=noise.NoNoise(), jittable=jittable)
     with pytest.raises(ValueError, match=r"fitness of shape \(4, 1\)"):
         task.evaluate(params, jax.random.split(jax.random.key(1), 4))
+
+
+_AT_DEFAULT_XLA = """
+import os, sys
+assert "XLA_FLAGS" not in os.environ, os.environ["XLA_FLAGS"]
+import jax
+jax.config.update("jax_debug_key_reuse", True)
+import uqd_envs
+from uqd_envs.spec import BATCH_INVARIANCE_STEPS
+from uqd_envs.testing import check_task
+for task_id in sys.argv[1:]:
+    episodic = uqd_envs.get_spec(task_id).episode_length is not None
+    options = {"episode_length": BATCH_INVARIANCE_STEPS} if episodic else {}
+    check_task(uqd_envs.make(task_id, **options))  # the declared tolerances, a batch of one too
+    print("conforms", task_id, flush=True)
+"""
+
+
+def _groups_at_default_xla():
+    groups: dict[str, list[str]] = {}
+    for task_id in uqd_envs.list_tasks():
+        groups.setdefault(physics_group(task_id) or "one-step", []).append(task_id)
+    return [pytest.param(ids, id=name) for name, ids in groups.items()]
+
+
+@pytest.mark.parametrize("task_ids", _groups_at_default_xla())
+def test_every_registered_task_conforms_at_the_default_xla_settings(task_ids):
+    # the suite compiles at XLA optimisation level 0 (tests/conftest.py): users get the default
+    # level, whose programs round differently (the Ant at 20 steps failed its own batch
+    # invariance there, 4.766872 alone against 4.766804 in the batch, with the checker's old
+    # 1e-5 tolerance). One child per physics model (its noisy and deterministic tasks), one for
+    # every one-step task, at the declared tolerances and the checks' longest episodes
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    out = subprocess.run(
+        [sys.executable, "-c", _AT_DEFAULT_XLA, *task_ids],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=900,
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.split() == [word for t in task_ids for word in ("conforms", t)]
+
+
+def test_check_task_holds_a_task_to_its_declared_batch_invariance_tolerance():
+    def alone_rounds_otherwise(params, keys):  # as XLA's program for a batch of one may
+        fitness, descriptor = _arm(params, keys)
+        return (fitness + 1e-4 if params.shape[0] == 1 else fitness), descriptor
+
+    exact = _arm_like(alone_rounds_otherwise, noise=noise.NoNoise())
+    assert exact.spec.batch_invariance_rtol == exact.spec.batch_invariance_atol == 0.0
+    with pytest.raises(AssertionError, match="individual 0 alone gave"):
+        check_task(exact)  # bit for bit, as every one-step task declares
+    declared = _arm_like(alone_rounds_otherwise, noise=noise.NoNoise(), batch_invariance_atol=2e-4)
+    check_task(declared)
+    with pytest.raises(AssertionError, match="individual 0 alone gave"):
+        check_task(declared, atol=5e-5)  # the caller's tolerance wins
+    with pytest.raises(ValueError, match="batch_invariance_rtol must be finite and >= 0"):
+        _arm_like(_arm, batch_invariance_rtol=-1.0)

@@ -64,7 +64,13 @@ def resolve_options(
     on_mujoco = _validation.as_backend(backend, pipeline, threads) == "mujoco"
     if on_mujoco:
         options.update(backend="mujoco", threads=threads)
-        changes.update(backends=("mujoco",), jittable=False)
+        # MuJoCo C steps each simulation alone, whatever the batch: bit for bit
+        changes.update(
+            backends=("mujoco",),
+            jittable=False,
+            batch_invariance_rtol=0.0,
+            batch_invariance_atol=0.0,
+        )
     elif pipeline != "spring":
         options["pipeline"] = pipeline
         changes["backends"] = (f"brax-{pipeline}",)
