@@ -15,8 +15,10 @@ import tempfile
 # conformance of two physics tasks, three algorithms' runs and the metrics tests, 77.6-77.9 s
 # -> 71.8-74.5 s on 2 cores). Set before JAX starts its backend, and inherited by the
 # processes the tests start. Tests compare results with stated tolerances or with another
-# computation of the same settings, never with figures from other ones. A developer's own
-# XLA_FLAGS (for example the device count of tests/envs/test_sharding.py's child) win.
+# computation of the same settings, never with figures from other ones. Users get the default
+# settings, whose programs round otherwise: tests/envs/test_conformance.py also checks every
+# registered task there, in child processes without these flags. A developer's own XLA_FLAGS
+# (for example the device count of tests/envs/test_sharding.py's child) win.
 os.environ.setdefault(
     "XLA_FLAGS",
     "--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false"
