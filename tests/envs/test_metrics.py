@@ -760,3 +760,34 @@ def test_per_cell_reproducibility_terms_closed_form_and_bad_input():
         metrics.reproducibility_per_cell(np.asarray([[-0.1, 0.2]], np.float32))
     with pytest.raises(ValueError, match="dispersions"):
         metrics.reproducibility_per_cell(np.zeros(3, np.float32))
+
+
+@pytest.mark.parametrize("depth", [1, 8])
+def test_reevaluation_scores_a_genotype_beyond_the_bounds_as_the_clipped_one(depth):
+    # its fast path simulated the archive's genotypes unclipped (every evaluation clips them)
+    spec = dataclasses.replace(
+        uqd_envs.get_spec("arm-v0"), fitness_bounds=(0.0, 1.0), id="unclipped-linear-v0"
+    )
+
+    def linear(params, keys):  # clips nothing itself
+        del keys
+        return jnp.mean(params, axis=1), params[:, :2]
+
+    task = Task(spec, linear)
+    assert spec.has_outcome_only_noise  # the fast path: one simulation, redrawn noise
+    genotypes = np.linspace(-3.0, 4.0, 4 * depth * 8, dtype=np.float32).reshape(4, depth, 8)
+    fitness = np.zeros((4, depth), np.float32)
+    centroids = archive.cvt_centroids(jax.random.key(0), 8, descriptor_bounds=((0, 0), (1, 1)))
+    results = [
+        metrics.reevaluate(
+            task,
+            g[:, 0] if depth == 1 else g,
+            key=jax.random.key(1),
+            centroids=centroids,
+            fitness=fitness[:, 0] if depth == 1 else fitness,
+            num_reevals=4,  # fewer samples than a deep row's slots: the samples are simulated
+        )
+        for g in (genotypes, np.clip(genotypes, 0.0, 1.0))
+    ]
+    np.testing.assert_array_equal(results[0].fitness, results[1].fitness)
+    np.testing.assert_array_equal(results[0].descriptors, results[1].descriptors)
