@@ -474,7 +474,9 @@ def test_a_run_stopped_by_sigterm_exits_with_one_line_and_keeps_its_rows(tmp_pat
         text=True,
     )
     try:
+        deadline = time.monotonic() + 120  # (the first log point comes in seconds)
         while not (out / "checkpoint.npz").exists() and process.poll() is None:
+            assert time.monotonic() < deadline, "no checkpoint after its first log point"
             time.sleep(0.1)
         process.send_signal(signal.SIGTERM)
         _, error = process.communicate(timeout=120)
