@@ -447,9 +447,11 @@ def _cmd_run(args) -> int:
         )
     on_log = _log_point(directory, out, spec.generations)
     result = _run(args, args.algorithm, task, on_log=on_log, resume=checkpoint)
-    files, status = _write_or_fall_back(result, out)
-    if status == 0:  # finished and written: nothing to resume
-        (out / CHECKPOINT).unlink(missing_ok=True)
+    with _INTERRUPTS.deferred():  # a finished run's files are written whole
+        files, status = _write_or_fall_back(result, out)
+        if status == 0:  # finished and written: nothing to resume
+            (out / CHECKPOINT).unlink(missing_ok=True)
+            args.interrupted[:] = [lambda: f"the run had finished; its results are in {out}"]
     final = result.final
     print(
         f"{result.algorithm} on {result.task_id}, S={result.sampling_size}, "
@@ -1100,7 +1102,8 @@ def main(argv: Sequence[str] | None = None, *, default_devices: bool = False) ->
 
     Every error is one line on stderr: exit status 2 for a bad argument or a file that cannot
     be read or written (a full disk, a read-only directory), 1 for a store another sweep holds
-    (and for a run whose results went to a fallback directory).
+    (and for a run whose results went to a fallback directory). An interrupted command (Ctrl-C;
+    SIGTERM too for ``uqd run``) says in one line what it kept: exit status 130 (143).
 
     Args:
         argv: The arguments (``sys.argv[1:]`` by default).
@@ -1129,6 +1132,8 @@ def main(argv: Sequence[str] | None = None, *, default_devices: bool = False) ->
         return 1
     except OSError as error:  # a full disk, a read-only or vanished directory...
         resume = RESUME_HINTS.get(args.command, "")
+        if args.interrupted:  # uqd run: what its last log point left
+            resume = f" ({args.interrupted[0]()})"
         print(f"uqd {args.command}: error: {error}{resume}", file=sys.stderr)
         return 2
 

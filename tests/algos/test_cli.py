@@ -489,3 +489,30 @@ def test_a_run_stopped_by_sigterm_exits_with_one_line_and_keeps_its_rows(tmp_pat
     generations = pq.read_table(out / "rows.parquet").to_pydict()["generation"]
     assert generations == list(range(len(generations))) and len(generations) >= 1
     assert f"to generation {generations[-1]}, are in {out}" in last
+
+
+def test_a_run_stopped_by_a_full_disk_says_in_one_line_what_it_kept_and_resumes(
+    tmp_path, capsys, monkeypatch
+):
+    from uqd_algos.experiments import RunStore
+
+    out = tmp_path / "out"
+    save = RunStore.save_checkpoint
+
+    def full_at_generation_two(self, checkpoint):
+        if checkpoint.generation == 2:
+            raise OSError(28, "No space left on device")
+        save(self, checkpoint)
+
+    monkeypatch.setattr(RunStore, "save_checkpoint", full_at_generation_two)
+    assert main([*_small_run(out), "--quiet"]) == 2
+    error = capsys.readouterr().err.splitlines()[-1]
+    assert error == (
+        "uqd run: error: [Errno 28] No space left on device (the rows of 1 log point(s), to "
+        f"generation 0, are in {out} (rows.parquet, rows.csv); run the same command again to "
+        "resume from generation 0)"
+    )
+    monkeypatch.setattr(RunStore, "save_checkpoint", save)
+    assert main([*_small_run(out), "--quiet"]) == 0
+    assert "resuming" in capsys.readouterr().err
+    assert pq.read_table(out / "rows.parquet").to_pydict()["generation"] == [0, 2, 4]
