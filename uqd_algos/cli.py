@@ -1055,7 +1055,11 @@ class _Interrupts:
         if not enabled or threading.current_thread() is not threading.main_thread():
             yield
             return
-        previous = {sig: signal.signal(sig, self._handle) for sig in self.SIGNALS}
+        previous = {  # a signal the process was told to ignore (a background job) stays so
+            sig: signal.signal(sig, self._handle)
+            for sig in self.SIGNALS
+            if signal.getsignal(sig) is not signal.SIG_IGN
+        }
         try:
             yield
         finally:
