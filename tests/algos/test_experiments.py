@@ -540,6 +540,22 @@ sys.stdin.read()
 """
 
 
+@contextlib.contextmanager
+def _held_by_another_process(script, lock):
+    """A process running ``script`` on ``lock`` until the block ends, once it says "held"."""
+    holder = subprocess.Popen(
+        [sys.executable, "-c", script, str(lock)],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert holder.stdout.readline() == "held\n"
+        yield holder
+    finally:
+        holder.communicate("")
+
+
 def test_a_second_sweep_on_a_store_in_use_is_refused_and_a_stale_lock_taken_over(tmp_path):
     import socket
 
@@ -549,33 +565,17 @@ def test_a_second_sweep_on_a_store_in_use_is_refused_and_a_stale_lock_taken_over
         experiments.run_sweep([tiny_spec(generations=0)], tmp_path)
     assert not (tmp_path / ".lock").exists()  # released on exit
     # a live process holds it
-    holder = subprocess.Popen(
-        [sys.executable, "-c", _HOLD_THE_LOCK, str(tmp_path / ".lock")],
-        stdin=subprocess.PIPE,
-        stdout=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        assert holder.stdout.readline() == "held\n"
-        with pytest.raises(experiments.StoreInUseError, match=f"process {holder.pid} on "):
-            experiments.run_sweep([tiny_spec(generations=0)], tmp_path)
-    finally:
-        holder.communicate("")
+    with (
+        _held_by_another_process(_HOLD_THE_LOCK, tmp_path / ".lock") as holder,
+        pytest.raises(experiments.StoreInUseError, match=f"process {holder.pid} on "),
+    ):
+        experiments.run_sweep([tiny_spec(generations=0)], tmp_path)
     # a holder that has locked the file but not yet written its name (the instant at which a
     # second process took an empty lock file for a stale one, and both held it)
-    early = subprocess.Popen(
-        [sys.executable, "-c", _LOCK_BUT_WRITE_NOTHING, str(tmp_path / ".lock")],
-        stdin=subprocess.PIPE,
-        stdout=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        assert early.stdout.readline() == "held\n"
+    with _held_by_another_process(_LOCK_BUT_WRITE_NOTHING, tmp_path / ".lock"):
         assert (tmp_path / ".lock").read_text() == ""
         with pytest.raises(experiments.StoreInUseError, match="in use by another process"):
             experiments.run_sweep([tiny_spec(generations=0)], tmp_path)
-    finally:
-        early.communicate("")
     # the lock file of a process that died holding it (a killed sweep), or one damaged by hand,
     # is taken over: no live process holds it
     dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], **_TEXT)
@@ -684,6 +684,12 @@ def test_a_store_refuses_a_sweep_of_another_config(tmp_path):
         experiments.run_sweep(experiments.expand(other), tmp_path)
 
 
+def _assert_each_named(caught, *paths):
+    messages = " ".join(str(w.message) for w in caught)
+    for path in paths:
+        assert str(path) in messages, path
+
+
 def _halve(path):
     data = path.read_bytes()
     path.write_bytes(data[: len(data) // 2])
@@ -715,8 +721,8 @@ def test_damaged_files_are_redone_with_a_warning_naming_them(tmp_path):
     assert outcome.outcomes == {
         run.run_id: "finished" if run in redone else "skipped" for run in runs
     }
-    messages = " ".join(str(w.message) for w in caught)
-    for path in (
+    _assert_each_named(
+        caught,
         not_a_zip.path / "result.npz",
         bad_json.path / "result.json",
         partial.path / "checkpoint.npz",
@@ -725,8 +731,7 @@ def test_damaged_files_are_redone_with_a_warning_naming_them(tmp_path):
         bad_rows.path / "rows.parquet",
         bad_spec.path / "spec.json",
         no_spec.path / "spec.json",
-    ):
-        assert str(path) in messages, path
+    )
     for spec, run in zip(specs, runs, strict=True):  # redone exactly, specs rewritten
         assert run.read_spec() == spec
         assert run.read_rows()["generation"].tolist() == [0, 2]
@@ -775,14 +780,13 @@ def test_the_report_names_every_damaged_run_it_leaves_out(tmp_path, capsys):
     with pytest.warns(experiments.DamagedFileWarning) as caught:
         runs = load_runs(tmp_path)
     assert [run.spec for run in runs] == [specs[0]]
-    messages = " ".join(str(w.message) for w in caught)
-    for path in (
+    _assert_each_named(
+        caught,
         truncated.path / "result.npz",
         bad_rows.path / "rows.parquet",
         bad_spec.path / "spec.json",
         no_spec.path / "spec.json",
-    ):
-        assert str(path) in messages, path
+    )
     assert truncated.finished  # the report reads, it does not repair
     said = left_out_runs(tmp_path)
     assert said.startswith("4 of its 5 runs: 3 damaged (")
