@@ -585,24 +585,35 @@ def test_a_second_sweep_on_a_store_in_use_is_refused_and_a_stale_lock_taken_over
         assert not (tmp_path / ".lock").exists()
 
 
-_RACE_FOR_THE_LOCK = """
-import os, sys, time
-from uqd_algos.experiments.store import StoreInUseError, StoreLock
-root, start, trials = sys.argv[1], float(sys.argv[2]), int(sys.argv[3])
+_RACE_FOR_THE_STORE = """
+import contextlib, os, sys, time
+from uqd_algos import experiments
+from uqd_algos.experiments import ResultStore, StoreInUseError
+root, trials = sys.argv[1], int(sys.argv[2])
+inside = os.path.join(root, "inside")
+locked = ResultStore.lock
+
+@contextlib.contextmanager
+def lock_alone(store):  # the sweep's own lock, and a check that nobody else is inside
+    with locked(store):
+        marker = os.open(inside, os.O_CREAT | os.O_EXCL | os.O_WRONLY)  # FileExistsError: two
+        time.sleep(0.02)
+        os.close(marker)
+        os.unlink(inside)
+        yield
+
+ResultStore.lock = lock_alone
+print("ready", flush=True)
+start = float(sys.stdin.readline())
 held = 0
 for trial in range(trials):
     at = start + 0.2 * trial
     time.sleep(max(0.0, at - time.time() - 0.02))
-    while time.time() < at:  # spin the last moments: every process at one instant
+    while time.time() < at:  # spin the last moments: every sweep at one instant
         pass
     try:
-        with StoreLock(os.path.join(root, ".lock")):
-            # nobody else may be inside: each holder makes the marker exclusively
-            marker = os.open(os.path.join(root, "inside"), os.O_CREAT | os.O_EXCL | os.O_WRONLY)
-            time.sleep(0.02)
-            os.close(marker)
-            os.unlink(os.path.join(root, "inside"))
-            held += 1
+        experiments.run_sweep([], root)
+        held += 1
     except StoreInUseError:
         pass
 print(held)
@@ -614,19 +625,25 @@ def test_sweeps_started_at_the_same_instant_take_the_lock_one_at_a_time(tmp_path
     # (before, a second process read the holder's still-empty lock file as stale and removed
     # it: 4 processes both held it in 6 of 40 trials)
     processes, trials = 4, 30
-    start = time.time() + 3.0  # after every interpreter has started
     racers = [
         subprocess.Popen(
-            [sys.executable, "-c", _RACE_FOR_THE_LOCK, str(tmp_path), str(start), str(trials)],
+            [sys.executable, "-c", _RACE_FOR_THE_STORE, str(tmp_path), str(trials)],
+            stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
         )
         for _ in range(processes)
     ]
-    outputs = [racer.communicate(timeout=120) for racer in racers]
+    for racer in racers:  # every interpreter has started
+        assert racer.stdout.readline() == "ready\n", racer.stderr.read()
+    start = f"{time.time() + 0.5}\n"
+    for racer in racers:  # all of them before any is waited for
+        racer.stdin.write(start)
+        racer.stdin.close()
+    outputs = [(racer.stdout.read(), racer.stderr.read()) for racer in racers]
     for racer, (_, err) in zip(racers, outputs, strict=True):
-        assert racer.returncode == 0, err  # a FileExistsError: two holders at once
+        assert racer.wait(timeout=120) == 0, err  # a FileExistsError: two holders at once
     # a process that woke late may take the lock after the trial's holder left: that is fine
     assert sum(int(out) for out, _ in outputs) >= trials // 2
     assert not (tmp_path / ".lock").exists() and not (tmp_path / "inside").exists()
