@@ -67,10 +67,16 @@ def test_ci_runs_the_readme_test_command_as_written():
     assert extracted == _quickstart_commands()[1]
 
 
-def test_readme_python_snippets_run():
+def test_readme_python_snippets_run(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # whatever a snippet saves goes here, not into the checkout
     text = (ROOT / "README.md").read_text()
     namespace: dict = {}
     snippets = re.findall(r"```python\n(.*?)\n```", text, flags=re.S)
+    # the pyribs snippet is run, and its files scored, by tests/algos/test_score.py (on fewer
+    # k-means samples than pyribs' default, which take about 17 s on 2 cores)
+    pyribs = [snippet for snippet in snippets if "CVTArchive(" in snippet]
+    assert len(pyribs) == 1
+    snippets.remove(pyribs[0])
     assert len(snippets) >= 2
     for snippet in snippets:
         exec(compile(snippet, "README.md", "exec"), namespace)
