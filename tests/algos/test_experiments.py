@@ -763,6 +763,35 @@ def test_damaged_files_are_redone_with_a_warning_naming_them(tmp_path):
         assert set(experiments.run_sweep(specs, tmp_path).outcomes.values()) == {"skipped"}
 
 
+def _flip_a_byte_of(path, array):
+    import zipfile
+
+    with zipfile.ZipFile(path) as archive:
+        info = archive.getinfo(f"{array}.npy")
+    data = bytearray(path.read_bytes())
+    data[info.header_offset + len(info.FileHeader()) + info.compress_size // 2] ^= 0xFF
+    path.write_bytes(bytes(data))
+
+
+def test_a_flipped_bit_in_a_result_is_found_where_it_is_read(tmp_path):
+    spec = tiny_spec(generations=0)
+    assert experiments.run_sweep([spec], tmp_path).ok
+    run = RunStore(tmp_path, spec.run_id)
+    result = run.path / "result.npz"
+    intact = result.read_bytes()
+    # in an array a report reads: the sweep finds it (each one read checks its CRC)
+    _flip_a_byte_of(result, "corrected_fitness")
+    with pytest.warns(experiments.DamagedFileWarning, match="Bad CRC-32 for file"):
+        assert not run.check_finished(repair=False)
+    # in the cell store's slots, the largest arrays, which a sweep only checks to be whole:
+    # read_result names the file
+    result.write_bytes(intact)
+    _flip_a_byte_of(result, "store_genotypes")
+    assert run.check_finished(repair=False)
+    with pytest.raises(ValueError, match=f"{result} is unreadable .*BadZipFile.*run the sweep"):
+        run.read_result()
+
+
 def test_a_checkpoint_of_another_version_restarts_its_run_with_a_warning(tmp_path):
     spec = tiny_spec("map-elites", generations=2)
     checkpoints = []

@@ -25,11 +25,12 @@ the usual permissions (``0666`` less the umask), not the ``0600`` of a temporary
 **Damage.** One unreadable file (truncated, overwritten, not UTF-8, deleted) never blocks a
 sweep, and is never passed over in silence: each is named in a :class:`DamagedFileWarning`.
 A damaged checkpoint restarts its run from generation 0; a finished run whose ``result.json``,
-``result.npz`` (every array is read, so a truncated or bit-flipped one is found) or
-``rows.parquet`` cannot be read runs again (runs are deterministic: it gives the same results);
-a damaged ``rows.parquet`` of an unfinished run is rewritten from its checkpoint; a damaged or
-missing ``spec.json`` is rewritten by the next sweep, which knows the run's spec. The index and
-the report leave out what they cannot read, and say so.
+``result.npz`` (every array a report reads is read, so a truncated or bit-flipped one is found;
+the cell store's slots are checked to be whole) or ``rows.parquet`` cannot be read runs again
+(runs are deterministic: it gives the same results); a damaged ``rows.parquet`` of an
+unfinished run is rewritten from its checkpoint; a damaged or missing ``spec.json`` is
+rewritten by the next sweep, which knows the run's spec. The index and the report leave out
+what they cannot read, and say so.
 A store belongs to one sweep config: :meth:`ResultStore.write_sweep` refuses another, so that
 runs of different configs are never pooled as replications.
 """
@@ -167,9 +168,29 @@ def _write_npz(path: Path, arrays: Mapping[str, np.ndarray]) -> Path:
     return atomic_write(path, lambda stream: np.savez(stream, **arrays))
 
 
-def _read_npz(path: Path) -> dict[str, np.ndarray]:
+def _read_npz(path: Path, *, skip_prefix: str | None = None) -> dict[str, np.ndarray]:
+    """Every array of an ``.npz`` file (each read checks its CRC).
+
+    Args:
+        path: The file.
+        skip_prefix: Arrays whose names start with it are not read, only checked to be whole:
+            their bytes lie inside the file (a truncated file has no directory, and fails to
+            open at all).
+
+    Raises:
+        OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile: If it is damaged.
+    """
     with np.load(path, allow_pickle=False) as data:
-        return {name: data[name] for name in data.files}
+        if skip_prefix is not None:
+            size = os.path.getsize(path)
+            for info in data.zip.infolist():
+                if info.header_offset + info.compress_size > size:
+                    raise zipfile.BadZipFile(f"{info.filename} runs past the end of the file")
+        return {
+            name: data[name]
+            for name in data.files
+            if skip_prefix is None or not name.startswith(skip_prefix)
+        }
 
 
 def _write_parquet(path: Path, columns: Mapping[str, Any]) -> Path:
@@ -321,9 +342,10 @@ class RunStore:
     def _unreadable_result(self) -> tuple[Path, BaseException] | None:
         """The first file of a finished run that cannot be read, and why; ``None`` if all can.
 
-        Its ``result.json`` (with the final row), every array of its ``result.npz`` (reading
-        them checks each one's CRC) and its ``rows.parquet`` (ending at the final row's
-        generation).
+        Its ``result.json`` (with the final row), its ``result.npz`` (every array but the cell
+        store's slots, ``store_*``, is read, which checks its CRC: the archives a report reads;
+        the slots, the largest arrays, are checked to lie inside the file) and its
+        ``rows.parquet`` (ending at the final row's generation).
         """
         path = self.path / "result.json"
         try:
@@ -333,7 +355,7 @@ class RunStore:
             return path, error
         path = self.path / "result.npz"
         try:
-            arrays = _read_npz(path)
+            arrays = _read_npz(path, skip_prefix="store_")
         except _DAMAGE as error:
             return path, error
         # a result stored before runs kept standard deviations lacks them: rerun
@@ -512,12 +534,20 @@ class RunStore:
 
         Raises:
             FileNotFoundError: If the run has not finished.
+            ValueError: If ``result.npz`` is damaged.
         """
         if not self.finished:
             raise FileNotFoundError(
                 f"run {self.run_id} has not finished (no {self.path}/result.json)"
             )
-        return _read_npz(self.path / "result.npz")
+        path = self.path / "result.npz"
+        try:
+            return _read_npz(path)
+        except _DAMAGE as error:  # found only now: a flipped bit in the cell store's slots
+            raise ValueError(
+                f"{path} is unreadable ({type(error).__name__}: {error}); delete its "
+                "result.json and run the sweep again to redo the run"
+            ) from error
 
 
 class ResultStore:
