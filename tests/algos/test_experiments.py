@@ -713,11 +713,13 @@ def _halve(path):
 
 
 def test_damaged_files_are_redone_with_a_warning_naming_them(tmp_path):
-    specs = [tiny_spec(generations=2, seed=s) for s in range(7)]
+    specs = [tiny_spec(generations=2, seed=s) for s in range(9)]
     assert experiments.run_sweep(specs, tmp_path).ok
     reference = {s.run_id: RunStore(tmp_path, s.run_id).read_result() for s in specs}
     runs = [RunStore(tmp_path, s.run_id) for s in specs]
-    not_a_zip, bad_json, partial, truncated, bad_rows, bad_spec, no_spec = runs
+    not_a_zip, bad_json, partial, truncated, bad_rows, bad_spec, no_spec, no_row, not_a_spec = runs
+    (no_row.path / "result.json").write_text("[]")  # JSON, but no record
+    (not_a_spec.path / "spec.json").write_text("{}")  # JSON, but no spec: it stopped the sweep
     (not_a_zip.path / "result.npz").write_bytes(b"not a zip file")
     (bad_json.path / "result.json").write_text("{truncated")
     # an unfinished run with a truncated checkpoint (a zip without its directory) and rows file
@@ -734,7 +736,7 @@ def test_damaged_files_are_redone_with_a_warning_naming_them(tmp_path):
     with pytest.warns(experiments.DamagedFileWarning) as caught:
         outcome = experiments.run_sweep(specs, tmp_path)
     assert outcome.ok, outcome.errors
-    redone = {not_a_zip, bad_json, partial, truncated, bad_rows}
+    redone = {not_a_zip, bad_json, partial, truncated, bad_rows, no_row}
     assert outcome.outcomes == {
         run.run_id: "finished" if run in redone else "skipped" for run in runs
     }
@@ -748,6 +750,8 @@ def test_damaged_files_are_redone_with_a_warning_naming_them(tmp_path):
         bad_rows.path / "rows.parquet",
         bad_spec.path / "spec.json",
         no_spec.path / "spec.json",
+        no_row.path / "result.json",
+        not_a_spec.path / "spec.json",
     )
     for spec, run in zip(specs, runs, strict=True):  # redone exactly, specs rewritten
         assert run.read_spec() == spec

@@ -123,6 +123,9 @@ def _damage_errors() -> tuple[type[BaseException], ...]:
 
 
 _DAMAGE = _damage_errors()
+_MISREAD = (*_DAMAGE, TypeError, AttributeError)
+"""What reading a file of the wrong content raises too: JSON that parses but holds no spec or row
+(``{}``, ``null``, a list)."""
 
 
 def atomic_write(path: Path, write: Any) -> Path:
@@ -351,7 +354,7 @@ class RunStore:
         try:
             final = json.loads(path.read_text())["final"]  # a missing final row is damage too
             last_generation = int(final["generation"])
-        except (*_DAMAGE, TypeError) as error:
+        except _MISREAD as error:
             return path, error
         path = self.path / "result.npz"
         try:
@@ -395,7 +398,7 @@ class RunStore:
         if path.exists():
             try:
                 stored = self.read_spec()
-            except _DAMAGE as error:  # the run's id says which spec it is: write it again
+            except _MISREAD as error:  # the run's id says which spec it is: write it again
                 _warn_damaged(path, error, f"it is rewritten from run {self.run_id}'s spec")
             else:
                 if stored != spec:
@@ -424,7 +427,7 @@ class RunStore:
         """:meth:`read_spec`, or ``None`` (with a :class:`DamagedFileWarning`) if unreadable."""
         try:
             return self.read_spec()
-        except (*_DAMAGE, TypeError) as error:
+        except _MISREAD as error:
             _warn_damaged(
                 self.path / "spec.json", error, "the run is left out (uqd sweep rewrites it)"
             )
@@ -472,7 +475,7 @@ class RunStore:
             wall_s = float(arrays["wall_s"]) if "wall_s" in arrays else time_s
             if any(f"state/{i}" not in arrays for i in range(int(arrays["state_leaves"]))):
                 raise KeyError("state arrays are missing")
-        except (*_DAMAGE, TypeError) as error:  # a damaged checkpoint: the run starts again
+        except _MISREAD as error:  # a damaged checkpoint: the run starts again
             _warn_damaged(path, error, f"run {self.run_id} starts again from generation 0")
             self.discard_checkpoint()
             return None
@@ -595,8 +598,8 @@ class ResultStore:
         path = self.root / "sweep.json"
         if path.exists():
             try:
-                previous = json.loads(path.read_text())
-            except _DAMAGE as error:
+                previous = dict(json.loads(path.read_text()))
+            except _MISREAD as error:
                 _warn_damaged(path, error, "it is rewritten from this sweep's config")
             else:
                 theirs = {"name": previous.get("name"), **(previous.get("config") or {})}
@@ -646,8 +649,8 @@ class ResultStore:
         if store.finished:
             try:
                 outcome = json.loads((store.path / "result.json").read_text())
-                final, backend = outcome["final"], outcome.get("backend", "")
-            except _DAMAGE as error:
+                final, backend = dict(outcome["final"]), outcome.get("backend", "")
+            except _MISREAD as error:
                 _warn_damaged(store.path / "result.json", error, "its final row is left out")
         record["backend"] = backend
         for name in ROW_FIELDS[1:]:
