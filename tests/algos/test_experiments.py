@@ -585,6 +585,38 @@ def test_a_second_sweep_on_a_store_in_use_is_refused_and_a_stale_lock_taken_over
         assert not (tmp_path / ".lock").exists()
 
 
+def test_a_lock_file_the_user_may_not_write_is_locked_read_only(tmp_path, monkeypatch):
+    import errno
+    import fcntl
+
+    # another user's lock file on a shared store (tests run as root, which may write anything:
+    # the refusal is made here)
+    lock = tmp_path / ".lock"
+    lock.write_text("otherhost 12345\n")
+    real_open = os.open
+
+    def no_write(path, flags, *mode):
+        if os.fspath(path) == os.fspath(lock) and flags & (os.O_RDWR | os.O_WRONLY):
+            raise PermissionError(errno.EACCES, "Permission denied", os.fspath(path))
+        return real_open(path, flags, *mode)
+
+    monkeypatch.setattr(os, "open", no_write)
+    with experiments.ResultStore(tmp_path).lock():  # it was a PermissionError
+        assert lock.read_text() == "otherhost 12345\n"  # the name stays the last holder's
+        with pytest.raises(experiments.StoreInUseError, match="in use by process 12345"):
+            experiments.ResultStore(tmp_path).lock().__enter__()
+    assert not lock.exists()
+    # a file system without flock is a one-line refusal, not a traceback to resume from
+    monkeypatch.setattr(os, "open", real_open)
+
+    def unsupported(fd, operation):
+        raise OSError(errno.ENOLCK, "No locks available")
+
+    monkeypatch.setattr(fcntl, "flock", unsupported)
+    with pytest.raises(experiments.StoreInUseError, match="does not support flock"):
+        experiments.ResultStore(tmp_path).lock().__enter__()
+
+
 _RACE_FOR_THE_STORE = """
 import contextlib, os, sys, time
 from uqd_algos import experiments

@@ -37,7 +37,9 @@ runs of different configs are never pooled as replications.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import errno
 import json
 import os
 import tempfile
@@ -688,8 +690,14 @@ class StoreLock:
     file, which :class:`StoreInUseError` quotes to the others. Leaving removes the file and
     releases the lock; a process that locked the file just as it was removed sees that the path
     now names another file (or none) and tries again, so two processes never hold locks on
-    two files of one path. On NFS, Linux implements ``flock`` with the server's byte-range locks,
-    so a shared store is locked across the nodes of a cluster too.
+    two files of one path. The file gets the store's permissions (``0666`` less the umask), and
+    a user who may not write it (another user's sweep on a shared store) locks it read-only.
+
+    Across the nodes of a cluster the lock holds where the shared file system makes ``flock``
+    global: Linux's NFS client does (with the server's byte-range locks) unless mounted
+    ``nolock`` or ``local_lock=flock``; Lustre only with ``flock`` (``localflock`` keeps it per
+    node); BeeGFS only with global locks on. Elsewhere, start the sweeps of one store from one
+    node. A file system without ``flock`` at all is refused with a one-line error.
     """
 
     def __init__(self, path: Path) -> None:
@@ -709,7 +717,10 @@ class StoreLock:
 
         self.path.parent.mkdir(parents=True, exist_ok=True)
         for _ in range(100):
-            handle = os.open(self.path, os.O_CREAT | os.O_RDWR, 0o644)
+            try:
+                handle = os.open(self.path, os.O_CREAT | os.O_RDWR, 0o666)
+            except PermissionError:  # another user's lock file: flock needs no write access
+                handle = os.open(self.path, os.O_RDONLY)
             try:
                 fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
@@ -718,6 +729,15 @@ class StoreLock:
                     f"{self.path.parent} is in use by {self._holder()} (its lock {self.path}); "
                     "wait for that sweep to end"
                 ) from None
+            except OSError as error:
+                os.close(handle)
+                if error.errno in (errno.ENOLCK, errno.ENOSYS, errno.EOPNOTSUPP, errno.EINVAL):
+                    raise StoreInUseError(
+                        f"cannot lock {self.path}: its file system does not support flock "
+                        f"({error.strerror}); put the store on a file system that does (see "
+                        "StoreLock), so that two sweeps never write it at once"
+                    ) from None
+                raise
             except BaseException:
                 os.close(handle)
                 raise
@@ -728,8 +748,9 @@ class StoreLock:
             if not same:
                 os.close(handle)
                 continue
-            os.ftruncate(handle, 0)
-            os.write(handle, f"{socket.gethostname()} {os.getpid()}\n".encode())
+            with contextlib.suppress(OSError):  # read-only: the name stays the last holder's
+                os.ftruncate(handle, 0)
+                os.write(handle, f"{socket.gethostname()} {os.getpid()}\n".encode())
             self._handle = handle
             return self
         raise StoreInUseError(f"could not take the lock {self.path}: other processes race for it")
@@ -737,8 +758,9 @@ class StoreLock:
     def __exit__(self, *exc) -> None:
         if self._handle is None:
             return
-        try:
-            self.path.unlink(missing_ok=True)  # still locked: no one else holds this file
+        try:  # still locked: no one else holds this file
+            with contextlib.suppress(PermissionError):  # another user's, in a sticky directory
+                self.path.unlink(missing_ok=True)
         finally:
             os.close(self._handle)  # releases the lock
             self._handle = None
