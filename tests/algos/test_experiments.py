@@ -1112,6 +1112,25 @@ def test_a_driver_killed_while_its_ray_instance_starts_leaves_nothing_behind():
                 os.kill(pid, signal.SIGKILL)
 
 
+def test_a_ray_instance_that_fails_to_start_is_stopped_and_a_dead_watchdog_told_nothing():
+    from uqd_algos.experiments import watchdog
+
+    guard = watchdog.start()
+    started = subprocess.Popen(["sleep", "60"])  # what ray.init had started when it raised
+    try:
+        time.sleep(10 * watchdog.STARTING_PERIOD_S)
+        watchdog.stop(guard)  # the sweep's except branch
+        assert started.wait(timeout=10) == -signal.SIGKILL and guard.poll() == 0
+        # a watchdog that has died takes the roots without a BrokenPipeError
+        dead = watchdog.start()
+        dead.kill()
+        dead.wait()
+        watchdog.tell_roots(dead, {started.pid})
+    finally:
+        started.kill()
+        started.wait()
+
+
 def test_the_watchdog_keeps_to_the_roots_it_is_told_once_the_instance_has_started():
     import threading
 

@@ -404,9 +404,13 @@ def _run_on_ray(pending: Sequence[RunSpec], root: str, cache: str | None, record
             # instance starts (see watchdog)
             before = watchdog.children()
             guard = watchdog.start(before)
+            try:
+                with _loopback_node_address():
+                    ray.init(**LOCAL_RAY, log_to_driver=False)
+            except BaseException:  # what it started goes, and nothing of the driver's later
+                watchdog.stop(guard)
+                raise
             _WATCHDOGS.append(guard)
-            with _loopback_node_address():
-                ray.init(**LOCAL_RAY, log_to_driver=False)
             watchdog.tell_roots(guard, watchdog.children() - before - {getattr(guard, "pid", 0)})
     attempt = ray.remote(num_cpus=1)(_attempt)
     waiting = {attempt.remote(spec, root, cache): spec for spec in pending}

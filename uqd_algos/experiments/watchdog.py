@@ -24,6 +24,7 @@ none it watches nothing. What a killed driver can still leave: a process started
 
 from __future__ import annotations
 
+import contextlib
 import os
 import select
 import signal
@@ -31,7 +32,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-__all__ = ["children", "descendants", "start", "tell_roots", "watch"]
+__all__ = ["children", "descendants", "start", "stop", "tell_roots", "watch"]
 
 PERIOD_S = 1.0
 STARTING_PERIOD_S = 0.05
@@ -185,8 +186,24 @@ def tell_roots(watchdog: subprocess.Popen | None, roots: set[int]) -> None:
     """Tells a started watchdog which processes are the instance's (their trees are watched)."""
     if watchdog is None:
         return
-    watchdog.stdin.write(("roots " + " ".join(map(str, sorted(roots))) + "\n").encode())
-    watchdog.stdin.flush()
+    try:
+        watchdog.stdin.write(("roots " + " ".join(map(str, sorted(roots))) + "\n").encode())
+        watchdog.stdin.flush()
+    except OSError:  # it failed to start, or died: it watches nothing, and says nothing
+        pass
+
+
+def stop(watchdog: subprocess.Popen | None) -> None:
+    """Closes a started watchdog's pipe: it kills what it noted that still runs, and exits.
+
+    For an instance that failed to start (its half-started processes go with it).
+    """
+    if watchdog is None:
+        return
+    with contextlib.suppress(OSError):
+        watchdog.stdin.close()
+    with contextlib.suppress(subprocess.TimeoutExpired):
+        watchdog.wait(timeout=10)
 
 
 def _main(arguments: list[str]) -> None:
