@@ -335,8 +335,9 @@ def _log_point(directory, out: Path, generations: int):
     def on_log(checkpoint) -> None:
         records = [dataclasses.asdict(row) for row in checkpoint.rows]
         with _INTERRUPTS.deferred():  # a log point's files are all written, or none is begun
-            write_csv(out / "rows.csv", ROW_FIELDS, records)
+            # the checkpoint first: a write that fails (a full disk) leaves no row beyond it
             directory.save_checkpoint(checkpoint)  # with rows.parquet
+            write_csv(out / "rows.csv", ROW_FIELDS, records)
         row = checkpoint.rows[-1]
         print(
             f"uqd run: generation {row.generation}/{generations}: {row.evaluations} "

@@ -1,6 +1,7 @@
 """The ``uqd`` command line, run in-process and as an installed script."""
 
 import argparse
+import csv
 import json
 import os
 import subprocess
@@ -397,7 +398,6 @@ def _without_times(rows: dict) -> dict:
 def test_an_interrupted_run_keeps_its_rows_and_the_same_command_resumes_it_bit_for_bit(
     tmp_path, capsys, monkeypatch
 ):
-    from uqd_algos.experiments import RunStore
 
     whole, out = tmp_path / "whole", tmp_path / "out"
     assert main([*_small_run(whole), "--quiet"]) == 0
@@ -409,14 +409,16 @@ def test_an_interrupted_run_keeps_its_rows_and_the_same_command_resumes_it_bit_f
     assert "corrected" in lines[0]
     assert not (whole / "checkpoint.npz").exists()  # a finished run keeps no checkpoint
 
-    save = RunStore.save_checkpoint
+    from uqd_algos.experiments import store
 
-    def interrupted_after_generation_two(self, checkpoint):  # Ctrl-C just after a log point
-        save(self, checkpoint)
-        if checkpoint.generation == 2:
+    write_csv = store.write_csv
+
+    def interrupted_after_generation_two(path, fields, records):  # Ctrl-C after a log point
+        write_csv(path, fields, records)  # its last file
+        if Path(path).name == "rows.csv" and records[-1]["generation"] == 2:
             raise KeyboardInterrupt
 
-    monkeypatch.setattr(RunStore, "save_checkpoint", interrupted_after_generation_two)
+    monkeypatch.setattr(store, "write_csv", interrupted_after_generation_two)
     assert main([*_small_run(out), "--quiet"]) == 130
     error = capsys.readouterr().err
     assert "Traceback" not in error and error.splitlines()[-1] == (
@@ -430,7 +432,7 @@ def test_an_interrupted_run_keeps_its_rows_and_the_same_command_resumes_it_bit_f
         "2",
     ]
     assert not (out / "run.json").exists()
-    monkeypatch.setattr(RunStore, "save_checkpoint", save)
+    monkeypatch.setattr(store, "write_csv", write_csv)
     # other arguments do not resume it: refused in one line, the checkpoint kept
     assert main([*_small_run(out), "--seed", "1", "--quiet"]) == 2
     error = capsys.readouterr().err.strip()
@@ -512,6 +514,8 @@ def test_a_run_stopped_by_a_full_disk_says_in_one_line_what_it_kept_and_resumes(
         f"generation 0, are in {out} (rows.parquet, rows.csv); run the same command again to "
         "resume from generation 0)"
     )
+    with (out / "rows.csv").open() as handle:  # not ahead of the checkpoint it names
+        assert [row["generation"] for row in csv.DictReader(handle)] == ["0"]
     monkeypatch.setattr(RunStore, "save_checkpoint", save)
     assert main([*_small_run(out), "--quiet"]) == 0
     assert "resuming" in capsys.readouterr().err
