@@ -9,7 +9,11 @@ them: each device simulates its own rows. With one device nothing changes.
 
 A batch whose size the device count does not divide runs on the default device, unsharded. Every
 individual's computation is independent of the others, so sharding changes which device computes
-a row, not its result (``tests/envs/test_sharding.py`` checks this in a 2-device process).
+a row, not its result (``tests/envs/test_sharding.py`` checks this in a 2-device process), except
+on the Brax physics tasks: each device runs a smaller batch, which XLA compiles to other float32
+rounding, so a row may differ within the task's declared batch-invariance tolerance
+(``spec.batch_invariance_rtol``/``atol``, docs/methodology.md: Batch invariance), and a run on
+another device count may differ by that much, and more as the simulation integrates it.
 
 A task made with ``Task(..., shards_on_cpu=False)`` is not sharded over CPU devices (GPUs still
 shard it): the Brax ``generalized`` and ``mjx`` pipelines. Their physics calls batched LAPACK

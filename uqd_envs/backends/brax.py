@@ -1,10 +1,11 @@
 """The Brax backend: one jitted ``lax.scan`` over an episode, vmapped over the batch.
 
 :func:`rollout` runs a closed-loop MLP policy in a Brax environment for a fixed number of control
-steps. Every step after the first termination is masked, as QDax's scoring does: the fitness is
-the sum of the per-step rewards of the steps before the episode terminated, and the state-based
-descriptor is read at the last of those steps. The environment's own ``reset(key)`` draws the
-reset noise from the individual's simulation key.
+steps. The terminating step and every step after it are masked: the fitness is the sum of the
+per-step rewards of the steps before the episode terminated, and the state-based descriptor is
+read at the last of those steps. (QDax's scoring masks one step later, counting the terminating
+step's reward: docs/methodology.md lists the difference.) The environment's own ``reset(key)``
+draws the reset noise from the individual's simulation key.
 
 :func:`load_system` and :func:`rollout_open_loop` do the same for our own MJCF models driven by
 an open-loop controller (the Hexapod), straight on a Brax pipeline without an environment class.
