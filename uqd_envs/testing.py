@@ -28,6 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from uqd_envs.spec import BATCH_INVARIANCE_STEPS
 from uqd_envs.task import Task
 
 __all__ = ["check_task"]
@@ -189,13 +190,20 @@ def check_task(
     mixed_raw[moved] = raw[checked]
     mixed_fitness, mixed_descriptor = task.evaluate(mixed_params, mixed_raw)
     tolerance = {"rtol": rtol, "atol": atol}
+    beyond = ""  # a declared tolerance holds on short episodes only: say so where it fails
+    if (rtol or atol) and (spec.episode_length or 0) > BATCH_INVARIANCE_STEPS:
+        beyond = (
+            f"; the tolerance (rtol={rtol:g}, atol={atol:g}) is declared for episodes of at most "
+            f"{BATCH_INVARIANCE_STEPS} steps, and this task's run {spec.episode_length}: check "
+            f"it made with episode_length={BATCH_INVARIANCE_STEPS}, as the conformance checks do"
+        )
     for i, j in zip(checked, moved, strict=True):
         assert _same_sample(
             mixed_fitness[j], mixed_descriptor[j], fitness[i], descriptor[i], **tolerance
         ), (
             f"batch invariance: individual {i} at position {j} among other batch-mates gave "
             f"({mixed_fitness[j]}, {mixed_descriptor[j]}), at position {i} "
-            f"({fitness[i]}, {descriptor[i]})"
+            f"({fitness[i]}, {descriptor[i]}){beyond}"
         )
     if batch_of_one:
         for i in checked:
@@ -204,7 +212,7 @@ def check_task(
                 one_fitness[0], one_descriptor[0], fitness[i], descriptor[i], **tolerance
             ), (
                 f"batch invariance: individual {i} alone gave ({one_fitness[0]}, "
-                f"{one_descriptor[0]}), within the batch ({fitness[i]}, {descriptor[i]})"
+                f"{one_descriptor[0]}), within the batch ({fitness[i]}, {descriptor[i]}){beyond}"
             )
 
     # 5. noise varies or not

@@ -238,5 +238,15 @@ def test_check_task_holds_a_task_to_its_declared_batch_invariance_tolerance():
     check_task(declared)
     with pytest.raises(AssertionError, match="individual 0 alone gave"):
         check_task(declared, atol=5e-5)  # the caller's tolerance wins
+    # a long episode's failure says for which episodes the tolerance is declared (a 250-step
+    # Ant failed and blamed the task)
+    long = _arm_like(
+        alone_rounds_otherwise,
+        noise=noise.NoNoise(),
+        batch_invariance_atol=5e-5,
+        episode_length=250,
+    )
+    with pytest.raises(AssertionError, match=r"declared for episodes of at most 20 steps, and"):
+        check_task(long)
     with pytest.raises(ValueError, match="batch_invariance_rtol must be finite and >= 0"):
         _arm_like(_arm, batch_invariance_rtol=-1.0)
