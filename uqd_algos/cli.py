@@ -246,15 +246,6 @@ SPEC = "spec.json"
 """The :class:`~uqd_algos.experiments.RunSpec` of a ``uqd run``, beside its results."""
 
 
-def _run_directory(out: Path):
-    """A result store's run directory at ``out`` itself: its checkpoint methods, for ``uqd run``."""
-    from uqd_algos.experiments import RunStore
-
-    directory = RunStore(out, "")
-    directory.path, directory.run_id = out, str(out)
-    return directory
-
-
 def _interrupted(out: Path) -> bool:
     """Whether ``out`` holds an interrupted ``uqd run``: a checkpoint, no ``run.json``."""
     try:
@@ -269,11 +260,11 @@ def _check_same_run(out: Path, spec) -> None:
     Raises:
         ValueError: Naming the arguments that differ (or the unreadable ``spec.json``).
     """
-    from uqd_algos.experiments import RunSpec
+    from uqd_algos.experiments import RunStore
 
     again = "pass --overwrite to start a new run there"
     try:
-        stored = RunSpec.from_dict(json.loads((out / SPEC).read_text()))
+        stored = RunStore.at(out).read_spec()
     except (OSError, ValueError, TypeError) as error:
         raise ValueError(
             f"--out {out} holds an interrupted run whose {SPEC} cannot be read ({error}): {again}"
@@ -423,7 +414,7 @@ def _write_or_fall_back(result, out: Path, write=None, prefix="uqd-run-"):
 
 
 def _cmd_run(args) -> int:
-    from uqd_algos.experiments.store import write_text
+    from uqd_algos.experiments.store import RunStore, write_text
 
     out, spec = Path(args.out), _run_spec(args)
     resuming = not args.overwrite and _interrupted(out)
@@ -433,7 +424,7 @@ def _cmd_run(args) -> int:
         _refuse_to_replace("--out", out)
     out = _writable_directory("--out", out)
     task = _make_task(args)
-    directory = _run_directory(out)
+    directory = RunStore.at(out)  # the store's checkpoint methods, in --out itself
     checkpoint = _resume_point(directory, spec) if resuming else None
     if not resuming:  # an earlier run's files, which --overwrite replaces, go now: no mixture
         for name in (*RUN_FILES, CHECKPOINT):
@@ -587,20 +578,21 @@ def _cmd_sweep(args) -> int:
 
 
 def _cmd_report(args) -> int:
-    from uqd_algos.analysis import write_report
+    from uqd_algos.analysis import load_runs, write_report
     from uqd_algos.analysis.report import left_out_runs
 
     out = Path(args.out)
     existed = out.is_dir()
     _writable_directory("--out", out)  # before the report's work, not after
     try:
-        files = write_report(args.results, out)
+        runs = load_runs(args.results)  # read once, for the report and its left-out line
+        files = write_report(args.results, out, runs)
     except FileNotFoundError:  # no finished run: no report, and no empty directory for it
         if not existed and not any(out.iterdir()):
             out.rmdir()
         raise
     print(f"uqd report: {len(files)} files in {args.out}")
-    if left_out := left_out_runs(args.results):
+    if left_out := left_out_runs(args.results, runs):
         print(f"  left out: {left_out}", file=sys.stderr)
     for path in files:
         print(f"  {path}")
@@ -1089,17 +1081,12 @@ INTERRUPTED = (128 + signal.SIGINT, 128 + signal.SIGTERM)
 """The exit statuses of an interrupted command (130 for Ctrl-C, 143 for SIGTERM)."""
 
 
-INTERRUPT_HINTS = {
+KEPT = {
     "sweep": "the finished runs and their checkpoints are kept: run the same command again "
     "to resume",
 }
-"""What an interrupted command keeps, by command (``uqd run`` reads it off its checkpoint)."""
-
-RESUME_HINTS = {
-    "sweep": " (the finished runs and their checkpoints are kept: run the same command again "
-    "to resume)",
-}
-"""What an error that stopped a command (an ``OSError``) leaves to do, by command."""
+"""What a command stopped part way (interrupted, or an ``OSError``) keeps, by command
+(``uqd run`` reads it off its checkpoint)."""
 
 
 def main(argv: Sequence[str] | None = None, *, default_devices: bool = False) -> int:
@@ -1125,7 +1112,7 @@ def main(argv: Sequence[str] | None = None, *, default_devices: bool = False) ->
             _use_cpu_devices(args, default_devices)
             return args.func(args)
     except KeyboardInterrupt as interrupt:  # Ctrl-C, or SIGTERM for uqd run: one line
-        kept = args.interrupted[0]() if args.interrupted else INTERRUPT_HINTS.get(args.command)
+        kept = args.interrupted[0]() if args.interrupted else KEPT.get(args.command)
         kept = f": {kept}" if kept else ""
         print(f"uqd {args.command}: interrupted{kept}", file=sys.stderr)
         return 128 + int(getattr(interrupt, "signal", signal.SIGINT))
@@ -1136,10 +1123,10 @@ def main(argv: Sequence[str] | None = None, *, default_devices: bool = False) ->
         print(f"uqd {args.command}: error: {error}", file=sys.stderr)
         return 1
     except OSError as error:  # a full disk, a read-only or vanished directory...
-        resume = RESUME_HINTS.get(args.command, "")
-        if args.interrupted:  # uqd run: what its last log point left
-            resume = f" ({args.interrupted[0]()})"
-        print(f"uqd {args.command}: error: {error}{resume}", file=sys.stderr)
+        # uqd run: what its last log point left
+        kept = args.interrupted[0]() if args.interrupted else KEPT.get(args.command)
+        kept = f" ({kept})" if kept else ""
+        print(f"uqd {args.command}: error: {error}{kept}", file=sys.stderr)
         return 2
 
 

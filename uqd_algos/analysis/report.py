@@ -45,6 +45,7 @@ from uqd_algos.analysis import plots
 from uqd_algos.analysis.results import (
     SUMMARY_FIELDS,
     RunRecord,
+    finished_record,
     load_runs,
     pool_archives,
     summarise,
@@ -305,8 +306,13 @@ def _max_std_panels(runs, pools, task: str, backend: str, field: str):
     return panels
 
 
-def left_out_runs(root: str | os.PathLike) -> str:
+def left_out_runs(root: str | os.PathLike, runs: Sequence[RunRecord] | None = None) -> str:
     """What a report of the store at ``root`` leaves out: its runs that it cannot read as finished.
+
+    Args:
+        root: The store.
+        runs: The finished runs :func:`load_runs` read from it; read again if not given (a
+            report passes its own, so that no run's files are read twice).
 
     Returns:
         ``""`` when every run has finished with readable files; else one sentence, for example
@@ -318,20 +324,16 @@ def left_out_runs(root: str | os.PathLike) -> str:
     from uqd_algos.experiments.store import DamagedFileWarning, ResultStore
 
     store = ResultStore(root)
-    runs = list(store)
-    pending = [run.path for run in runs if not run.finished]
-    damaged = []
-    with warnings.catch_warnings(record=True) as caught:  # load_runs has warned already
-        warnings.simplefilter("always", DamagedFileWarning)
-        for run in runs:
-            if run.finished and (
-                run.read_spec_or_none() is None
-                or not run.check_finished(repair=False)
-                or run.read_rows_or_none() is None
-            ):
-                damaged.append(run.path)
+    stored = list(store)
+    if runs is None:
+        with warnings.catch_warnings():  # load_runs names each damaged file where it is used
+            warnings.simplefilter("ignore", DamagedFileWarning)
+            runs = load_runs(root) if stored else []
+    loaded = {run.store.run_id for run in runs}
+    pending = [run.path for run in stored if not run.finished]
+    damaged = [run for run in stored if run.finished and run.run_id not in loaded]
     unnamed = store.runs_without_spec()
-    total = len(runs) + len(unnamed)
+    total = len(stored) + len(unnamed)
     failed = [path / "error.txt" for path in pending if (path / "error.txt").is_file()]
     parts = []
     if failed:
@@ -339,7 +341,10 @@ def left_out_runs(root: str | os.PathLike) -> str:
     if len(pending) > len(failed):
         parts.append(f"{len(pending) - len(failed)} to resume (run uqd sweep again)")
     if damaged:
-        first = str(caught[0].message).split(" (", 1)[0] if caught else str(damaged[0])
+        with warnings.catch_warnings(record=True) as caught:  # the first one's file, read again
+            warnings.simplefilter("always", DamagedFileWarning)
+            finished_record(damaged[0])
+        first = str(caught[0].message).split(" (", 1)[0] if caught else str(damaged[0].path)
         parts.append(f"{len(damaged)} damaged ({first}; uqd sweep redoes it)")
     if unnamed:
         parts.append(f"{len(unnamed)} without a spec.json ({unnamed[0]}; uqd sweep rewrites it)")
@@ -349,8 +354,15 @@ def left_out_runs(root: str | os.PathLike) -> str:
     return f"{count} of its {total} runs: " + ", ".join(parts)
 
 
-def write_report(root: str | os.PathLike, out: str | os.PathLike) -> list[Path]:
+def write_report(
+    root: str | os.PathLike, out: str | os.PathLike, runs: Sequence[RunRecord] | None = None
+) -> list[Path]:
     """Writes the report of the store at ``root`` into ``out`` (see the module docstring).
+
+    Args:
+        root: The store.
+        out: The report's directory.
+        runs: The finished runs :func:`load_runs` read from ``root``; read if not given.
 
     Returns:
         The files written.
@@ -360,9 +372,9 @@ def write_report(root: str | os.PathLike, out: str | os.PathLike) -> list[Path]:
     """
     import uqd_envs
 
-    runs = load_runs(root)
+    runs = load_runs(root) if runs is None else runs
     if not runs:
-        why = left_out_runs(root)
+        why = left_out_runs(root, runs)
         raise FileNotFoundError(
             f"no finished run in {os.fspath(root)!r}" + (f" ({why})" if why else "")
         )
@@ -376,7 +388,7 @@ def write_report(root: str | os.PathLike, out: str | os.PathLike) -> list[Path]:
         write_csv(out / "summary.csv", SUMMARY_FIELDS, records),
         write_text(
             out / "summary.md",
-            _summary_markdown(records, left_out_runs(root), _task_options(runs)),
+            _summary_markdown(records, left_out_runs(root, runs), _task_options(runs)),
         ),
         write_csv(out / "wilcoxon.csv", _WILCOXON_FIELDS, tests),
         write_text(out / "wilcoxon.md", _wilcoxon_markdown(tests)),

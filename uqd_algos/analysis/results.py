@@ -33,7 +33,15 @@ import numpy as np
 from uqd_algos.experiments.spec import RunSpec
 from uqd_algos.experiments.store import DamagedFileWarning, ResultStore, RunStore
 
-__all__ = ["SUMMARY_FIELDS", "PoolArchives", "RunRecord", "load_runs", "pool_archives", "summarise"]
+__all__ = [
+    "SUMMARY_FIELDS",
+    "PoolArchives",
+    "RunRecord",
+    "finished_record",
+    "load_runs",
+    "pool_archives",
+    "summarise",
+]
 
 SUMMARY_FIELDS = (
     "task",
@@ -126,16 +134,22 @@ def load_runs(root: str | os.PathLike) -> list[RunRecord]:
             DamagedFileWarning,
             stacklevel=2,
         )
-    records = []
-    for run in (store.run(run_id) for run_id in ids):
-        # a damaged run is left out with a DamagedFileWarning naming its file
-        spec = run.read_spec_or_none()
-        if spec is not None and run.check_finished(repair=False):
-            rows = run.read_rows_or_none()
-            if rows is not None:
-                backend = run.read_backend() or _declared_backend(spec)
-                records.append(RunRecord(spec, rows, run, backend))
-    return records
+    records = (finished_record(store.run(run_id)) for run_id in ids)
+    return [record for record in records if record is not None]
+
+
+def finished_record(run: RunStore) -> RunRecord | None:
+    """The record of a finished run; ``None`` if it is unfinished or damaged.
+
+    A damaged file is named in a :class:`~uqd_algos.experiments.store.DamagedFileWarning`.
+    """
+    spec = run.read_spec_or_none()
+    if spec is None or not run.check_finished(repair=False):
+        return None
+    rows = run.read_rows_or_none()
+    if rows is None:
+        return None
+    return RunRecord(spec, rows, run, run.read_backend() or _declared_backend(spec))
 
 
 def _declared_backend(spec: RunSpec) -> str:

@@ -318,6 +318,22 @@ class RunStore:
         self.path = Path(root) / "runs" / run_id
         self.run_id = run_id
 
+    @classmethod
+    def at(cls, directory: str | os.PathLike) -> RunStore:
+        """The run held in ``directory`` itself (``uqd run``'s ``--out``), named by its path."""
+        store = cls.__new__(cls)
+        store.path, store.run_id = Path(directory), os.fspath(directory)
+        return store
+
+    @property
+    def lost_spec(self) -> bool:
+        """Whether the directory holds files but no ``spec.json`` (deleted, or never written)."""
+        return (
+            self.path.is_dir()
+            and not (self.path / "spec.json").exists()
+            and any(self.path.iterdir())
+        )
+
     @property
     def finished(self) -> bool:
         """Whether the run has finished (its ``result.json`` exists)."""
@@ -406,7 +422,7 @@ class RunStore:
                 if stored != spec:
                     raise ValueError(f"{path} holds another run's spec")
                 return
-        elif self.path.is_dir() and any(self.path.iterdir()):
+        elif self.lost_spec:
             import warnings
 
             warnings.warn(
@@ -584,11 +600,7 @@ class ResultStore:
         runs = self.root / "runs"
         if not runs.is_dir():
             return []
-        return sorted(
-            path
-            for path in runs.iterdir()
-            if path.is_dir() and not (path / "spec.json").exists() and any(path.iterdir())
-        )
+        return sorted(path for path in runs.iterdir() if self.run(path.name).lost_spec)
 
     def write_sweep(self, sweep) -> None:
         """Writes ``sweep.json``: the config, its run ids and the skipped combinations.
