@@ -703,16 +703,22 @@ def test_nan_centroids_are_refused():
         )
 
 
-def test_reevaluating_an_archive_with_no_filled_row_gives_an_empty_corrected_archive():
-    task = uqd_envs.make("arm-v0")
+def _reevaluate_on_eight_arm_cells(genotypes, **arrays):
+    """``metrics.reevaluate`` of ``genotypes`` on the Arm, 8 CVT cells, M = 4."""
     centroids = archive.cvt_centroids(jax.random.key(0), 8, descriptor_bounds=((0, 0), (1, 1)))
-    result = metrics.reevaluate(
-        task,
-        np.zeros((8, 8), np.float32),
+    return metrics.reevaluate(
+        uqd_envs.make("arm-v0"),
+        genotypes,
         key=jax.random.key(1),
         centroids=centroids,
-        fitness=np.full(8, -np.inf, np.float32),
         num_reevals=4,
+        **arrays,
+    )
+
+
+def test_reevaluating_an_archive_with_no_filled_row_gives_an_empty_corrected_archive():
+    result = _reevaluate_on_eight_arm_cells(
+        np.zeros((8, 8), np.float32), fitness=np.full(8, -np.inf, np.float32)
     )
     assert np.all(np.asarray(result.corrected.fitness) == -np.inf)
     assert float(metrics.qd_score(result.corrected.fitness, qd_offset=1.0)) == 0.0
@@ -721,16 +727,10 @@ def test_reevaluating_an_archive_with_no_filled_row_gives_an_empty_corrected_arc
 @pytest.mark.parametrize("uncorrected", ["matched", "authors"])
 def test_reevaluating_an_archive_of_no_rows_gives_empty_results(uncorrected):
     # zero rows gave a gather TypeError from inside JAX
-    task = uqd_envs.make("arm-v0")
-    centroids = archive.cvt_centroids(jax.random.key(0), 8, descriptor_bounds=((0, 0), (1, 1)))
-    result = metrics.reevaluate(
-        task,
+    result = _reevaluate_on_eight_arm_cells(
         np.zeros((0, 8), np.float32),
-        key=jax.random.key(1),
-        centroids=centroids,
         fitness=np.zeros(0, np.float32),
         descriptors=np.zeros((0, 2), np.float32),
-        num_reevals=4,
         uncorrected=uncorrected,
     )
     assert result.fitness.shape == result.fitness_std.shape == result.occupancy.shape == (0,)
