@@ -422,16 +422,7 @@ def score_archive(
         num_reevals=num_reevals,
         statistic=statistic,
     )
-    offset = task.spec.qd_offset
-    plain = metrics.qd_metrics(archive.fitness, qd_offset=offset, occupancy=archive.occupancy)
-    corrected = metrics.qd_metrics(result.corrected.fitness, qd_offset=offset)
-    return ArchiveScores(
-        qd_score=float(plain.qd_score),
-        coverage=float(plain.coverage),
-        max_fitness=float(plain.max_fitness),
-        corrected_qd_score=float(corrected.qd_score),
-        corrected_coverage=float(corrected.coverage),
-        corrected_max_fitness=float(corrected.max_fitness),
-        qd_score_loss=float(metrics.qd_score_loss(plain.qd_score, corrected.qd_score)),
-        reevaluation=result,
+    scores = metrics.corrected_scores(
+        archive.fitness, result, qd_offset=task.spec.qd_offset, occupancy=archive.occupancy
     )
+    return ArchiveScores(*scores.as_floats(), reevaluation=result)

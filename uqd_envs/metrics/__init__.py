@@ -2,6 +2,8 @@
 
 * :mod:`~uqd_envs.metrics.qd`: :func:`qd_score` (with offset), :func:`coverage`,
   :func:`max_fitness`, :func:`qd_metrics`, :func:`qd_score_loss`.
+* :mod:`~uqd_envs.metrics.scores`: :func:`corrected_scores`, the plain, corrected and loss
+  figures of an archive and its re-evaluation (the run log's names).
 * :mod:`~uqd_envs.metrics.reevaluation`: :func:`reevaluate`, the corrected archive from ``M``
   re-evaluations, with :func:`roulette_selector` for deep archives.
 * :mod:`~uqd_envs.metrics.reproducibility`: :func:`dispersion_archives` (stds by default),
@@ -37,15 +39,18 @@ from uqd_envs.metrics.reproducibility import (
     reproducibility_per_cell,
     reproducibility_score,
 )
+from uqd_envs.metrics.scores import CorrectedScores, corrected_scores
 from uqd_envs.metrics.tradeoff import low_noise_share, mean_true_spread
 
 __all__ = [
+    "CorrectedScores",
     "DISPERSIONS",
     "DispersionArchives",
     "QDMetrics",
     "ReevaluationResult",
     "Selector",
     "best_selector",
+    "corrected_scores",
     "coverage",
     "dispersion_archives",
     "fitness_reproducibility_score",
