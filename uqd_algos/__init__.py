@@ -9,14 +9,23 @@ Quick use::
     result.final.corrected_qd_score, result.final.qd_score_loss
 
 Public surface: :func:`run`, :class:`RunResult`, :class:`LogRow`, :func:`make_config`,
-:func:`list_algorithms`, :func:`register`, the protocol types :class:`AlgorithmConfig`,
-:class:`Algorithm`, :class:`Budget`, :class:`Problem`, :class:`Request`, the container
-:mod:`containers`, the algorithm modules :mod:`modules` and their composition :mod:`compose`.
+:func:`list_algorithms`, :func:`register`, :func:`runnable`, the protocol types
+:class:`AlgorithmConfig`, :class:`Algorithm`, :class:`Budget`, :class:`Problem`,
+:class:`Request`, the container :mod:`containers`, the algorithm modules :mod:`modules` and
+their composition :mod:`compose`.
 """
 
 from uqd_algos import compose, containers, modules
 from uqd_algos.algorithms import ALGORITHMS, list_algorithms, make_config, register
-from uqd_algos.core import Algorithm, AlgorithmConfig, Budget, Problem, Request, check_int
+from uqd_algos.core import (
+    Algorithm,
+    AlgorithmConfig,
+    Budget,
+    Problem,
+    Request,
+    check_int,
+    runnable,
+)
 from uqd_algos.records import BudgetExceededError, LogRow, RunResult
 from uqd_algos.runner import run
 
@@ -38,4 +47,5 @@ __all__ = [
     "modules",
     "register",
     "run",
+    "runnable",
 ]

@@ -39,6 +39,7 @@ from uqd_algos.core import (
     Budget,
     Problem,
     Request,
+    _unrunnable,
     check_int,
     check_sampling_size,
 )
@@ -282,13 +283,14 @@ def build(config: Any, problem: Problem) -> Algorithm:
         problem: The static problem facts.
     """
     composition: Composition = config.composition
+    hint = " (TaskSpec.preference); give the algorithm its own (preference=...)"
+    reason = _unrunnable(
+        config, problem.preference, "the task", problem.sampling_size, problem.num_cells, hint
+    )
+    if reason is not None:
+        raise ValueError(reason)
     budget = config.budget(problem.sampling_size, problem.num_cells)
     preference = composition.preference or problem.preference
-    if composition.needs_preference and preference is None:
-        raise ValueError(
-            f"{config.name} needs a preference (delta_f, delta_r): the task declares none "
-            "(TaskSpec.preference); give the algorithm its own (preference=...)"
-        )
     extraction = composition.extraction
     depth = composition.depth
     num_slots = problem.num_cells * depth

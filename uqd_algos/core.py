@@ -40,6 +40,7 @@ __all__ = [
     "check_sampling_size",
     "check_sampling_size_int",
     "MAX_SAMPLING_SIZE",
+    "runnable",
 ]
 
 MAX_SAMPLING_SIZE = 2**31 - 1
@@ -173,6 +174,52 @@ class AlgorithmConfig(Protocol):
     def build(self, problem: Problem) -> Algorithm:
         """The pure functions for one problem."""
         ...
+
+
+def runnable(config: Any, spec: Any, sampling_size: int, num_cells: int = 1024) -> str | None:
+    """``None`` if ``config`` can run on the task of ``spec`` at ``S`` and ``C``, else the reason.
+
+    The one check of a combination before anything is built: the demo, a sweep's expansion and
+    :func:`uqd_algos.compose.build` ask it. A combination cannot run when the config takes the
+    task's preference (``needs_task_preference``) and the task declares none, or when its budget
+    is undefined at this sampling size (docs/methodology.md: Sampling size and batch size).
+
+    Args:
+        config: An algorithm config (:class:`AlgorithmConfig`).
+        spec: The task's :class:`~uqd_envs.TaskSpec` (its ``id`` and ``preference``).
+        sampling_size: ``S``.
+        num_cells: ``C``.
+
+    Returns:
+        ``None``, or a sentence whose subject is the config's name: ``"NAME needs a preference,
+        which TASK does not declare"``, or the message of the ``ValueError`` of
+        ``config.budget(S, C)``.
+
+    Raises:
+        TypeError: If ``sampling_size`` or ``num_cells`` is not an int (from the budget).
+    """
+    return _unrunnable(config, spec.preference, spec.id, sampling_size, num_cells)
+
+
+def _unrunnable(
+    config: Any,
+    preference: tuple[float, float] | None,
+    task: str,
+    sampling_size: int,
+    num_cells: int,
+    hint: str = "",
+) -> str | None:
+    """:func:`runnable` for a task named ``task`` with this ``preference``.
+
+    ``hint`` follows the reason that the task declares no preference.
+    """
+    if preference is None and getattr(config, "needs_task_preference", False):
+        return f"{config.name} needs a preference, which {task} does not declare{hint}"
+    try:
+        config.budget(sampling_size, num_cells)
+    except ValueError as error:
+        return str(error)
+    return None
 
 
 def check_sampling_size_int(sampling_size: Any, minimum: int = 0) -> int:
