@@ -12,19 +12,30 @@ sizes, or a test session, gets there: the physics tasks take hundreds of regions
 limit (:data:`DEFAULT_FRACTION`), it drops every compiled program (JAX's caches and those
 registered with :func:`register_cache`, such as the runner's ahead-of-time executables), so that
 the next compilations start afresh instead of crashing. Programs are then compiled again on
-their next use; results never change. The runner calls it before each compilation of its own, and
-:func:`uqd_envs.metrics.reevaluate` before it re-evaluates.
+their next use; results never change. :func:`compiled` calls it before each compilation of its
+own, and :func:`uqd_envs.metrics.reevaluate` before it re-evaluates.
+
+:func:`compiled` is the ahead-of-time compile cache with the compile seconds: the task's compiled
+evaluation (:mod:`uqd_envs.evaluation`) and the runner (``uqd_algos.executables.compiled``, the
+same function) compile every program ahead of their clocks through it (docs/methodology.md: Run
+loop and log points), so a process compiles a program once, whichever run, algorithm, sweep or
+re-evaluation asks for it again.
 """
 
 from __future__ import annotations
 
+import collections
 import gc
+import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 __all__ = [
+    "CAPACITY",
     "DEFAULT_FRACTION",
     "clear",
+    "compiled",
     "mapping_count",
     "mapping_limit",
     "register_cache",
@@ -97,3 +108,39 @@ def release_if_crowded(fraction: float = DEFAULT_FRACTION) -> bool:
         return False
     clear()
     return True
+
+
+CAPACITY = 256
+"""Ahead-of-time executables :func:`compiled` keeps (the most recently used)."""
+
+_EXECUTABLES: collections.OrderedDict = collections.OrderedDict()
+register_cache(_EXECUTABLES.clear)
+
+
+def compiled(function: Any, *args: Any) -> tuple[Callable, float]:
+    """``function`` (jitted) compiled ahead of time for the shapes of ``args``, and the seconds.
+
+    The executables are kept per function and input signature (at most :data:`CAPACITY`).
+
+    Args:
+        function: A jitted function.
+        *args: Arrays or ``jax.ShapeDtypeStruct``s (any pytree) of its inputs.
+
+    Returns:
+        The executable, and the seconds its compilation took (0 when it was cached).
+    """
+    import jax
+
+    leaves, tree = jax.tree_util.tree_flatten(args)
+    signature = (function, tree, tuple((leaf.shape, str(leaf.dtype)) for leaf in leaves))
+    if signature in _EXECUTABLES:
+        _EXECUTABLES.move_to_end(signature)
+        return _EXECUTABLES[signature], 0.0
+    release_if_crowded()  # (a process near its memory-mapping limit)
+    start = time.perf_counter()
+    executable = function.lower(*args).compile()
+    seconds = time.perf_counter() - start
+    _EXECUTABLES[signature] = executable
+    if len(_EXECUTABLES) > CAPACITY:
+        _EXECUTABLES.popitem(last=False)
+    return executable, seconds

@@ -46,7 +46,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from uqd_envs import _validation, sharding
+from uqd_envs import _validation, evaluation, sharding
 from uqd_envs.spec import TaskSpec
 
 __all__ = [
@@ -294,6 +294,29 @@ class Task:
         simulated, simulation_keys, outcome_keys = self._inputs_stage(params, keys)
         fitness, descriptor = self._simulate_stage(simulated, simulation_keys)
         return self._outcome_stage(outcome_keys, params, fitness, descriptor)
+
+    def compiled_evaluation(self, rows: int, key: Any) -> tuple[Callable, float]:
+        """The compiled, masked, keyed evaluation of requests of ``rows`` rows.
+
+        See :func:`uqd_envs.evaluation.compiled_evaluation`: ``evaluate(genotypes (R, G),
+        mask (R,), key) -> (fitness (R,), descriptors (R, d))``, ``key`` split into one key per
+        row, padding rows (``mask`` false) with fitness ``-inf``; compiled here, ahead of any
+        clock, once per process for each row count.
+
+        Args:
+            rows: ``R``.
+            key: A key of the kind ``evaluate`` will be given (only its shape and dtype are
+                read; a ``jax.ShapeDtypeStruct`` will do).
+
+        Returns:
+            ``evaluate`` and the seconds its compilation took.
+
+        Raises:
+            TypeError: If ``rows`` is not an integer.
+            ValueError: If ``rows`` is negative.
+        """
+        rows = _validation.check_int("rows", rows, minimum=0)
+        return evaluation.compiled_evaluation(self, rows, key)
 
     @property
     def evaluate_fn(self) -> Callable[[jax.Array, jax.Array], tuple[jax.Array, jax.Array]]:
