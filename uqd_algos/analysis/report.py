@@ -35,13 +35,11 @@ Time to convergence is only comparable between runs on the same hardware.
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from uqd_algos.analysis import plots
+from uqd_algos.analysis.report_figures import Figures, task_figures
 from uqd_algos.analysis.results import (
     SUMMARY_FIELDS,
     RunRecord,
@@ -110,26 +108,67 @@ def _general_markdown(rows: Sequence[dict]) -> str:
         "For each task, metric and pair of algorithms, the largest Bonferroni-corrected p of the "
         'sampling sizes both ran at (the paper\'s "general" p-value): below 0.05, the '
         "difference is significant at every one of them. Pairs with `p < 0.05` are in bold.",
+        *_family_tables(
+            rows,
+            ("task", "backend", "metric"),
+            _general_heading,
+            ("a", "b", "sampling sizes", "p"),
+            _general_cells,
+        ),
     ]
-    fields = ("task", "backend", "metric")
-    for family in sorted({tuple(r[f] for f in fields) for r in rows}):
-        task, backend, metric = family
+    return "\n".join(lines) + "\n"
+
+
+def _general_heading(family: tuple, members: Sequence[dict]) -> str:
+    task, backend, metric = family
+    return f"## {task} ({backend}), {metric}"
+
+
+def _general_cells(row: dict) -> list[str]:
+    return [row["a"], row["b"], row["sampling_sizes"], _bold_if_significant(row["p_general"])]
+
+
+def _family_tables(
+    rows: Sequence[dict],
+    fields: Sequence[str],
+    heading: Callable[[tuple, Sequence[dict]], str],
+    columns: Sequence[str],
+    cells: Callable[[dict], Sequence[Any]],
+) -> list[str]:
+    """Markdown lines: per family (the rows that share ``fields``, sorted), a table.
+
+    Args:
+        rows: The table rows.
+        fields: The fields that name a family.
+        heading: ``(family, its rows) -> its section's heading``.
+        columns: The tables' column names.
+        cells: ``row -> its cells``.
+    """
+    lines = []
+    families = sorted({tuple(r[f] for f in fields) for r in rows})
+    for family in families:
+        members = [r for r in rows if tuple(r[f] for f in fields) == family]
         lines += [
             "",
-            f"## {task} ({backend}), {metric}",
+            heading(family, members),
             "",
-            "| a | b | sampling sizes | p |",
-            "|---|---|---|---|",
+            _table_line(columns),
+            "|" + "---|" * len(columns),
         ]
-        for r in (r for r in rows if tuple(r[f] for f in fields) == family):
-            mark = "**" if r["p_general"] < 0.05 else ""
-            lines.append(
-                f"| {r['a']} | {r['b']} | {r['sampling_sizes']} | "
-                f"{mark}{_format(r['p_general'])}{mark} |"
-            )
-    if not rows:
+        lines += [_table_line(cells(r)) for r in members]
+    if not families:
         lines += ["", "No family has two algorithms with at least two replications each."]
-    return "\n".join(lines) + "\n"
+    return lines
+
+
+def _table_line(cells: Sequence[Any]) -> str:
+    """One row of a markdown table."""
+    return "| " + " | ".join(str(cell) for cell in cells) + " |"
+
+
+def _bold_if_significant(p: float) -> str:
+    mark = "**" if p < 0.05 else ""
+    return f"{mark}{_format(p)}{mark}"
 
 
 def _format(value: float) -> str:
@@ -182,7 +221,7 @@ def _summary_markdown(records: Sequence[dict], left_out: str = "", options: str 
         "",
     ]
     header = ["task", "backend", "algorithm", "S", "runs", *COMPARED_METRICS, "rank"]
-    lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += [_table_line(header), "|" + "---|" * len(header)]
     fields = ("task", "backend", "label", "sampling_size")
     groups: dict[tuple, list[dict]] = {}
     for record in records:
@@ -199,7 +238,7 @@ def _summary_markdown(records: Sequence[dict], left_out: str = "", options: str 
             cells.append(f"{_format(median)} [{_format(q1)}, {_format(q3)}]")
         rivals = [m for k, m in medians.items() if (k[0], k[1], k[3]) == (task, backend, size)]
         cells.append(str(1 + sum(m > medians[key] for m in rivals)))  # ties share a place
-        lines.append("| " + " | ".join(cells) + " |")
+        lines.append(_table_line(cells))
     return "\n".join(lines) + "\n"
 
 
@@ -230,80 +269,31 @@ def _wilcoxon_markdown(tests: Sequence[dict]) -> str:
         "",
         "A family is one task, backend, sampling size and metric; `p_adj = min(1, m p)` with "
         "`m` its number of pairs. Pairs with `p_adj < 0.05` are in bold.",
+        *_family_tables(
+            tests,
+            ("task", "backend", "sampling_size", "metric"),
+            _wilcoxon_heading,
+            ("a", "b", "median a", "median b", "p", "p_adj"),
+            _wilcoxon_cells,
+        ),
     ]
-    fields = ("task", "backend", "sampling_size", "metric")
-    families = sorted({tuple(t[f] for f in fields) for t in tests})
-    for family in families:
-        rows = [t for t in tests if tuple(t[f] for f in fields) == family]
-        task, backend, size, metric = family
-        lines += [
-            "",
-            f"## {task} ({backend}), S = {size}, {metric} (m = {rows[0]['family_size']})",
-            "",
-            "| a | b | median a | median b | p | p_adj |",
-            "|---|---|---|---|---|---|",
-        ]
-        for t in rows:
-            mark = "**" if t["p_bonferroni"] < 0.05 else ""
-            lines.append(
-                f"| {t['a']} | {t['b']} | {_format(t['median_a'])} | {_format(t['median_b'])} "
-                f"| {_format(t['p'])} | {mark}{_format(t['p_bonferroni'])}{mark} |"
-            )
-    if not families:
-        lines += ["", "No family has two algorithms with at least two replications each."]
     return "\n".join(lines) + "\n"
 
 
-def _chosen_runs(runs: Sequence[RunRecord], task: str, backend: str):
-    """Per algorithm label, its run at the largest sampling size with the lowest seed."""
-    mine = [r for r in runs if (r.spec.task, r.backend) == (task, backend)]
-    largest = max(r.spec.sampling_size for r in mine)
-    chosen: dict[str, RunRecord] = {}
-    for run in sorted(mine, key=lambda r: r.spec.seed):
-        if run.spec.sampling_size == largest:
-            chosen.setdefault(run.spec.label, run)
-    return largest, dict(sorted(chosen.items()))
+def _wilcoxon_heading(family: tuple, members: Sequence[dict]) -> str:
+    task, backend, size, metric = family
+    return f"## {task} ({backend}), S = {size}, {metric} (m = {members[0]['family_size']})"
 
 
-def _archive_panels(runs: Sequence[RunRecord], task: str, backend: str, field: str):
-    largest, chosen = _chosen_runs(runs, task, backend)
-    panels = []
-    for label, run in chosen.items():
-        arrays = run.arrays("centroids", field)
-        panels.append((label, arrays["centroids"], arrays[field]))
-    return largest, panels
-
-
-def _reproducibility_panels(runs, pools, task: str, backend: str, field: str):
-    """The per-cell RS (or FRS) archive of each chosen run, from its pool."""
-    largest, chosen = _chosen_runs(runs, task, backend)
-    panels = []
-    for label, run in chosen.items():
-        pool = next(p for p in pools if run.store.run_id in p.run_ids)
-        row = pool.run_ids.index(run.store.run_id)
-        panels.append((label, pool.centroids, getattr(pool, field)[row]))
-    return largest, panels
-
-
-def _max_std_panels(runs, pools, task: str, backend: str, field: str):
-    """Per algorithm, each cell's largest std over all its runs; then ``V_max`` per pool."""
-    labels = {r.store.run_id: r.spec.label for r in runs}
-    panels = []
-    mine = [p for p in pools if p.pool[:2] == (task, backend)]
-    for pool in mine:
-        values = getattr(pool, field)
-        for label in sorted({labels[i] for i in pool.run_ids}):
-            rows = [k for k, i in enumerate(pool.run_ids) if labels[i] == label]
-            filled = ~np.isnan(values[rows])
-            top = np.max(np.where(filled, values[rows], -np.inf), axis=0)
-            panels.append((label, pool.centroids, np.where(np.any(filled, 0), top, np.nan)))
-        suffix = f" ({pool.pool[2]} cells)" if len(mine) > 1 else ""
-        pooled = getattr(pool, "max_" + field)
-        filled = np.any(~np.isnan(values), axis=0)
-        panels.append(
-            (f"all runs: V_max{suffix}", pool.centroids, np.where(filled, pooled, np.nan))
-        )
-    return panels
+def _wilcoxon_cells(test: dict) -> list[str]:
+    return [
+        test["a"],
+        test["b"],
+        _format(test["median_a"]),
+        _format(test["median_b"]),
+        _format(test["p"]),
+        _bold_if_significant(test["p_bonferroni"]),
+    ]
 
 
 def left_out_runs(root: str | os.PathLike, runs: Sequence[RunRecord] | None = None) -> str:
@@ -370,8 +360,6 @@ def write_report(
     Raises:
         FileNotFoundError: If ``root`` holds no finished run.
     """
-    import uqd_envs
-
     runs = load_runs(root) if runs is None else runs
     if not runs:
         why = left_out_runs(root, runs)
@@ -382,87 +370,25 @@ def write_report(
     out.mkdir(parents=True, exist_ok=True)
     pools = pool_archives(runs)
     records = summarise(runs, pools=pools)
+    written = _write_tables(out, records, left_out_runs(root, runs), _task_options(runs))
+    for task, backends in _backends(records).items():
+        for backend in backends:
+            # a task on several backends: one set of figures per backend, never pooled
+            figures = Figures.of(out, task, backend, several=len(backends) > 1)
+            mine = [r for r in records if (r["task"], r["backend"]) == (task, backend)]
+            written += task_figures(figures, mine, runs, pools)
+    return written
+
+
+def _write_tables(out: Path, records: Sequence[dict], left_out: str, options: str) -> list[Path]:
+    """Writes ``summary``, ``wilcoxon`` and ``wilcoxon_general``, each as ``.csv`` and ``.md``."""
     tests = _wilcoxon(records)
     general = _general(tests)
-    written = [
+    return [
         write_csv(out / "summary.csv", SUMMARY_FIELDS, records),
-        write_text(
-            out / "summary.md",
-            _summary_markdown(records, left_out_runs(root, runs), _task_options(runs)),
-        ),
+        write_text(out / "summary.md", _summary_markdown(records, left_out, options)),
         write_csv(out / "wilcoxon.csv", _WILCOXON_FIELDS, tests),
         write_text(out / "wilcoxon.md", _wilcoxon_markdown(tests)),
         write_csv(out / "wilcoxon_general.csv", _GENERAL_FIELDS, general),
         write_text(out / "wilcoxon_general.md", _general_markdown(general)),
     ]
-    for task, backends in _backends(records).items():
-        for backend in backends:
-            # a task on several backends: one set of figures per backend, never pooled
-            several = len(backends) > 1
-            name = (f"{task}_{backend}" if several else task).replace("/", "_")
-            title = f"{task} ({backend})" if several else task
-            mine = [r for r in records if (r["task"], r["backend"]) == (task, backend)]
-            written.append(plots.pareto_plot(mine, task, out / f"pareto_{name}.png", title=title))
-            # the best-solution series exists for runs stored since it was logged
-            best = [r for r in mine if np.isfinite(r["best_time_to_convergence_s"])]
-            if best:
-                written.append(
-                    plots.pareto_plot(
-                        best,
-                        task,
-                        out / f"pareto_best_{name}.png",
-                        title=f"{title}, best solution of each cell",
-                        quality="best_corrected_qd_score",
-                        time_field="best_time_to_convergence_s",
-                        quality_label="corrected QD-Score of the best solutions",
-                    )
-                )
-            written.append(
-                plots.tradeoff_plot(mine, task, out / f"tradeoff_{name}.png", title=title)
-            )
-            written.append(
-                plots.metric_vs_sampling_size(
-                    mine,
-                    task,
-                    [
-                        ("qd_score_loss", "QD-Score loss (%)", 100.0),
-                        ("reproducibility_score", "Reproducibility-Score", 1.0),
-                        ("fitness_reproducibility_score", "Fitness-Reproducibility-Score", 1.0),
-                    ],
-                    out / f"vs_sampling_size_{name}.png",
-                    title=title,
-                )
-            )
-            bounds = uqd_envs.get_spec(task).descriptor_bounds
-            if np.asarray(bounds[0]).size != 2:
-                continue  # the heatmaps are for 2-D descriptors
-            figures = []
-            for field, stem, colour in (
-                ("corrected_fitness", "archives", "corrected fitness"),
-                ("descriptor_std", "descriptor_std", "descriptor std"),
-            ):
-                size, panels = _archive_panels(runs, task, backend, field)
-                figures.append((panels, stem, f"S = {size}: {colour}", colour))
-            for field, stem, colour in (
-                ("reproducibility", "reproducibility", "per-cell RS, 1 - v / V_max"),
-                ("fitness_reproducibility", "fitness_reproducibility", "per-cell FRS"),
-            ):
-                size, panels = _reproducibility_panels(runs, pools, task, backend, field)
-                figures.append((panels, stem, f"S = {size}: {colour}", colour))
-            for field, colour in (
-                ("descriptor_std", "largest descriptor std"),
-                ("fitness_std", "largest fitness std"),
-            ):
-                panels = _max_std_panels(runs, pools, task, backend, field)
-                figures.append((panels, f"max_{field}", f"every run: {colour}", colour))
-            for panels, stem, subtitle, colour in figures:
-                written.append(
-                    plots.archive_heatmaps(
-                        panels,
-                        bounds,
-                        out / f"{stem}_{name}.png",
-                        title=f"{title}, {subtitle}",
-                        colour_label=colour,
-                    )
-                )
-    return written
