@@ -9,7 +9,8 @@ import uqd_algos
 import uqd_envs
 from tests.algos.recording import check_sample_means, recording_evaluator
 from tests.algos.stores import numbered_candidates, numbered_store, one_slot_store
-from uqd_algos.compose import Composition, _mean_pairwise_distance, _modal_cells
+from uqd_algos.compose import Composition
+from uqd_algos.compose.estimation import mean_pairwise_distance, modal_cells
 from uqd_algos.core import Problem
 from uqd_algos.modules import estimates, insertion
 from uqd_algos.modules.extraction import Extraction, extract
@@ -172,13 +173,13 @@ def test_extract_map_elites_keeps_the_means_of_the_last_e_samples():
 
 def test_modal_cell_ties_go_to_the_smallest_index():
     cells = jnp.asarray([[3, 1, 3, 1, 2], [4, 4, 0, 0, 0], [7, 6, 5, 8, 9]], jnp.int32)
-    np.testing.assert_array_equal(_modal_cells(cells), [1, 0, 5])
+    np.testing.assert_array_equal(modal_cells(cells), [1, 0, 5])
 
 
 def test_spread_is_the_mean_pairwise_distance():
     points = jnp.asarray([[[0.0, 0.0], [3.0, 0.0], [0.0, 4.0]]])  # distances 3, 4 and 5
-    np.testing.assert_allclose(_mean_pairwise_distance(points), [4.0], rtol=1e-6)
-    np.testing.assert_array_equal(_mean_pairwise_distance(points[:, :1]), [0.0])
+    np.testing.assert_allclose(mean_pairwise_distance(points), [4.0], rtol=1e-6)
+    np.testing.assert_array_equal(mean_pairwise_distance(points[:, :1]), [0.0])
 
 
 def _low_spread_store(fitness, spread):
