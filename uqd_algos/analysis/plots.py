@@ -93,6 +93,46 @@ def pareto_plot(
     """
     plt = _pyplot()
     rows = [r for r in records if r["task"] == task]
+    points, median_time, percent, unit = _pareto_points(rows, quality, time_field)
+    front = pareto_front(percent, median_time)
+    colours = _colours(sorted({p[0] for p in points}))
+    sizes = sorted({p[1] for p in points})
+    areas = {size: 30 + 40 * sizes.index(size) for size in sizes}
+    figure, axis = plt.subplots(figsize=(7, 5))
+    for (label, size), x, y, on_front in zip(points, median_time, percent, front, strict=True):
+        axis.scatter(
+            x,
+            y,
+            s=areas[size],
+            color=colours[label],
+            edgecolors="black" if on_front else "none",
+            linewidths=1.5,
+            zorder=3,
+        )
+    order = np.argsort(median_time[front])
+    axis.step(median_time[front][order], percent[front][order], where="post", color="0.4")
+    return _legend_and_save(
+        plt,
+        figure,
+        axis,
+        path,
+        colours=colours,
+        areas=areas,
+        xlabel=f"time to convergence ({unit}, median; algorithm clock, compilation excluded)",
+        ylabel=f"{quality_label} (% of the best median)",
+        title=f"{title or task}: Pareto front outlined",
+    )
+
+
+def _pareto_points(
+    rows: Sequence[Mapping[str, Any]], quality: str, time_field: str
+) -> tuple[list[tuple], np.ndarray, np.ndarray, str]:
+    """The Pareto plot's points: per (label, sampling size), the medians over replications.
+
+    Returns:
+        The sorted ``(label, sampling size)`` points, their median times ``(P,)`` in ``unit``,
+        their median qualities ``(P,)`` in % of the largest absolute median, and ``unit``.
+    """
     qd = group_values(rows, ("label", "sampling_size"), quality)
     time = group_values(rows, ("label", "sampling_size"), time_field)
     points = sorted(qd)
@@ -102,30 +142,41 @@ def pareto_plot(
     median_time = np.array(median_seconds) / length
     best = np.max(np.abs(median_qd)) if len(points) else 1.0
     percent = 100.0 * median_qd / (best if best > 0 else 1.0)
-    front = pareto_front(percent, median_time)
-    labels = sorted({p[0] for p in points})
-    colours = _colours(labels)
-    sizes = sorted({p[1] for p in points})
-    figure, axis = plt.subplots(figsize=(7, 5))
-    for (label, size), x, y, on_front in zip(points, median_time, percent, front, strict=True):
-        axis.scatter(
-            x,
-            y,
-            s=30 + 40 * sizes.index(size),
-            color=colours[label],
-            edgecolors="black" if on_front else "none",
-            linewidths=1.5,
-            zorder=3,
-        )
-    order = np.argsort(median_time[front])
-    axis.step(median_time[front][order], percent[front][order], where="post", color="0.4")
-    for label in labels:
-        axis.scatter([], [], color=colours[label], label=label)
-    for size in sizes:
-        axis.scatter([], [], s=30 + 40 * sizes.index(size), color="0.6", label=f"S = {size}")
-    axis.set_xlabel(f"time to convergence ({unit}, median; algorithm clock, compilation excluded)")
-    axis.set_ylabel(f"{quality_label} (% of the best median)")
-    axis.set_title(f"{title or task}: Pareto front outlined")
+    return points, median_time, percent, unit
+
+
+def _legend_and_save(
+    plt,
+    figure,
+    axis,
+    path: Path,
+    *,
+    colours: Mapping[str, Any],
+    areas: Mapping[int, float],
+    xlabel: str,
+    ylabel: str,
+    title: str,
+) -> Path:
+    """Labels a one-axis figure, gives it a legend of its colours and sizes, and saves it.
+
+    Args:
+        plt: ``matplotlib.pyplot``.
+        figure: The figure, closed once saved.
+        axis: Its axis.
+        path: The figure's file.
+        colours: ``label -> colour``, in the legend's order.
+        areas: ``sampling size -> marker area`` (points squared), in the legend's order.
+        xlabel: The x axis's label.
+        ylabel: The y axis's label.
+        title: The axis's title.
+    """
+    for label, colour in colours.items():
+        axis.scatter([], [], color=colour, label=label)
+    for size, area in areas.items():
+        axis.scatter([], [], s=area, color="0.6", label=f"S = {size}")
+    axis.set_xlabel(xlabel)
+    axis.set_ylabel(ylabel)
+    axis.set_title(title)
     axis.legend(fontsize=7, loc="best")
     figure.tight_layout()
     figure.savefig(path, dpi=110)
@@ -153,42 +204,49 @@ def tradeoff_plot(
     rows = [r for r in records if r["task"] == task]
     fitness = group_values(rows, ("label", "sampling_size"), "mean_corrected_fitness")
     reproducibility = group_values(rows, ("label", "sampling_size"), "archive_reproducibility")
-    labels = sorted({key[0] for key in fitness})
-    colours = _colours(labels)
+    colours = _colours(sorted({key[0] for key in fitness}))
     sizes = sorted({key[1] for key in fitness})
+    markers = {size: 4 + 2 * sizes.index(size) for size in sizes}
     figure, axis = plt.subplots(figsize=(7, 5))
     for key in sorted(fitness):
-        x = np.asarray(reproducibility[key], float)
-        y = np.asarray(fitness[key], float)
-        kept = np.isfinite(x) & np.isfinite(y)
-        if not kept.any():
+        kept = _quartile_bars(reproducibility[key], fitness[key])
+        if kept is None:
             continue
-        (x_low, x_mid, x_high), (y_low, y_mid, y_high) = (
-            np.percentile(v[kept], [25, 50, 75]) for v in (x, y)
-        )
+        (x_low, x_mid, x_high), (y_low, y_mid, y_high) = kept
         axis.errorbar(
             x_mid,
             y_mid,
             xerr=[[x_mid - x_low], [x_high - x_mid]],
             yerr=[[y_mid - y_low], [y_high - y_mid]],
             fmt="o",
-            markersize=4 + 2 * sizes.index(key[1]),
+            markersize=markers[key[1]],
             color=colours[key[0]],
             elinewidth=0.8,
             zorder=3,
         )
-    for label in labels:
-        axis.scatter([], [], color=colours[label], label=label)
-    for size in sizes:
-        axis.scatter([], [], s=(4 + 2 * sizes.index(size)) ** 2, color="0.6", label=f"S = {size}")
-    axis.set_xlabel("reproducibility: - mean descriptor std of the archive (median, quartiles)")
-    axis.set_ylabel("mean corrected fitness of the archive (median, quartiles)")
-    axis.set_title(f"{title or task}: performance against reproducibility")
-    axis.legend(fontsize=7, loc="best")
-    figure.tight_layout()
-    figure.savefig(path, dpi=110)
-    plt.close(figure)
-    return path
+    return _legend_and_save(
+        plt,
+        figure,
+        axis,
+        path,
+        colours=colours,
+        areas={size: marker**2 for size, marker in markers.items()},
+        xlabel="reproducibility: - mean descriptor std of the archive (median, quartiles)",
+        ylabel="mean corrected fitness of the archive (median, quartiles)",
+        title=f"{title or task}: performance against reproducibility",
+    )
+
+
+def _quartile_bars(x: Sequence[float], y: Sequence[float]):
+    """The quartiles ``(q1, median, q3)`` of ``x`` and of ``y``, or ``None``.
+
+    Only the pairs where both are finite count; ``None`` where there is none.
+    """
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    kept = np.isfinite(x) & np.isfinite(y)
+    if not kept.any():
+        return None
+    return tuple(np.percentile(v[kept], [25, 50, 75]) for v in (x, y))
 
 
 def metric_vs_sampling_size(
