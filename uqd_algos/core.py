@@ -198,23 +198,20 @@ def runnable(config: Any, spec: Any, sampling_size: int, num_cells: int = 1024) 
     Raises:
         TypeError: If ``sampling_size`` or ``num_cells`` is not an int (from the budget).
     """
-    return _unrunnable(config, spec.preference, spec.id, sampling_size, num_cells)
+    refusal = f"{config.name} needs a preference, which {spec.id} does not declare"
+    return _unrunnable(config, spec.preference, sampling_size, num_cells, refusal)
 
 
 def _unrunnable(
     config: Any,
     preference: tuple[float, float] | None,
-    task: str,
     sampling_size: int,
     num_cells: int,
-    hint: str = "",
+    refusal: str,
 ) -> str | None:
-    """:func:`runnable` for a task named ``task`` with this ``preference``.
-
-    ``hint`` follows the reason that the task declares no preference.
-    """
+    """:func:`runnable` for a task of this ``preference``; ``refusal`` if it lacks one."""
     if preference is None and getattr(config, "needs_task_preference", False):
-        return f"{config.name} needs a preference, which {task} does not declare{hint}"
+        return refusal
     try:
         config.budget(sampling_size, num_cells)
     except ValueError as error:

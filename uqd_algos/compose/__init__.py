@@ -59,8 +59,6 @@ __all__ = [
     "make_plan",
 ]
 
-_PREFERENCE_HINT = " (TaskSpec.preference); give the algorithm its own (preference=...)"
-
 
 def build(config: Any, problem: Problem) -> Algorithm:
     """The pure functions of ``config.composition`` for one problem.
@@ -74,18 +72,17 @@ def build(config: Any, problem: Problem) -> Algorithm:
             algorithm is undefined at ``problem.sampling_size``, or it takes a preference that
             neither it nor the task gives.
     """
+    composition: Composition = config.composition
+    budget = config.budget(problem.sampling_size, problem.num_cells)  # raises for an undefined S
+    refusal = (
+        f"{config.name} needs a preference (delta_f, delta_r): the task declares none "
+        "(TaskSpec.preference); give the algorithm its own (preference=...)"
+    )
     reason = _unrunnable(
-        config,
-        problem.preference,
-        "the task",
-        problem.sampling_size,
-        problem.num_cells,
-        _PREFERENCE_HINT,
+        config, problem.preference, problem.sampling_size, problem.num_cells, refusal
     )
     if reason is not None:
         raise ValueError(reason)
-    composition: Composition = config.composition
-    budget = config.budget(problem.sampling_size, problem.num_cells)
     plan = make_plan(composition, problem, budget)
     return Algorithm(
         name=config.name,
