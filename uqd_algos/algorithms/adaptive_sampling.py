@@ -57,111 +57,34 @@ depth rule.
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple
+import functools
 
 import jax
 import jax.numpy as jnp
 
 from uqd_algos import containers
-from uqd_algos.containers import Candidates, CellStore
-from uqd_algos.core import (
-    Algorithm,
-    Budget,
-    Problem,
-    Request,
-    check_int,
-    check_sampling_size,
+from uqd_algos.algorithms import adaptive_sampling_steps as steps
+from uqd_algos.algorithms.adaptive_sampling_steps import (
+    IDLE,
+    MEMBER,
+    NEW,
+    SETTLE,
+    SUBJECT,
+    AdaptivePlan,
+    AdaptiveState,
+    Subjects,
+    Undo,
 )
+from uqd_algos.containers import Candidates, CellStore
+from uqd_algos.core import Algorithm, Budget, Problem, Request, check_int, check_sampling_size
 from uqd_algos.modules import insertion, selection, variation
 from uqd_envs import archive
 from uqd_envs.archive import CellLookup
 
 __all__ = ["AdaptiveSamplingConfig", "AdaptiveState"]
 
-# what the next round evaluates
-SETTLE, NEW, SUBJECT, MEMBER, IDLE = 0, 1, 2, 3, 4
-# where a solution under consideration stands: step 1 next, or step 3 next
-CHECK, RESUME = 0, 1
 
-
-class Subjects(NamedTuple):
-    """The stack of solutions under consideration (the top one is worked on).
-
-    Attributes:
-        genotypes: float32 ``(K, G)``.
-        fitness: float32 ``(K,)`` mean fitness.
-        descriptors: float32 ``(K, d)`` mean descriptor.
-        counts: int32 ``(K,)`` samples behind the means.
-        cells: int32 ``(K,)`` the cell each competes for (set at step 1).
-        stages: int32 ``(K,)`` ``CHECK`` or ``RESUME``.
-        size: int32 entries in use.
-    """
-
-    genotypes: jax.Array
-    fitness: jax.Array
-    descriptors: jax.Array
-    counts: jax.Array
-    cells: jax.Array
-    stages: jax.Array
-    size: jax.Array
-
-
-class Undo(NamedTuple):
-    """What a rollback needs: the original rows of the cells the current candidate changed.
-
-    Attributes:
-        cells: int32 ``(U,)`` the logged cells (out of range where unused).
-        rows: The logged rows, a store of ``U`` cells.
-        size: int32 logged rows.
-    """
-
-    cells: jax.Array
-    rows: CellStore
-    size: jax.Array
-
-
-class AdaptiveState(NamedTuple):
-    """Archive, the generation's offspring and the consideration in progress.
-
-    Attributes:
-        store: The cell store (sorted best first in each cell).
-        lookup: Centroids and bucket grid.
-        generation: int32 generations done.
-        evaluations: int32 evaluations used so far.
-        round: int32 rounds done in the current generation.
-        spent: int32 evaluations spent in the current generation.
-        offspring: float32 ``(S, G)`` the current generation's offspring.
-        next_offspring: int32 index of the next offspring to consider.
-        pending: int32 what the next round evaluates (``NEW``, ``SUBJECT``, ``MEMBER`` or
-            ``IDLE`` once the generation's budget is spent).
-        subjects: The solutions under consideration.
-        member: int32 the slot of the cell member evaluated next (during a cell re-evaluation).
-        member_fitness: float32 ``(D,)`` the cell members' new samples.
-        member_descriptors: float32 ``(D, d)``.
-        undo: The rows the current candidate changed, as they were before it (for a rollback).
-        rollbacks: int32 candidates rolled back (one per generation at most).
-        dropped: int32 drifted members dropped because the stack was full.
-    """
-
-    store: CellStore
-    lookup: CellLookup
-    generation: jax.Array
-    evaluations: jax.Array
-    round: jax.Array
-    spent: jax.Array
-    offspring: jax.Array
-    next_offspring: jax.Array
-    pending: jax.Array
-    subjects: Subjects
-    member: jax.Array
-    member_fitness: jax.Array
-    member_descriptors: jax.Array
-    undo: Undo
-    rollbacks: jax.Array
-    dropped: jax.Array
-
-
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class AdaptiveSamplingConfig:
     """Adaptive-sampling.
 
@@ -192,385 +115,174 @@ class AdaptiveSamplingConfig:
         """``S`` rounds of at most one evaluation per generation; ``S`` offspring."""
         del num_cells
         check_sampling_size(self.name, sampling_size, 0, 1)
-        return Budget(sampling_size, sampling_size, sampling_size, sampling_size, 1, sampling_size)
+        return Budget(
+            sampling_size=sampling_size,
+            batch_size=sampling_size,
+            init_batch_size=sampling_size,
+            evaluations_per_generation=sampling_size,
+            request_size=1,
+            requests_per_generation=sampling_size,
+        )
 
     def build(self, problem: Problem) -> Algorithm:
         """The pure functions for one problem."""
         budget = self.budget(problem.sampling_size, problem.num_cells)
-        size = problem.sampling_size
-        depth = self.depth
-        most = self.max_samples_per_solution
-        capacity = 1 + depth * self.max_drift_depth
-        logged = 2 * capacity  # cells a candidate can change (undo log rows) before a rollback
-        worst = depth - 1
-        no_cell = problem.num_cells  # an out-of-range cell: insertion drops it
+        capacity = 1 + self.depth * self.max_drift_depth
+        plan = AdaptivePlan(
+            size=problem.sampling_size,
+            depth=self.depth,
+            most=self.max_samples_per_solution,
+            capacity=capacity,
+            logged=2 * capacity,
+            num_cells=problem.num_cells,
+            genotype_size=problem.genotype_size,
+            descriptor_size=problem.descriptor_size,
+            iso_sigma=self.iso_sigma,
+            line_sigma=self.line_sigma,
+        )
+        return Algorithm(
+            name=self.name,
+            config=self,
+            problem=problem,
+            budget=budget,
+            init_request=initial_request,
+            init=functools.partial(init, plan),
+            ask=functools.partial(ask, plan),
+            tell=functools.partial(tell, plan),
+        )
 
-        def emit(key, store):
-            first_key, second_key, variation_key = jax.random.split(key, 3)
-            return variation.isoline_variation(
-                variation_key,
-                selection.select_best(first_key, store, size),
-                selection.select_best(second_key, store, size),
-                iso_sigma=self.iso_sigma,
-                line_sigma=self.line_sigma,
-            )
 
-        def cell_of(descriptor, lookup):
-            return archive.cell_index(descriptor[None], lookup)[0]
+def emit(plan: AdaptivePlan, key: jax.Array, store: CellStore) -> jax.Array:
+    """A generation's ``S`` offspring: Iso+LineDD of uniform filled cells' best slots."""
+    first_key, second_key, variation_key = jax.random.split(key, 3)
+    return variation.isoline_variation(
+        variation_key,
+        selection.select_best(first_key, store, plan.size),
+        selection.select_best(second_key, store, plan.size),
+        iso_sigma=plan.iso_sigma,
+        line_sigma=plan.line_sigma,
+    )
 
-        # -- the stack ------------------------------------------------------------------------
 
-        def push(subjects, genotype, fitness, descriptor, count):
-            i = subjects.size
-            return Subjects(
-                genotypes=subjects.genotypes.at[i].set(genotype),
-                fitness=subjects.fitness.at[i].set(fitness),
-                descriptors=subjects.descriptors.at[i].set(descriptor),
-                counts=subjects.counts.at[i].set(count),
-                cells=subjects.cells.at[i].set(no_cell),
-                stages=subjects.stages.at[i].set(CHECK),
-                size=i + 1,
-            )
+def initial_request(genotypes: jax.Array) -> Request:
+    """The initial population, one evaluation each."""
+    return Request(genotypes, jnp.ones(genotypes.shape[0], bool), None)
 
-        def top(state):
-            i = state.subjects.size - 1
-            s = state.subjects
-            return i, s.genotypes[i], s.fitness[i], s.descriptors[i], s.counts[i], s.cells[i]
 
-        def pop(state):
-            return state._replace(subjects=state.subjects._replace(size=state.subjects.size - 1))
+def _empty_consideration(plan: AdaptivePlan) -> dict:
+    """The stack, the members' samples and the undo log, empty."""
+    capacity, logged, depth = plan.capacity, plan.logged, plan.depth
+    g, d = plan.genotype_size, plan.descriptor_size
+    return {
+        "subjects": Subjects(
+            genotypes=jnp.zeros((capacity, g), jnp.float32),
+            fitness=jnp.zeros(capacity, jnp.float32),
+            descriptors=jnp.zeros((capacity, d), jnp.float32),
+            counts=jnp.zeros(capacity, jnp.int32),
+            cells=jnp.full(capacity, plan.no_cell, jnp.int32),
+            stages=jnp.zeros(capacity, jnp.int32),
+            size=jnp.int32(0),
+        ),
+        "member": jnp.int32(0),
+        "member_fitness": jnp.zeros(depth, jnp.float32),
+        "member_descriptors": jnp.zeros((depth, d), jnp.float32),
+        "undo": Undo(
+            cells=jnp.full(logged, plan.no_cell, jnp.int32),
+            rows=containers.empty_store(logged, depth, g, d),
+            size=jnp.int32(0),
+        ),
+    }
 
-        def insert_into_cell(store, cell, genotype, fitness, descriptor, count):
-            """Elitist depth insertion into one cell (ties keep the incumbents), ``O(D G)``."""
-            _, keep = jax.lax.top_k(jnp.append(store.fitness[cell], fitness), depth)
 
-            def row(values, new):
-                return values.at[cell].set(jnp.concatenate([values[cell], new[None]])[keep])
+def init(
+    plan: AdaptivePlan, key: jax.Array, lookup: CellLookup, request: Request, fitness, descriptors
+) -> AdaptiveState:
+    """The initial population inserted by the elitist depth rule, and the first offspring."""
+    store = insertion.insert_top_depth(
+        containers.empty_store(
+            plan.num_cells, plan.depth, plan.genotype_size, plan.descriptor_size
+        ),
+        archive.cell_index(descriptors, lookup),
+        Candidates(request.genotypes, fitness, descriptors, jnp.ones(fitness.shape, jnp.int32)),
+    )
+    used = jnp.sum(request.mask, dtype=jnp.int32)
+    offspring = emit(plan, key, store)
+    empty = _empty_consideration(plan)
+    state = AdaptiveState(
+        store=store,
+        lookup=lookup,
+        generation=jnp.int32(0),
+        evaluations=used,
+        round=jnp.int32(0),
+        spent=jnp.int32(0),
+        offspring=offspring,
+        next_offspring=jnp.int32(0),
+        pending=jnp.int32(SETTLE),
+        rollbacks=jnp.int32(0),
+        dropped=jnp.int32(0),
+        **empty,
+    )
+    return steps.settle(plan, state)
 
-            return CellStore(
-                genotypes=row(store.genotypes, genotype),
-                fitness=row(store.fitness, fitness),
-                descriptors=row(store.descriptors, descriptor),
-                counts=row(store.counts, count),
-            )
 
-        # -- the undo log -----------------------------------------------------------------------
+def ask(plan: AdaptivePlan, key: jax.Array, state: AdaptiveState) -> Request:
+    """One row: the next offspring, the top solution or the cell member evaluated next."""
+    del key
+    i = jnp.maximum(state.subjects.size - 1, 0)
+    cell = jnp.minimum(state.subjects.cells[i], plan.num_cells - 1)
+    genotype = jnp.select(
+        [state.pending == NEW, state.pending == SUBJECT, state.pending == MEMBER],
+        [
+            state.offspring[jnp.minimum(state.next_offspring, plan.size - 1)],
+            state.subjects.genotypes[i],
+            state.store.genotypes[cell, state.member],
+        ],
+        jnp.zeros(plan.genotype_size, jnp.float32),
+    )
+    mask = state.pending != IDLE
+    return Request(genotype[None], mask[None], None)
 
-        def log(state, cell):
-            """Records ``cell``'s row before the candidate changes it (once per cell)."""
-            undo = state.undo
-            i = jnp.minimum(undo.size, logged - 1)
-            new = ~jnp.any(undo.cells == cell)
-            rows = jax.tree_util.tree_map(
-                lambda r, x: r.at[i].set(jnp.where(new, x[cell], r[i])), undo.rows, state.store
-            )
-            return state._replace(
-                undo=Undo(
-                    cells=undo.cells.at[i].set(jnp.where(new, cell, undo.cells[i])),
-                    rows=rows,
-                    size=undo.size + new.astype(jnp.int32),
-                )
-            )
 
-        def change(state, cell, modify):
-            """``modify(state)`` after logging ``cell``.
+def _next_generation(plan: AdaptivePlan, key: jax.Array, state: AdaptiveState) -> AdaptiveState:
+    """A new generation's offspring and budget.
 
-            A candidate that would change more cells than the log holds is rolled back instead
-            (and the generation ends).
-            """
-            undo = state.undo
-            fits = jnp.any(undo.cells == cell) | (undo.size < logged)
-            return jax.lax.cond(fits, lambda s: modify(log(s, cell)), rollback, state)
+    Every round before the budget is spent spends one evaluation, so after ``S`` rounds the
+    generation is over (``IDLE``): nothing is left half considered.
+    """
+    state = state._replace(
+        generation=state.generation + 1,
+        round=jnp.int32(0),
+        spent=jnp.int32(0),
+        offspring=emit(plan, key, state.store),
+        next_offspring=jnp.int32(0),
+        pending=jnp.int32(SETTLE),
+    )
+    return steps.settle(plan, state)
 
-        def insert_top(state):
-            """Inserts the top solution into its cell, and pops it."""
-            _, genotype, fitness, descriptor, count, cell = top(state)
 
-            def modify(state):
-                store = insert_into_cell(state.store, cell, genotype, fitness, descriptor, count)
-                return pop(state._replace(store=store))
-
-            return change(state, cell, modify)
-
-        def set_stage(state, stage):
-            i = state.subjects.size - 1
-            return state._replace(
-                subjects=state.subjects._replace(stages=state.subjects.stages.at[i].set(stage))
-            )
-
-        def rollback(state):
-            undo = state.undo
-            # unused log entries have an out-of-range cell: the scatter drops them
-            store = jax.tree_util.tree_map(
-                lambda x, rows: x.at[undo.cells].set(rows, mode="drop"), state.store, undo.rows
-            )
-            empty = state.subjects._replace(size=jnp.int32(0))
-            return state._replace(
-                store=store,
-                subjects=empty,
-                pending=jnp.int32(IDLE),
-                rollbacks=state.rollbacks + 1,
-            )
-
-        def spend_or_rollback(state, need, pending):
-            """``pending`` if ``need`` more evaluations fit the generation, else a rollback."""
-            fits = state.spent + need <= size
-            return jax.lax.cond(
-                fits, lambda s: s._replace(pending=jnp.int32(pending)), rollback, state
-            )
-
-        # -- one step of the consideration (no evaluation) --------------------------------------
-
-        def next_candidate(state):
-            fits = state.spent + 1 <= size
-            undo = state.undo._replace(
-                cells=jnp.full(logged, no_cell, jnp.int32), size=jnp.int32(0)
-            )
-            return state._replace(pending=jnp.where(fits, NEW, IDLE).astype(jnp.int32), undo=undo)
-
-        def check(state):
-            """Step 1 and 2 for the top solution."""
-            i, _, fitness, descriptor, _, _ = top(state)
-            cell = cell_of(descriptor, state.lookup)
-            state = state._replace(
-                subjects=state.subjects._replace(cells=state.subjects.cells.at[i].set(cell))
-            )
-            worst_fitness = state.store.fitness[cell, worst]
-            worst_count = state.store.counts[cell, worst]
-            failed = ~jnp.isfinite(fitness) | ~jnp.all(jnp.isfinite(descriptor))
-            reevaluate = (fitness <= worst_fitness) & (worst_count < most)
-            members = state.store.counts[cell] < most
-            first_member = jnp.argmax(members).astype(jnp.int32)
-            branch = jnp.select([failed, worst_count == 0, reevaluate], [0, 1, 2], 3)
-            return jax.lax.switch(
-                branch,
-                [
-                    pop,
-                    insert_top,
-                    lambda s: spend_or_rollback(
-                        set_stage(s, RESUME)._replace(member=first_member),
-                        jnp.sum(members, dtype=jnp.int32),
-                        MEMBER,
-                    ),
-                    lambda s: set_stage(s, RESUME),
-                ],
-                state,
-            )
-
-        def resume(state):
-            """Steps 3 and 4 for the top solution."""
-            _, _, fitness, _, count, cell = top(state)
-            worst_fitness = state.store.fitness[cell, worst]
-            worst_count = state.store.counts[cell, worst]
-            branch = jnp.select(
-                [worst_count == 0, fitness <= worst_fitness, count < worst_count], [0, 1, 2], 0
-            )
-            return jax.lax.switch(
-                branch,
-                [insert_top, pop, lambda s: spend_or_rollback(s, 1, SUBJECT)],
-                state,
-            )
-
-        def step(state):
-            stage = state.subjects.stages[jnp.maximum(state.subjects.size - 1, 0)]
-            branch = jnp.where(state.subjects.size == 0, 0, 1 + stage)
-            return jax.lax.switch(branch, [next_candidate, check, resume], state)
-
-        def settle(state):
-            """Steps until the next round has an evaluation to make (or the budget is spent)."""
-            return jax.lax.while_loop(lambda s: s.pending == SETTLE, step, state)
-
-        # -- the outcome of one evaluation ------------------------------------------------------
-
-        def new_offspring(state, fitness, descriptor):
-            genotype = state.offspring[state.next_offspring]
-            subjects = push(state.subjects, genotype, fitness, descriptor, jnp.int32(1))
-            return state._replace(subjects=subjects, next_offspring=state.next_offspring + 1)
-
-        def subject_sample(state, fitness, descriptor):
-            i, _, mean_f, mean_d, count, _ = top(state)
-            total = count + 1
-            s = state.subjects
-            subjects = s._replace(
-                fitness=s.fitness.at[i].set((count * mean_f + fitness) / total),
-                descriptors=s.descriptors.at[i].set((count * mean_d + descriptor) / total),
-                counts=s.counts.at[i].set(total),
-                stages=s.stages.at[i].set(CHECK),
-            )
-            return state._replace(subjects=subjects)
-
-        def member_sample(state, fitness, descriptor):
-            slot = state.member
-            state = state._replace(
-                member_fitness=state.member_fitness.at[slot].set(fitness),
-                member_descriptors=state.member_descriptors.at[slot].set(descriptor),
-            )
-            cell = top(state)[-1]
-            later = (jnp.arange(depth) > slot) & (state.store.counts[cell] < most)
-            more = jnp.any(later)
-            state = state._replace(member=jnp.argmax(later).astype(jnp.int32))
-            return jax.lax.cond(
-                more, lambda s: s._replace(pending=jnp.int32(MEMBER)), reevaluated_cell, state
-            )
-
-        def reevaluated_cell(state):
-            """Step 2's end: the cell's members with their new samples, put back or pushed."""
-            return change(state, top(state)[-1], put_back_and_push)
-
-        def put_back_and_push(state):
-            cell = top(state)[-1]
-            store = state.store
-            counts = store.counts[cell]
-            sampled = counts < most
-            n = counts.astype(jnp.float32)
-            old_f, old_d = store.fitness[cell], store.descriptors[cell]
-            fitness = jnp.where(sampled, (n * old_f + state.member_fitness) / (n + 1), old_f)
-            new_d = (n[:, None] * old_d + state.member_descriptors) / (n + 1)[:, None]
-            descriptors = jnp.where(sampled[:, None], new_d, old_d)
-            counts = counts + sampled.astype(jnp.int32)
-            cells = archive.cell_index(descriptors, state.lookup)
-            valid = jnp.isfinite(fitness) & jnp.all(jnp.isfinite(descriptors), axis=1)
-            stays = valid & (cells == cell)
-            drifted = valid & (cells != cell)
-            # the cell emptied, and the members still in it put back, sorted best first
-            _, order = jax.lax.top_k(jnp.where(stays, fitness, -jnp.inf), depth)
-            back = stays[order]
-
-            def row(values, new, fill):
-                fill = jnp.full_like(new[order], fill)
-                mask = back.reshape((depth,) + (1,) * (new.ndim - 1))
-                return values.at[cell].set(jnp.where(mask, new[order], fill))
-
-            genotypes = store.genotypes[cell]
-            store = CellStore(
-                genotypes=row(store.genotypes, genotypes, 0.0),
-                fitness=row(store.fitness, fitness, -jnp.inf),
-                descriptors=row(store.descriptors, descriptors, 0.0),
-                counts=row(store.counts, counts, 0),
-            )
-            # the drifted members go on the stack, the best slot on top (considered first)
-            room = capacity - state.subjects.size
-            rank = jnp.cumsum(drifted) - 1  # among the drifted, by slot
-            pushed = jnp.minimum(jnp.sum(drifted), room)
-            kept = drifted & (rank < pushed)
-            position = jnp.where(kept, state.subjects.size + pushed - 1 - rank, capacity)
-            s = state.subjects
-
-            def put(buffer, values):
-                return buffer.at[position].set(values, mode="drop")
-
-            subjects = Subjects(
-                genotypes=put(s.genotypes, genotypes),
-                fitness=put(s.fitness, fitness),
-                descriptors=put(s.descriptors, descriptors),
-                counts=put(s.counts, counts),
-                cells=put(s.cells, jnp.full(depth, no_cell, jnp.int32)),
-                stages=put(s.stages, jnp.full(depth, CHECK, jnp.int32)),
-                size=s.size + pushed,
-            )
-            return state._replace(
-                store=store,
-                subjects=subjects,
-                pending=jnp.int32(SETTLE),
-                dropped=state.dropped + jnp.sum(drifted) - pushed,
-            )
-
-        # -- the protocol -----------------------------------------------------------------------
-
-        def initial_request(genotypes):
-            return Request(genotypes, jnp.ones(genotypes.shape[0], bool), None)
-
-        def init(key, lookup, request, fitness, descriptors):
-            store = insertion.insert_top_depth(
-                containers.empty_store(
-                    problem.num_cells, depth, problem.genotype_size, problem.descriptor_size
-                ),
-                archive.cell_index(descriptors, lookup),
-                Candidates(
-                    request.genotypes, fitness, descriptors, jnp.ones(fitness.shape, jnp.int32)
-                ),
-            )
-            used = jnp.sum(request.mask, dtype=jnp.int32)
-            g, d = problem.genotype_size, problem.descriptor_size
-            state = AdaptiveState(
-                store=store,
-                lookup=lookup,
-                generation=jnp.int32(0),
-                evaluations=used,
-                round=jnp.int32(0),
-                spent=jnp.int32(0),
-                offspring=emit(key, store),
-                next_offspring=jnp.int32(0),
-                pending=jnp.int32(SETTLE),
-                subjects=Subjects(
-                    genotypes=jnp.zeros((capacity, g), jnp.float32),
-                    fitness=jnp.zeros(capacity, jnp.float32),
-                    descriptors=jnp.zeros((capacity, d), jnp.float32),
-                    counts=jnp.zeros(capacity, jnp.int32),
-                    cells=jnp.full(capacity, no_cell, jnp.int32),
-                    stages=jnp.zeros(capacity, jnp.int32),
-                    size=jnp.int32(0),
-                ),
-                member=jnp.int32(0),
-                member_fitness=jnp.zeros(depth, jnp.float32),
-                member_descriptors=jnp.zeros((depth, d), jnp.float32),
-                undo=Undo(
-                    cells=jnp.full(logged, no_cell, jnp.int32),
-                    rows=containers.empty_store(logged, depth, g, d),
-                    size=jnp.int32(0),
-                ),
-                rollbacks=jnp.int32(0),
-                dropped=jnp.int32(0),
-            )
-            return settle(state)
-
-        def ask(key, state):
-            del key
-            i = jnp.maximum(state.subjects.size - 1, 0)
-            cell = jnp.minimum(state.subjects.cells[i], problem.num_cells - 1)
-            genotype = jnp.select(
-                [state.pending == NEW, state.pending == SUBJECT, state.pending == MEMBER],
-                [
-                    state.offspring[jnp.minimum(state.next_offspring, size - 1)],
-                    state.subjects.genotypes[i],
-                    state.store.genotypes[cell, state.member],
-                ],
-                jnp.zeros(problem.genotype_size, jnp.float32),
-            )
-            mask = state.pending != IDLE
-            return Request(genotype[None], mask[None], None)
-
-        def tell(key, state, request, fitness, descriptors):
-            fitness, descriptor = fitness[0], descriptors[0]
-            used = jnp.sum(request.mask, dtype=jnp.int32)
-            pending = state.pending
-            state = state._replace(pending=jnp.int32(SETTLE), spent=state.spent + used)
-            state = jax.lax.switch(
-                jnp.clip(pending - NEW, 0, 3),
-                [
-                    lambda s: new_offspring(s, fitness, descriptor),
-                    lambda s: subject_sample(s, fitness, descriptor),
-                    lambda s: member_sample(s, fitness, descriptor),
-                    lambda s: s._replace(pending=jnp.int32(IDLE)),
-                ],
-                state,
-            )
-            state = settle(state)
-            state = state._replace(evaluations=state.evaluations + used, round=state.round + 1)
-
-            def next_generation(s):
-                # every round before the budget is spent spends one evaluation, so after ``S``
-                # rounds the generation is over (IDLE): nothing is left half considered
-                s = s._replace(
-                    generation=s.generation + 1,
-                    round=jnp.int32(0),
-                    spent=jnp.int32(0),
-                    offspring=emit(key, s.store),
-                    next_offspring=jnp.int32(0),
-                    pending=jnp.int32(SETTLE),
-                )
-                return settle(s)
-
-            return jax.lax.cond(state.round == size, next_generation, lambda s: s, state)
-
-        return Algorithm(self.name, self, problem, budget, initial_request, init, ask, tell)
+def tell(
+    plan: AdaptivePlan, key: jax.Array, state: AdaptiveState, request: Request, fitness, descriptors
+) -> AdaptiveState:
+    """The outcome of the round's evaluation, then the decisions up to the next one."""
+    fitness, descriptor = fitness[0], descriptors[0]
+    used = jnp.sum(request.mask, dtype=jnp.int32)
+    pending = state.pending
+    state = state._replace(pending=jnp.int32(SETTLE), spent=state.spent + used)
+    state = jax.lax.switch(
+        jnp.clip(pending - NEW, 0, 3),
+        [
+            lambda s: steps.new_offspring(plan, s, fitness, descriptor),
+            lambda s: steps.subject_sample(s, fitness, descriptor),
+            lambda s: steps.member_sample(plan, s, fitness, descriptor),
+            lambda s: s._replace(pending=jnp.int32(IDLE)),
+        ],
+        state,
+    )
+    state = steps.settle(plan, state)
+    state = state._replace(evaluations=state.evaluations + used, round=state.round + 1)
+    return jax.lax.cond(
+        state.round == plan.size,
+        lambda s: _next_generation(plan, key, s),
+        lambda s: s,
+        state,
+    )
