@@ -80,7 +80,14 @@ def _timed_segment(segment, state, key, generations, repeats):
 def bench_ours(name: str, sampling_size: int, generations: int, repeats: int) -> dict:
     task = uqd_envs.make("arm-v0")
     config = uqd_algos.make_config(name)
-    problem = Problem(sampling_size, NUM_CELLS, 8, 2, (0.0, 1.0), ARM_PREFERENCE)
+    problem = Problem(
+        sampling_size=sampling_size,
+        num_cells=NUM_CELLS,
+        genotype_size=8,
+        descriptor_size=2,
+        genotype_bounds=(0.0, 1.0),
+        preference=ARM_PREFERENCE,
+    )
     algorithm = config.build(problem)
     lookup = archive.cell_lookup(_centroids())
     keys = jax.random.split(jax.random.key(1), 4)

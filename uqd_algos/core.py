@@ -47,7 +47,7 @@ MAX_SAMPLING_SIZE = 2**31 - 1
 """The largest sampling size ``S``: the algorithms count evaluations in int32."""
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class Budget:
     """What one generation costs (docs/methodology.md: Sampling size and batch size).
 
@@ -69,7 +69,7 @@ class Budget:
     requests_per_generation: int = 1
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class Problem:
     """The static facts an algorithm is built for.
 
@@ -125,7 +125,7 @@ class ArchiveState(NamedTuple):
     samples: Any = None
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class Algorithm:
     """A built algorithm: its config, budget and pure functions.
 

@@ -27,7 +27,15 @@ def _compiled(sampling_size, depth, most):
     """The algorithm of one setting with its jitted ``init``, ``ask`` and ``tell``: built once,
     so that the tests of one setting trace and compile them once (jit caches by function)."""
     config = uqd_algos.make_config("adaptive-sampling", depth=depth, max_samples_per_solution=most)
-    algorithm = config.build(Problem(sampling_size, 4, 8, 2, (0.0, 1.0)))
+    algorithm = config.build(
+        Problem(
+            sampling_size=sampling_size,
+            num_cells=4,
+            genotype_size=8,
+            descriptor_size=2,
+            genotype_bounds=(0.0, 1.0),
+        )
+    )
     return algorithm, jax.jit(algorithm.init), jax.jit(algorithm.ask), jax.jit(algorithm.tell)
 
 
@@ -162,7 +170,15 @@ def _run_by_hand(generations, sampling_size, seed):
     task = uqd_envs.make("arm-v0")
     num_cells = 16
     config = uqd_algos.make_config("adaptive-sampling", depth=3, max_samples_per_solution=8)
-    algorithm = config.build(Problem(sampling_size, num_cells, 8, 2, (0.0, 1.0)))
+    algorithm = config.build(
+        Problem(
+            sampling_size=sampling_size,
+            num_cells=num_cells,
+            genotype_size=8,
+            descriptor_size=2,
+            genotype_bounds=(0.0, 1.0),
+        )
+    )
     centroids = archive.cvt_centroids(
         jax.random.key(0), num_cells, descriptor_bounds=((0, 0), (1, 1)), num_samples=2000
     )

@@ -110,7 +110,13 @@ def _drive(name, generations, *, num_cells=16, sampling_size=96, seed=0):
     """Runs an algorithm by hand, recording every sample each genotype received."""
     task = uqd_envs.make("arm-v0")
     config = uqd_algos.make_config(name)
-    problem = Problem(sampling_size, num_cells, 8, 2, (0.0, 1.0))
+    problem = Problem(
+        sampling_size=sampling_size,
+        num_cells=num_cells,
+        genotype_size=8,
+        descriptor_size=2,
+        genotype_bounds=(0.0, 1.0),
+    )
     algorithm = config.build(problem)
     centroids = archive.cvt_centroids(
         jax.random.key(0), num_cells, descriptor_bounds=((0, 0), (1, 1)), num_samples=2000

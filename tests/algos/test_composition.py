@@ -83,7 +83,13 @@ def test_extraction_sizes():
 
 
 def _problem(sampling_size, num_cells=16):
-    return Problem(sampling_size, num_cells, 8, 2, (0.0, 1.0))
+    return Problem(
+        sampling_size=sampling_size,
+        num_cells=num_cells,
+        genotype_size=8,
+        descriptor_size=2,
+        genotype_bounds=(0.0, 1.0),
+    )
 
 
 def _lookup(num_cells=16):

@@ -175,7 +175,14 @@ def test_mome_r_budget_options_and_preference():
     config = uqd_algos.make_config("mome-r")
     budget = config.budget(4096)
     assert (budget.batch_size, budget.evaluations_per_generation) == (128, 4096)
-    problem = Problem(64, 16, 8, 2, (0.0, 1.0), None)
+    problem = Problem(
+        sampling_size=64,
+        num_cells=16,
+        genotype_size=8,
+        descriptor_size=2,
+        genotype_bounds=(0.0, 1.0),
+        preference=None,
+    )
     with pytest.raises(ValueError, match="mome-r needs a preference"):
         config.build(problem)
     # the fit and reprod projections need none

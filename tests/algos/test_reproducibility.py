@@ -102,7 +102,14 @@ def test_a_deeper_cell_walks_the_evicted_occupant_down():
 
 
 def _problem(preference=None):
-    return Problem(64, 16, 8, 2, (0.0, 1.0), preference)
+    return Problem(
+        sampling_size=64,
+        num_cells=16,
+        genotype_size=8,
+        descriptor_size=2,
+        genotype_bounds=(0.0, 1.0),
+        preference=preference,
+    )
 
 
 def _lookup():
@@ -211,7 +218,14 @@ def _generations(name, count, preference=(0.02, 0.02)):
     """Init and ``count`` generations of ``name`` on the linear trade-off, every sample recorded."""
     task = uqd_envs.make("direct-linear-trade-off-v0")
     spec = task.spec
-    problem = Problem(96, 16, spec.genotype_size, 2, spec.genotype_bounds, preference)
+    problem = Problem(
+        sampling_size=96,
+        num_cells=16,
+        genotype_size=spec.genotype_size,
+        descriptor_size=2,
+        genotype_bounds=spec.genotype_bounds,
+        preference=preference,
+    )
     algorithm = uqd_algos.make_config(name).build(problem)
     keys = iter(jax.random.split(jax.random.key(5), 3 * count + 4))
     samples: dict[bytes, list] = {}
