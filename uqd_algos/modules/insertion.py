@@ -320,7 +320,14 @@ def in_batch_order(
         return step(slots, candidate)
 
     slots = jax.lax.fori_loop(0, rounds, one_round, slots)
-    # every field of every slot from where its solution came from (one row of empties last)
+    return _gather(store, candidates, slots.ids)
+
+
+def _gather(store: CellStore, candidates: Candidates, ids: jax.Array) -> CellStore:
+    """Every field of every slot from where its solution came from (:attr:`SlotKeys.ids`)."""
+    num_cells, depth = store.fitness.shape
+    batch = candidates.fitness.shape[0]
+    # the old slots, the candidates and one row of empties last
     empty = empty_like(jax.tree_util.tree_map(lambda x: x[:1, :1], store))
     sources = jax.tree_util.tree_map(
         lambda old, new, none: jnp.concatenate(
@@ -330,7 +337,7 @@ def in_batch_order(
         CellStore(*candidates),
         empty,
     )
-    index = jnp.where(slots.ids < 0, num_cells * depth + batch, slots.ids)
+    index = jnp.where(ids < 0, num_cells * depth + batch, ids)
     return jax.tree_util.tree_map(lambda x: x[index], sources)
 
 
