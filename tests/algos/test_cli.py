@@ -182,9 +182,9 @@ def test_out_of_range_flags_exit_with_status_2_and_a_one_line_error(argv, messag
 
 
 def test_every_flag_of_every_command_has_a_help_line_with_its_default():
-    from uqd_algos.cli import _parser
+    from uqd_algos.cli.parser import build_parser
 
-    parser = _parser()
+    parser = build_parser()
     commands = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
     assert set(commands.choices) == {
         "tasks",
@@ -229,10 +229,10 @@ def test_task_options_reach_the_task_and_its_run_json(tmp_path, capsys):
 
 
 def test_run_checks_its_out_directory_before_running(tmp_path, capsys, monkeypatch):
-    import uqd_algos
+    from uqd_algos import runner
 
     calls = []
-    monkeypatch.setattr(uqd_algos, "run", lambda *a, **k: calls.append(a))  # must not be reached
+    monkeypatch.setattr(runner, "run", lambda *a, **k: calls.append(a))  # must not be reached
     existing = tmp_path / "a-file"
     existing.write_text("x")
     for out, message in (
@@ -275,23 +275,24 @@ def test_run_refuses_an_out_that_holds_a_run_unless_told_to_overwrite(
 
 
 def test_an_unreadable_out_is_left_to_the_writability_check(tmp_path, monkeypatch):
-    from uqd_algos import cli
+    from uqd_algos.cli.outputs import refuse_to_replace
+    from uqd_algos.experiments.store import RUN_FILES
 
     real_exists = Path.exists
 
     def exists(path, **kwargs):  # as stat() in a directory without search permission
-        if path.name in cli.RUN_FILES:
+        if path.name in RUN_FILES:
             raise PermissionError(13, "Permission denied", str(path))
         return real_exists(path, **kwargs)
 
     monkeypatch.setattr(Path, "exists", exists)
-    cli._refuse_to_replace("--out", tmp_path)  # no PermissionError: nothing found
+    refuse_to_replace("--out", tmp_path)  # no PermissionError: nothing found
 
 
 def test_a_run_whose_write_fails_keeps_its_results_and_says_where(tmp_path, capsys, monkeypatch):
-    from uqd_algos import cli
+    from uqd_algos.cli import run as cli_run
 
-    real_write = cli.write_run
+    real_write = cli_run.write_run
     failures = []
 
     def failing_once(result, out):
@@ -300,7 +301,7 @@ def test_a_run_whose_write_fails_keeps_its_results_and_says_where(tmp_path, caps
             raise OSError(28, "No space left on device")
         return real_write(result, out)
 
-    monkeypatch.setattr(cli, "write_run", failing_once)
+    monkeypatch.setattr(cli_run, "write_run", failing_once)
     argv = ["run", "--algorithm", "map-elites", "--sampling-size", "64", "--generations", "1"]
     argv += ["--num-reevals", "2", "--num-cells", "8", "--out", str(tmp_path / "out"), "--quiet"]
     assert main(argv) == 1
