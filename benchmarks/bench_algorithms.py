@@ -34,7 +34,7 @@ from _common import machine, write_results
 import uqd_algos
 import uqd_envs
 from uqd_algos.core import Problem
-from uqd_algos.runner import _compiled_segment
+from uqd_algos.runner.fused import compiled_segment
 from uqd_envs import archive
 
 try:
@@ -98,7 +98,7 @@ def bench_ours(name: str, sampling_size: int, generations: int, repeats: int) ->
     state = jax.jit(algorithm.init)(keys[2], lookup, request, fitness, descriptors)
     if name == "adaptive-sampling" and sampling_size > 4096:
         generations = max(1, generations // 10)  # sequential: S rounds per generation
-    fused = _compiled_segment(algorithm, task, generations)
+    fused = compiled_segment(algorithm, task, generations)
 
     def segment(state, key):
         return fused(state, key, np.int32(generations))

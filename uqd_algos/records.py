@@ -5,7 +5,7 @@ See docs/methodology.md: Run loop and log points.
 :class:`LogRow` is one log point, :class:`RunResult` what :func:`uqd_algos.run` returns and
 :class:`Checkpoint` a point a run resumes from. The result store
 (:mod:`uqd_algos.experiments.store`) writes them; its column list is :data:`ROW_FIELDS`, read
-off :class:`LogRow`.
+off :class:`LogRow`. The three records are built keyword-only.
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ class BudgetExceededError(RuntimeError):
     """A generation used more evaluations than the sampling size (an algorithm bug)."""
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class LogRow:
     """One log point of a run.
 
@@ -81,7 +81,7 @@ class LogRow:
     best_qd_score_loss: float = math.nan
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class RunResult:
     """The outcome of :func:`run`.
 
@@ -135,7 +135,7 @@ class RunResult:
         }
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class Checkpoint:
     """A point a run can resume from: its state after ``generation`` generations.
 

@@ -365,11 +365,11 @@ def test_the_staged_loop_draws_a_segments_round_keys_as_one_array():
     # paper's 16384 over 30 generations has 491,520 round keys. They come out of the key
     # program as one array of key data (a program with one output per round took 15 s to
     # compile for 4096 rounds and ran out of memory for 30 * 1024), the fused scan's keys
-    from uqd_algos import runner
+    from uqd_algos.runner.staged import round_keys
 
-    keys = runner._round_keys(30, 16384)
+    keys = round_keys(30, 16384)
     assert jax.eval_shape(keys, jax.random.key(0)).shape == (30 * 16384, 2)
-    small = np.asarray(runner._round_keys(3, 5)(jax.random.key(0)))
+    small = np.asarray(round_keys(3, 5)(jax.random.key(0)))
     expected = [jax.random.split(k, 5) for k in jax.random.split(jax.random.key(0), 3)]
     np.testing.assert_array_equal(small, np.concatenate([jax.random.key_data(k) for k in expected]))
 
