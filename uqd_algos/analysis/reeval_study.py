@@ -33,7 +33,7 @@ PAPER_M_VALUES = (16, 32, 64, 128, 256, 512, 1024, 2048, 4096, 8192, 16384)
 STATISTICS = ("mean", "median")
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class ReevalStudy:
     """The errors of the study.
 
@@ -129,55 +129,96 @@ def reeval_study(
     Raises:
         ValueError: For a non-positive count or an ``M`` above ``m_max``.
     """
-    import uqd_algos
     import uqd_envs
 
+    m_values = _checked_m_values(replications, m_values, m_max)
+    built = uqd_envs.make(task, **(task_options or {}))
+    keys = jax.random.split(jax.random.key(seed), replications)
+    run = {"sampling_size": sampling_size, "generations": generations, "num_cells": num_cells}
+    studied = [_replication_errors(built, key, m_values, m_max, **run) for key in keys]
+    return ReevalStudy(
+        task=built.spec.id,
+        m_values=m_values,
+        m_max=m_max,
+        solutions=sum(count for count, _, _ in studied),
+        fitness_errors=_stacked([fitness for _, fitness, _ in studied]),
+        descriptor_errors=_stacked([descriptor for _, _, descriptor in studied]),
+    )
+
+
+def _replication_errors(
+    task,
+    key,
+    m_values: tuple[int, ...],
+    m_max: int,
+    *,
+    sampling_size: int,
+    generations: int,
+    num_cells: int,
+) -> tuple[int, dict[str, list[np.ndarray]], dict[str, list[np.ndarray]]]:
+    """One replication: a MAP-Elites run, the ground truth of its archive, the errors per ``M``.
+
+    Returns:
+        The archive's solutions ``n``, and per statistic, for each ``M``, the fitness errors
+        ``(n,)`` and the descriptor errors ``(n,)``.
+    """
+    run_key, truth_key, estimate_key = jax.random.split(key, 3)
+    genotypes, occupancy, centroids = _final_archive(
+        task, run_key, sampling_size, generations, num_cells
+    )
+    archive = (task, genotypes, occupancy, centroids)
+    truth = _estimates(*archive, truth_key, m_max)
+    fitness_errors = {s: [] for s in STATISTICS}
+    descriptor_errors = {s: [] for s in STATISTICS}
+    m_keys = jax.random.split(estimate_key, len(m_values))
+    for m, m_key in zip(m_values, m_keys, strict=True):
+        estimate = _estimates(*archive, m_key, m)
+        for statistic in STATISTICS:
+            (f_est, d_est), (f_gt, d_gt) = estimate[statistic], truth[statistic]
+            fitness_errors[statistic].append(np.abs(f_est - f_gt))
+            descriptor_errors[statistic].append(np.linalg.norm(d_est - d_gt, axis=1))
+    return int(occupancy.sum()), fitness_errors, descriptor_errors
+
+
+def _checked_m_values(replications: int, m_values: Sequence[int], m_max: int) -> tuple[int, ...]:
+    """``m_values`` as a tuple of ints, once the counts are checked.
+
+    Raises:
+        ValueError: For a non-positive count or an ``M`` above ``m_max``.
+    """
     for name, value in (("replications", replications), ("m_max", m_max)):
         check_int(name, value, type_error=ValueError)
     m_values = tuple(int(m) for m in m_values)
     if not m_values or min(m_values) < 1 or max(m_values) > m_max:
         raise ValueError(f"m_values must be positive and at most m_max={m_max}, got {m_values}")
-    built = uqd_envs.make(task, **(task_options or {}))
-    keys = jax.random.split(jax.random.key(seed), replications)
-    fitness_errors = {s: [[] for _ in m_values] for s in STATISTICS}
-    descriptor_errors = {s: [[] for _ in m_values] for s in STATISTICS}
-    solutions = 0
-    for replication_key in keys:
-        run_key, truth_key, estimate_key = jax.random.split(replication_key, 3)
-        result = uqd_algos.run(
-            "map-elites",
-            built,
-            sampling_size,
-            generations,
-            run_key,
-            log_every=max(generations, 1),
-            num_reevals=2,
-            num_cells=num_cells,
-            progress=False,
-        )
-        genotypes = result.archive.genotypes
-        occupancy = np.asarray(result.archive.fitness) > -np.inf
-        solutions += int(occupancy.sum())
-        truth = _estimates(built, genotypes, occupancy, result.centroids, truth_key, m_max)
-        m_keys = jax.random.split(estimate_key, len(m_values))
-        for i, (m, m_key) in enumerate(zip(m_values, m_keys, strict=True)):
-            estimate = _estimates(built, genotypes, occupancy, result.centroids, m_key, m)
-            for statistic in STATISTICS:
-                (f_est, d_est), (f_gt, d_gt) = estimate[statistic], truth[statistic]
-                fitness_errors[statistic][i].append(np.abs(f_est - f_gt))
-                descriptor_errors[statistic][i].append(np.linalg.norm(d_est - d_gt, axis=1))
-    return ReevalStudy(
-        task=built.spec.id,
-        m_values=m_values,
-        m_max=m_max,
-        solutions=solutions,
-        fitness_errors={
-            s: np.stack([np.concatenate(e) for e in v]) for s, v in fitness_errors.items()
-        },
-        descriptor_errors={
-            s: np.stack([np.concatenate(e) for e in v]) for s, v in descriptor_errors.items()
-        },
+    return m_values
+
+
+def _final_archive(task, key, sampling_size: int, generations: int, num_cells: int):
+    """One MAP-Elites run's final archive: ``(genotypes, occupancy (C,) bool, centroids)``."""
+    import uqd_algos
+
+    result = uqd_algos.run(
+        "map-elites",
+        task,
+        sampling_size,
+        generations,
+        key,
+        log_every=max(generations, 1),
+        num_reevals=2,
+        num_cells=num_cells,
+        progress=False,
     )
+    occupancy = np.asarray(result.archive.fitness) > -np.inf
+    return result.archive.genotypes, occupancy, result.centroids
+
+
+def _stacked(replications: list[dict[str, list[np.ndarray]]]) -> dict[str, np.ndarray]:
+    """``statistic -> (len(m_values), solutions)``: per ``M``, every replication's errors."""
+    return {
+        s: np.stack([np.concatenate(e) for e in zip(*(r[s] for r in replications), strict=True)])
+        for s in STATISTICS
+    }
 
 
 STUDY_FILES = ("reeval_study.csv", "reeval_study.json", "reeval_study.png")

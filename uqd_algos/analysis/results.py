@@ -71,7 +71,7 @@ SUMMARY_FIELDS = (
 )
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class RunRecord:
     """A finished run: its spec, log rows, and its store for the archives.
 
@@ -149,7 +149,8 @@ def finished_record(run: RunStore) -> RunRecord | None:
     rows = run.read_rows_or_none()
     if rows is None:
         return None
-    return RunRecord(spec, rows, run, run.read_backend() or _declared_backend(spec))
+    backend = run.read_backend() or _declared_backend(spec)
+    return RunRecord(spec=spec, rows=rows, store=run, backend=backend)
 
 
 def _declared_backend(spec: RunSpec) -> str:
@@ -159,7 +160,7 @@ def _declared_backend(spec: RunSpec) -> str:
     return uqd_envs.make(spec.task, **dict(spec.task_options)).spec.backends[0]
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class PoolArchives:
     """The per-cell reproducibility terms of one pool of compared runs.
 
@@ -253,46 +254,45 @@ def summarise(
         pools: :func:`pool_archives` of ``runs``, if the caller has them already (each run's
             archives are then not read again).
     """
+    scores = _pooled_scores(pool_archives(runs) if pools is None else pools)
+    return [_summary_record(run, *scores[run.store.run_id], fraction) for run in runs]
+
+
+def _summary_record(run: RunRecord, rs: float, frs: float, fraction: float) -> dict[str, Any]:
+    """The :data:`SUMMARY_FIELDS` of one run, given its pooled RS and FRS."""
     from uqd_envs import metrics
 
-    scores = _pooled_scores(pool_archives(runs) if pools is None else pools)
-    records = []
-    for run in runs:
-        rows, spec = run.rows, run.spec
-        rs, frs = scores[run.store.run_id]
-        records.append(
-            {
-                "task": spec.task,
-                "backend": run.backend,
-                "label": spec.label,
-                "algorithm": spec.algorithm,
-                "sampling_size": spec.sampling_size,
-                "seed": spec.seed,
-                "generations": int(rows["generation"][-1]),
-                "evaluations": int(rows["evaluations"][-1]),
-                "time_s": float(rows["time_s"][-1]),
-                "wall_s": float(rows["wall_s"][-1]),
-                "qd_score": float(rows["qd_score"][-1]),
-                "corrected_qd_score": float(rows["corrected_qd_score"][-1]),
-                "qd_score_loss": float(rows["qd_score_loss"][-1]),
-                "corrected_coverage": float(rows["corrected_coverage"][-1]),
-                "time_to_convergence_s": metrics.time_to_convergence(
-                    rows["time_s"], rows["corrected_qd_score"], fraction=fraction
-                ),
-                "time_to_convergence_wall_s": metrics.time_to_convergence(
-                    rows["wall_s"], rows["corrected_qd_score"], fraction=fraction
-                ),
-                "reproducibility_score": rs,
-                "fitness_reproducibility_score": frs,
-                "best_corrected_qd_score": float(rows["best_corrected_qd_score"][-1]),
-                "best_qd_score_loss": float(rows["best_qd_score_loss"][-1]),
-                "best_time_to_convergence_s": _convergence_or_nan(
-                    rows["time_s"], rows["best_corrected_qd_score"], fraction
-                ),
-                **_tradeoff(run),
-            }
-        )
-    return records
+    rows, spec = run.rows, run.spec
+    return {
+        "task": spec.task,
+        "backend": run.backend,
+        "label": spec.label,
+        "algorithm": spec.algorithm,
+        "sampling_size": spec.sampling_size,
+        "seed": spec.seed,
+        "generations": int(rows["generation"][-1]),
+        "evaluations": int(rows["evaluations"][-1]),
+        "time_s": float(rows["time_s"][-1]),
+        "wall_s": float(rows["wall_s"][-1]),
+        "qd_score": float(rows["qd_score"][-1]),
+        "corrected_qd_score": float(rows["corrected_qd_score"][-1]),
+        "qd_score_loss": float(rows["qd_score_loss"][-1]),
+        "corrected_coverage": float(rows["corrected_coverage"][-1]),
+        "time_to_convergence_s": metrics.time_to_convergence(
+            rows["time_s"], rows["corrected_qd_score"], fraction=fraction
+        ),
+        "time_to_convergence_wall_s": metrics.time_to_convergence(
+            rows["wall_s"], rows["corrected_qd_score"], fraction=fraction
+        ),
+        "reproducibility_score": rs,
+        "fitness_reproducibility_score": frs,
+        "best_corrected_qd_score": float(rows["best_corrected_qd_score"][-1]),
+        "best_qd_score_loss": float(rows["best_qd_score_loss"][-1]),
+        "best_time_to_convergence_s": _convergence_or_nan(
+            rows["time_s"], rows["best_corrected_qd_score"], fraction
+        ),
+        **_tradeoff(run),
+    }
 
 
 def _tradeoff(run: RunRecord) -> dict[str, float]:
