@@ -31,7 +31,7 @@ import dataclasses
 import itertools
 import os
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -66,7 +66,7 @@ _PER_TASK = {
 _PER_ALGORITHM = {"name", "params", "grid", "label"}
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class Sweep:
     """An expanded config.
 
@@ -187,18 +187,8 @@ def expand(config: Mapping[str, Any]) -> Sweep:
         ValueError: For an unknown key, task or algorithm, a missing ``generations`` or an
             empty grid; the message names the entry.
     """
-    import uqd_algos
-    import uqd_envs
-
     _unknown("config", config, _TOP_LEVEL)
-    if "seeds" in config and "replications" in config:
-        raise ValueError("config: give either 'seeds' or 'replications', not both")
-    seeds = config.get("seeds")
-    if seeds is None:
-        replications = config.get("replications", 1)
-        _positive("config: 'replications'", replications)
-        seeds = list(range(replications))
-    seeds = _int_list("config: 'seeds'", seeds, 0)
+    seeds = _seeds(config)
     if "sampling_sizes" in config:
         _int_list("config: 'sampling_sizes'", config["sampling_sizes"], 1)
     tasks = config.get("tasks")
@@ -210,51 +200,113 @@ def expand(config: Mapping[str, Any]) -> Sweep:
     variants = [variant for entry in algorithms for variant in _variants(entry)]
     runs, skipped = [], []
     for task_id, settings in tasks.items():
-        settings = dict(settings or {})
-        _unknown(f"task {task_id!r}", settings, _PER_TASK)
-        uqd_envs.get_spec(task_id)  # raises for an unknown id
-        _check_option_names(task_id, settings.get("options"))
-        merged = {k: settings.get(k, config.get(k)) for k in _PER_TASK - {"options"}}
-        if merged["generations"] is None:
-            raise ValueError(f"task {task_id!r}: 'generations' is set neither here nor on top")
-        sizes = merged["sampling_sizes"]
-        sizes = (
-            [4096] if sizes is None else _int_list(f"task {task_id!r}: 'sampling_sizes'", sizes, 1)
-        )
-        _positive(f"task {task_id!r}: 'generations'", merged["generations"], minimum=0)
-        extra = {
-            k: merged[k]
-            for k in ("log_every", "num_reevals", "num_cells", "centroid_seed")
-            if merged[k] is not None
-        }
-        num_cells = extra.get("num_cells", 1024)
-        preference = uqd_envs.get_spec(task_id).preference
-        for name, params, label in variants:
-            config_object = uqd_algos.make_config(name, **params)  # raises for a bad name
-            refused = preference is None and getattr(config_object, "needs_task_preference", False)
-            for size in sizes:
-                spec = RunSpec(
-                    task=task_id,
-                    algorithm=name,
-                    sampling_size=size,
-                    generations=merged["generations"],
-                    task_options=settings.get("options") or {},
-                    params=params,
-                    label=label,
-                    **extra,
-                )
-                if refused:
-                    reason = f"{name} needs a preference, which {task_id} does not declare"
-                    skipped.append((task_id, spec.label, size, reason))
-                    continue
-                try:
-                    config_object.budget(size, num_cells)
-                except ValueError as error:
-                    skipped.append((task_id, spec.label, size, str(error)))
-                    continue
-                runs.extend(dataclasses.replace(spec, seed=seed) for seed in seeds)
+        task_runs, task_skipped = _task_runs(task_id, settings, config, variants, seeds)
+        runs += task_runs
+        skipped += task_skipped
     ids = [run.run_id for run in runs]
     if len(set(ids)) != len(ids):
         duplicated = sorted({i for i in ids if ids.count(i) > 1})
         raise ValueError(f"config: the same run appears twice: {duplicated[:3]}")
-    return Sweep(str(config.get("name", "sweep")), tuple(runs), tuple(skipped), dict(config))
+    return Sweep(
+        name=str(config.get("name", "sweep")),
+        runs=tuple(runs),
+        skipped=tuple(skipped),
+        config=dict(config),
+    )
+
+
+def _seeds(config: Mapping[str, Any]) -> list[int]:
+    """The config's seeds: its ``seeds``, or ``range(replications)`` (default 1)."""
+    if "seeds" in config and "replications" in config:
+        raise ValueError("config: give either 'seeds' or 'replications', not both")
+    seeds = config.get("seeds")
+    if seeds is None:
+        replications = config.get("replications", 1)
+        _positive("config: 'replications'", replications)
+        seeds = list(range(replications))
+    return _int_list("config: 'seeds'", seeds, 0)
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class _TaskEntry:
+    """One task entry of a config, over the config's top-level settings.
+
+    Attributes:
+        generations: Its runs' generations.
+        sampling_sizes: Its sampling sizes (default ``[4096]``).
+        options: Its task options.
+        extra: The other run-spec fields it sets (``log_every``, ``num_reevals``, ``num_cells``,
+            ``centroid_seed``), where set.
+    """
+
+    generations: int
+    sampling_sizes: list[int]
+    options: Mapping[str, Any]
+    extra: dict[str, int]
+
+
+def _task_entry(task_id: str, settings: Any, config: Mapping[str, Any]) -> _TaskEntry:
+    """The task entry ``settings`` of ``task_id`` over ``config``'s, checked."""
+    import uqd_envs
+
+    settings = dict(settings or {})
+    _unknown(f"task {task_id!r}", settings, _PER_TASK)
+    uqd_envs.get_spec(task_id)  # raises for an unknown id
+    _check_option_names(task_id, settings.get("options"))
+    merged = {k: settings.get(k, config.get(k)) for k in _PER_TASK - {"options"}}
+    if merged["generations"] is None:
+        raise ValueError(f"task {task_id!r}: 'generations' is set neither here nor on top")
+    sizes = merged["sampling_sizes"]
+    sizes = [4096] if sizes is None else _int_list(f"task {task_id!r}: 'sampling_sizes'", sizes, 1)
+    _positive(f"task {task_id!r}: 'generations'", merged["generations"], minimum=0)
+    extra = {
+        k: merged[k]
+        for k in ("log_every", "num_reevals", "num_cells", "centroid_seed")
+        if merged[k] is not None
+    }
+    return _TaskEntry(
+        generations=merged["generations"],
+        sampling_sizes=sizes,
+        options=settings.get("options") or {},
+        extra=extra,
+    )
+
+
+def _task_runs(
+    task_id: str,
+    settings: Any,
+    config: Mapping[str, Any],
+    variants: Sequence[tuple[str, dict[str, Any], str]],
+    seeds: Sequence[int],
+) -> tuple[list[RunSpec], list[tuple[str, str, int, str]]]:
+    """The runs of one task entry, and ``(task, label, S, reason)`` of those that cannot run.
+
+    Whether a combination can run is :func:`uqd_algos.core.runnable`'s answer.
+    """
+    import uqd_algos
+    import uqd_envs
+    from uqd_algos.core import runnable
+
+    entry = _task_entry(task_id, settings, config)
+    num_cells = entry.extra.get("num_cells", 1024)
+    task_spec = uqd_envs.get_spec(task_id)
+    runs, skipped = [], []
+    for name, params, label in variants:
+        config_object = uqd_algos.make_config(name, **params)  # raises for a bad name
+        for size in entry.sampling_sizes:
+            spec = RunSpec(
+                task=task_id,
+                algorithm=name,
+                sampling_size=size,
+                generations=entry.generations,
+                task_options=entry.options,
+                params=params,
+                label=label,
+                **entry.extra,
+            )
+            reason = runnable(config_object, task_spec, size, num_cells)
+            if reason is not None:
+                skipped.append((task_id, spec.label, size, reason))
+                continue
+            runs.extend(dataclasses.replace(spec, seed=seed) for seed in seeds)
+    return runs, skipped
