@@ -223,7 +223,9 @@ def test_runs_of_one_task_on_two_backends_are_never_pooled(store, tmp_path, caps
         ]
         np.testing.assert_allclose(got, expected)
     # a run that failed is left out of the report, which says so
-    failed = experiments.RunSpec("arm-v0", "map-elites", 64, 1, seed=99)
+    failed = experiments.RunSpec(
+        task="arm-v0", algorithm="map-elites", sampling_size=64, generations=1, seed=99
+    )
     (mixed / "runs" / failed.run_id).mkdir()
     (mixed / "runs" / failed.run_id / "spec.json").write_text(json.dumps(failed.to_dict()))
     (mixed / "runs" / failed.run_id / "error.txt").write_text("Traceback ...")
@@ -276,7 +278,9 @@ def test_report_of_an_empty_directory_is_a_clear_error(tmp_path, capsys):
 
     store = tmp_path / "store"
     for seed in (0, 1):
-        spec = RunSpec("arm-v0", "map-elites", 64, 1, seed=seed)
+        spec = RunSpec(
+            task="arm-v0", algorithm="map-elites", sampling_size=64, generations=1, seed=seed
+        )
         (store / "runs" / spec.run_id).mkdir(parents=True)
         (store / "runs" / spec.run_id / "spec.json").write_text(json.dumps(spec.to_dict()))
     assert main(["report", str(store), "--out", str(tmp_path / "out")]) == 2

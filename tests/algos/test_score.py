@@ -150,7 +150,13 @@ def test_our_own_archives_score_on_the_task_their_run_records(tmp_path, capsys):
     store_run = tmp_path / "runs" / "one"
     store_run.mkdir(parents=True)
     (tmp_path / "run" / "archives.npz").rename(store_run / "result.npz")
-    spec = RunSpec("arm-deterministic-v0", "map-elites", 64, 2, task_options={"num_joints": 4})
+    spec = RunSpec(
+        task="arm-deterministic-v0",
+        algorithm="map-elites",
+        sampling_size=64,
+        generations=2,
+        task_options={"num_joints": 4},
+    )
     (store_run / "spec.json").write_text(json.dumps(spec.to_dict()))
     status, out, err = _score(capsys, store_run, "--num-reevals", M, "--json")
     assert status == 0, err

@@ -58,7 +58,7 @@ def _positive(name: str, value: Any, minimum: int = 1) -> None:
     check_int(name, value, minimum=minimum, type_error=ValueError)
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class RunSpec:
     """One run: a task, an algorithm, a sampling size and a seed.
 
