@@ -226,17 +226,23 @@ def _attempt(
 def _init_worker() -> None:
     """A local pool's worker: shares the accelerators, and ends when its driver dies."""
     import threading
-    import time
 
     _share_accelerators()
-    parent = os.getppid()
+    threading.Thread(
+        target=_exit_when_orphaned, args=(os.getppid(),), name="uqd-driver-watch", daemon=True
+    ).start()
 
-    def watch() -> None:  # a killed driver must not leave its workers running for hours
-        while os.getppid() == parent:
-            time.sleep(0.5)
-        os._exit(1)
 
-    threading.Thread(target=watch, name="uqd-driver-watch", daemon=True).start()
+def _exit_when_orphaned(parent: int) -> None:
+    """Ends this process once its parent is not ``parent`` any more (the driver died).
+
+    A killed driver must not leave its workers running for hours.
+    """
+    import time
+
+    while os.getppid() == parent:
+        time.sleep(0.5)
+    os._exit(1)
 
 
 def _share_accelerators() -> None:
@@ -306,64 +312,113 @@ def run_sweep(
     check_int("workers", workers, type_error=ValueError)
     runs = tuple(sweep.runs) if isinstance(sweep, Sweep) else tuple(sweep)
     root = str(Path(root))
-    if cache is True:
-        cache = default_compilation_cache(root)
-    elif cache is False:
-        cache = None
-    elif isinstance(cache, str | os.PathLike):
-        cache = str(Path(cache))
-    else:
-        raise TypeError(f"cache must be a bool or a directory, got {type(cache).__name__}")
+    cache = _cache_directory(cache, root)
     store = ResultStore(root)
     with store.lock():  # one sweep at a time on a store
         remove_temporaries(store.root)
-        return _run_locked(sweep, runs, store, root, cache, executor, workers, on_done)
-
-
-def _run_locked(sweep, runs, store, root, cache, executor, workers, on_done) -> SweepOutcome:
-    if isinstance(sweep, Sweep):
-        store.write_sweep(sweep)
-    for spec in runs:  # every run is listed in the index from the start
-        store.run(spec.run_id).write_spec(spec)
-    outcomes: dict[str, str] = {}
-    errors: dict[str, str] = {}
-    pending = []
-    for spec in runs:  # before the index, so that it lists a damaged run as the rerun it is
-        if store.run(spec.run_id).check_finished():
-            outcomes[spec.run_id] = "skipped"
+        if isinstance(sweep, Sweep):
+            store.write_sweep(sweep)
+        recorder = _Recorder.start(store, runs, on_done)
+        if executor == "ray":
+            _run_on_ray(recorder.pending, root, cache, recorder.record)
+        elif workers == 1 or len(recorder.pending) <= 1:
+            for spec in recorder.pending:
+                recorder.record(*_attempt(spec, root, cache))
         else:
-            pending.append(spec)
-    index = {record["run_id"]: record for record in store.index()}
-    store.write_index(list(index.values()))
+            _run_on_pool(recorder.pending, root, cache, workers, recorder.record)
+        return SweepOutcome(outcomes=recorder.outcomes, errors=recorder.errors)
 
-    def record(run_id: str, outcome: str, error: str) -> None:
-        outcomes[run_id] = outcome
-        if error:
-            errors[run_id] = error
-        changed = store.index_record(run_id)  # only this run changed
-        if changed is not None:
-            index[run_id] = changed
+
+def _cache_directory(cache: str | os.PathLike | bool, root: str) -> str | None:
+    """The compilation cache's directory from :func:`run_sweep`'s ``cache`` (``None``: none)."""
+    if cache is True:
+        return default_compilation_cache(root)
+    if cache is False:
+        return None
+    if isinstance(cache, str | os.PathLike):
+        return str(Path(cache))
+    raise TypeError(f"cache must be a bool or a directory, got {type(cache).__name__}")
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class _Recorder:
+    """A locked sweep's bookkeeping: each run's outcome, and the store's index kept current.
+
+    Attributes:
+        store: The store.
+        pending: The runs to do, in sweep order.
+        outcomes: ``run_id -> outcome`` so far (filled in as runs end).
+        errors: ``run_id -> traceback`` of the failed runs so far.
+        index: ``run_id -> index record`` of every run of the store.
+        on_done: Called with ``(run_id, outcome)`` as each run ends.
+    """
+
+    store: ResultStore
+    pending: tuple[RunSpec, ...]
+    outcomes: dict[str, str]
+    errors: dict[str, str]
+    index: dict[str, dict]
+    on_done: Callable[[str, str], None] | None
+
+    @classmethod
+    def start(
+        cls,
+        store: ResultStore,
+        runs: Sequence[RunSpec],
+        on_done: Callable[[str, str], None] | None,
+    ) -> _Recorder:
+        """Lists every run in the index from the start, the finished ones as skipped."""
+        for spec in runs:
+            store.run(spec.run_id).write_spec(spec)
+        outcomes: dict[str, str] = {}
+        pending = []
+        for spec in runs:  # before the index, so that it lists a damaged run as the rerun it is
+            if store.run(spec.run_id).check_finished():
+                outcomes[spec.run_id] = "skipped"
+            else:
+                pending.append(spec)
+        index = {record["run_id"]: record for record in store.index()}
         store.write_index(list(index.values()))
-        if on_done is not None:
-            on_done(run_id, outcome)
+        return cls(
+            store=store,
+            pending=tuple(pending),
+            outcomes=outcomes,
+            errors={},
+            index=index,
+            on_done=on_done,
+        )
 
-    if executor == "ray":
-        _run_on_ray(pending, root, cache, record)
-    elif workers == 1 or len(pending) <= 1:
-        for spec in pending:
-            record(*_attempt(spec, root, cache))
-    else:
-        import concurrent.futures
-        import multiprocessing
+    def record(self, run_id: str, outcome: str, error: str) -> None:
+        """Notes that a run ended with ``outcome`` (and ``error``) and rewrites the index."""
+        self.outcomes[run_id] = outcome
+        if error:
+            self.errors[run_id] = error
+        changed = self.store.index_record(run_id)  # only this run changed
+        if changed is not None:
+            self.index[run_id] = changed
+        self.store.write_index(list(self.index.values()))
+        if self.on_done is not None:
+            self.on_done(run_id, outcome)
 
-        context = multiprocessing.get_context("spawn")  # JAX is not fork-safe
-        with concurrent.futures.ProcessPoolExecutor(
-            workers, mp_context=context, initializer=_init_worker
-        ) as pool:
-            futures = [pool.submit(_attempt, spec, root, cache) for spec in pending]
-            for future in concurrent.futures.as_completed(futures):
-                record(*future.result())
-    return SweepOutcome(outcomes, errors)
+
+def _run_on_pool(
+    pending: Sequence[RunSpec],
+    root: str,
+    cache: str | None,
+    workers: int,
+    record: Callable[[str, str, str], None],
+) -> None:
+    """Runs ``pending`` on a pool of ``workers`` spawned processes, recording each as it ends."""
+    import concurrent.futures
+    import multiprocessing
+
+    context = multiprocessing.get_context("spawn")  # JAX is not fork-safe
+    with concurrent.futures.ProcessPoolExecutor(
+        workers, mp_context=context, initializer=_init_worker
+    ) as pool:
+        futures = [pool.submit(_attempt, spec, root, cache) for spec in pending]
+        for future in concurrent.futures.as_completed(futures):
+            record(*future.result())
 
 
 _WATCHDOGS: list = []  # the watchdogs of the local Ray instances (their pipes stay open)

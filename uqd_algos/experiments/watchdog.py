@@ -86,17 +86,10 @@ def watch(
     """
     noted: dict[int, str] = {}
     pending = b""
-    me = os.getpid()
+    excluded = excluded | {os.getpid()}
     while True:
         table = _processes()
-        if roots is None:
-            watched = {
-                pid
-                for pid, (ppid, _) in table.items()
-                if ppid == parent and pid not in excluded and pid != me
-            }
-        else:
-            watched = roots
+        watched = _children_of(parent, table, excluded) if roots is None else roots
         for pid in _below(watched, table):
             noted.setdefault(pid, table[pid][1])
         if ready_fd is not None:
@@ -115,17 +108,42 @@ def watch(
             break  # the driver is gone
         pending += data
         *lines, pending = pending.split(b"\n")
-        for line in lines:
-            words = line.split()
-            if words[:1] == [b"roots"]:
-                roots = {int(pid) for pid in words[1:]}
-                table = _processes()
-                keep = _below(roots, table)  # the driver's other new children are not Ray's
-                noted = {pid: started for pid, started in noted.items() if pid in keep}
+        roots, noted = _told_roots(lines, roots, noted)
+    return _kill_noted(noted)
+
+
+def _children_of(
+    parent: int | None, table: dict[int, tuple[int, str]], excluded: frozenset[int]
+) -> set[int]:
+    """The children of ``parent`` in ``table``, less those in ``excluded``."""
+    return {pid for pid, (ppid, _) in table.items() if ppid == parent and pid not in excluded}
+
+
+def _told_roots(
+    lines: list[bytes], roots: set[int] | None, noted: dict[int, str]
+) -> tuple[set[int] | None, dict[int, str]]:
+    """The roots (and the processes noted below them) after the driver's ``lines``.
+
+    A line ``roots PID...`` names the roots; the processes noted so far that are not below them
+    are forgotten (the driver's other new children are not Ray's).
+    """
+    for line in lines:
+        words = line.split()
+        if words[:1] == [b"roots"]:
+            roots = {int(pid) for pid in words[1:]}
+            keep = _below(roots, _processes())
+            noted = {pid: started for pid, started in noted.items() if pid in keep}
+    return roots, noted
+
+
+def _kill_noted(noted: dict[int, str]) -> list[int]:
+    """Kills each noted process that still runs (``pid -> start time``); returns their pids.
+
+    Parents before their children: a parent that saw its child die first could exit on its own
+    (or start another) before its own signal arrived.
+    """
     table = _processes()
     killed = []
-    # parents before their children: a parent that saw its child die first could exit on its own
-    # (or start another) before its own signal arrived
     for pid in sorted(noted, key=lambda pid: _depth(pid, table)):
         if table.get(pid, (0, ""))[1] == noted[pid]:
             try:
