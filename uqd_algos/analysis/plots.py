@@ -111,17 +111,10 @@ def pareto_plot(
         )
     order = np.argsort(median_time[front])
     axis.step(median_time[front][order], percent[front][order], where="post", color="0.4")
-    return _legend_and_save(
-        plt,
-        figure,
-        axis,
-        path,
-        colours=colours,
-        areas=areas,
-        xlabel=f"time to convergence ({unit}, median; algorithm clock, compilation excluded)",
-        ylabel=f"{quality_label} (% of the best median)",
-        title=f"{title or task}: Pareto front outlined",
-    )
+    axis.set_xlabel(f"time to convergence ({unit}, median; algorithm clock, compilation excluded)")
+    axis.set_ylabel(f"{quality_label} (% of the best median)")
+    axis.set_title(f"{title or task}: Pareto front outlined")
+    return _legend_and_save(figure, axis, path, colours, areas)
 
 
 def _pareto_points(
@@ -146,41 +139,25 @@ def _pareto_points(
 
 
 def _legend_and_save(
-    plt,
-    figure,
-    axis,
-    path: Path,
-    *,
-    colours: Mapping[str, Any],
-    areas: Mapping[int, float],
-    xlabel: str,
-    ylabel: str,
-    title: str,
+    figure, axis, path: Path, colours: Mapping[str, Any], areas: Mapping[int, float]
 ) -> Path:
-    """Labels a one-axis figure, gives it a legend of its colours and sizes, and saves it.
+    """Gives a one-axis figure a legend of its colours and sizes, saves it and closes it.
 
     Args:
-        plt: ``matplotlib.pyplot``.
-        figure: The figure, closed once saved.
-        axis: Its axis.
+        figure: The figure.
+        axis: Its axis, labelled.
         path: The figure's file.
         colours: ``label -> colour``, in the legend's order.
         areas: ``sampling size -> marker area`` (points squared), in the legend's order.
-        xlabel: The x axis's label.
-        ylabel: The y axis's label.
-        title: The axis's title.
     """
     for label, colour in colours.items():
         axis.scatter([], [], color=colour, label=label)
     for size, area in areas.items():
         axis.scatter([], [], s=area, color="0.6", label=f"S = {size}")
-    axis.set_xlabel(xlabel)
-    axis.set_ylabel(ylabel)
-    axis.set_title(title)
     axis.legend(fontsize=7, loc="best")
     figure.tight_layout()
     figure.savefig(path, dpi=110)
-    plt.close(figure)
+    _pyplot().close(figure)
     return path
 
 
@@ -224,17 +201,11 @@ def tradeoff_plot(
             elinewidth=0.8,
             zorder=3,
         )
-    return _legend_and_save(
-        plt,
-        figure,
-        axis,
-        path,
-        colours=colours,
-        areas={size: marker**2 for size, marker in markers.items()},
-        xlabel="reproducibility: - mean descriptor std of the archive (median, quartiles)",
-        ylabel="mean corrected fitness of the archive (median, quartiles)",
-        title=f"{title or task}: performance against reproducibility",
-    )
+    axis.set_xlabel("reproducibility: - mean descriptor std of the archive (median, quartiles)")
+    axis.set_ylabel("mean corrected fitness of the archive (median, quartiles)")
+    axis.set_title(f"{title or task}: performance against reproducibility")
+    areas = {size: marker**2 for size, marker in markers.items()}
+    return _legend_and_save(figure, axis, path, colours, areas)
 
 
 def _quartile_bars(x: Sequence[float], y: Sequence[float]):

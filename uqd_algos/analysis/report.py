@@ -102,21 +102,19 @@ def _general(tests: Sequence[dict]) -> list[dict[str, Any]]:
 
 
 def _general_markdown(rows: Sequence[dict]) -> str:
-    lines = [
-        "# General p-values: the largest corrected p over the sampling sizes",
-        "",
-        "For each task, metric and pair of algorithms, the largest Bonferroni-corrected p of the "
-        'sampling sizes both ran at (the paper\'s "general" p-value): below 0.05, the '
-        "difference is significant at every one of them. Pairs with `p < 0.05` are in bold.",
-        *_family_tables(
-            rows,
-            ("task", "backend", "metric"),
-            _general_heading,
-            ("a", "b", "sampling sizes", "p"),
-            _general_cells,
-        ),
-    ]
-    return "\n".join(lines) + "\n"
+    columns = ("a", "b", "sampling sizes", "p")
+    tables = _family_tables(rows, _GENERAL_FAMILY, _general_heading, columns, _general_cells)
+    return "\n".join([*_GENERAL_INTRO, *tables]) + "\n"
+
+
+_GENERAL_FAMILY = ("task", "backend", "metric")
+_GENERAL_INTRO = (
+    "# General p-values: the largest corrected p over the sampling sizes",
+    "",
+    "For each task, metric and pair of algorithms, the largest Bonferroni-corrected p of the "
+    'sampling sizes both ran at (the paper\'s "general" p-value): below 0.05, the difference '
+    "is significant at every one of them. Pairs with `p < 0.05` are in bold.",
+)
 
 
 def _general_heading(family: tuple, members: Sequence[dict]) -> str:
@@ -264,20 +262,18 @@ def _wilcoxon(records: Sequence[dict]) -> list[dict[str, Any]]:
 
 
 def _wilcoxon_markdown(tests: Sequence[dict]) -> str:
-    lines = [
-        "# Wilcoxon rank-sum tests (two-sided), Bonferroni-corrected within each family",
-        "",
-        "A family is one task, backend, sampling size and metric; `p_adj = min(1, m p)` with "
-        "`m` its number of pairs. Pairs with `p_adj < 0.05` are in bold.",
-        *_family_tables(
-            tests,
-            ("task", "backend", "sampling_size", "metric"),
-            _wilcoxon_heading,
-            ("a", "b", "median a", "median b", "p", "p_adj"),
-            _wilcoxon_cells,
-        ),
-    ]
-    return "\n".join(lines) + "\n"
+    columns = ("a", "b", "median a", "median b", "p", "p_adj")
+    tables = _family_tables(tests, _WILCOXON_FAMILY, _wilcoxon_heading, columns, _wilcoxon_cells)
+    return "\n".join([*_WILCOXON_INTRO, *tables]) + "\n"
+
+
+_WILCOXON_FAMILY = ("task", "backend", "sampling_size", "metric")
+_WILCOXON_INTRO = (
+    "# Wilcoxon rank-sum tests (two-sided), Bonferroni-corrected within each family",
+    "",
+    "A family is one task, backend, sampling size and metric; `p_adj = min(1, m p)` with `m` its "
+    "number of pairs. Pairs with `p_adj < 0.05` are in bold.",
+)
 
 
 def _wilcoxon_heading(family: tuple, members: Sequence[dict]) -> str:
