@@ -110,21 +110,23 @@ def run_spec(spec: RunSpec, *, progress: bool = False, on_log=None, resume=None,
     """
     from uqd_algos import runner
 
+    settings = {name: getattr(spec, name) for name in _RUN_SETTINGS}
     return runner.run(
         spec.make_config(),
         spec.make_task(),
         spec.sampling_size,
         spec.generations,
         spec.key(),
-        log_every=spec.log_every,
-        num_reevals=spec.num_reevals,
-        num_cells=spec.num_cells,
-        centroid_seed=spec.centroid_seed,
         progress=progress,
         on_log=on_log,
         resume=resume,
+        **settings,
         **options,
     )
+
+
+_RUN_SETTINGS = ("log_every", "num_reevals", "num_cells", "centroid_seed")
+"""The fields of a :class:`RunSpec` that :func:`uqd_algos.run` takes by the same name."""
 
 
 def execute_run(spec: RunSpec, root: str | os.PathLike, *, progress: bool = False) -> str:
@@ -319,14 +321,21 @@ def run_sweep(
         if isinstance(sweep, Sweep):
             store.write_sweep(sweep)
         recorder = _Recorder.start(store, runs, on_done)
-        if executor == "ray":
-            _run_on_ray(recorder.pending, root, cache, recorder.record)
-        elif workers == 1 or len(recorder.pending) <= 1:
-            for spec in recorder.pending:
-                recorder.record(*_attempt(spec, root, cache))
-        else:
-            _run_on_pool(recorder.pending, root, cache, workers, recorder.record)
+        _run_pending(recorder, root, cache, executor, workers)
         return SweepOutcome(outcomes=recorder.outcomes, errors=recorder.errors)
+
+
+def _run_pending(
+    recorder: _Recorder, root: str, cache: str | None, executor: str, workers: int
+) -> None:
+    """Runs the recorder's pending runs on Ray, in this process or on a local pool."""
+    if executor == "ray":
+        _run_on_ray(recorder.pending, root, cache, recorder.record)
+    elif workers == 1 or len(recorder.pending) <= 1:
+        for spec in recorder.pending:
+            recorder.record(*_attempt(spec, root, cache))
+    else:
+        _run_on_pool(recorder.pending, root, cache, workers, recorder.record)
 
 
 def _cache_directory(cache: str | os.PathLike | bool, root: str) -> str | None:
