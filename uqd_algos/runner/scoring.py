@@ -61,16 +61,9 @@ def score_store(algorithm: Algorithm, task: Task, store: CellStore, centroids, k
     # cell drawn by the selector; the uncorrected side is the same statistic of the stored
     # values of the same draws. The best-solution series is logged beside them.
     best_key = jax.random.fold_in(key, 1)
-    result = metrics.reevaluate(
-        task,
-        store.genotypes,
-        key=key,
-        centroids=centroids,
-        fitness=store.fitness,
-        descriptors=store.descriptors,
-        num_reevals=num_reevals,
-        selector=algorithm.metric_selector,
-    )
+    selector = algorithm.metric_selector
+    in_cell = dict(fitness=store.fitness, descriptors=store.descriptors, selector=selector)
+    result = _reevaluation(task, store.genotypes, key, centroids, num_reevals, **in_cell)
     main = metrics.corrected_scores(
         result.uncorrected.fitness, result, qd_offset=task.spec.qd_offset
     )
@@ -80,16 +73,18 @@ def score_store(algorithm: Algorithm, task: Task, store: CellStore, centroids, k
 
 def score_elites(task: Task, store: CellStore, elites: Archive, centroids, key, num_reevals):
     """The :class:`Scores` of a single-depth archive: one solution per cell, each re-evaluated."""
-    result = metrics.reevaluate(
-        task,
-        elites.genotypes,
-        key=key,
-        centroids=centroids,
-        occupancy=elites.occupancy,
-        num_reevals=num_reevals,
+    result = _reevaluation(
+        task, elites.genotypes, key, centroids, num_reevals, occupancy=elites.occupancy
     )
     scores = metrics.corrected_scores(elites.fitness, result, qd_offset=task.spec.qd_offset)
     return Scores(store, elites, result, scores, scores)
+
+
+def _reevaluation(task: Task, genotypes, key, centroids, num_reevals, **cells):
+    """:func:`uqd_envs.metrics.reevaluate` over the run's cells, ``M`` samples per solution."""
+    return metrics.reevaluate(
+        task, genotypes, key=key, centroids=centroids, num_reevals=num_reevals, **cells
+    )
 
 
 def log_row(generation: int, evaluations: int, clock: Clock, scores: Scores) -> LogRow:

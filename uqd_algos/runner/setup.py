@@ -204,7 +204,8 @@ class RunPlan:
         log_every: Generations between log points.
         num_reevals: ``M`` for the corrected metrics.
         num_cells: CVT cells of the archive.
-        keys: The run's keys.
+        key: The run's key.
+        keys: The keys split from it (:func:`run_keys`).
         centroids: float32 ``(C, d)`` the CVT centroids.
     """
 
@@ -214,6 +215,7 @@ class RunPlan:
     log_every: int
     num_reevals: int
     num_cells: int
+    key: jax.Array
     keys: RunKeys
     centroids: Any
 
@@ -227,13 +229,5 @@ def plan(task: Task, sampling_size: int, counts: Counts, centroid_seed) -> RunPl
     """The :class:`RunPlan` of checked arguments: the run's keys, then its centroids."""
     keys = run_keys(counts.key)
     centroids = draw_centroids(keys.centroids, centroid_seed, counts.num_cells, task.spec)
-    return RunPlan(
-        task=task,
-        sampling_size=sampling_size,
-        generations=counts.generations,
-        log_every=counts.log_every,
-        num_reevals=counts.num_reevals,
-        num_cells=counts.num_cells,
-        keys=keys,
-        centroids=centroids,
-    )
+    cells = dict(keys=keys, centroids=centroids)
+    return RunPlan(task=task, sampling_size=sampling_size, **cells, **counts._asdict())
