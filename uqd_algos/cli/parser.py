@@ -19,12 +19,27 @@ from uqd_algos.cli.arguments import (
 
 __all__ = ["build_parser"]
 
+_RUN_OUT_HELP = (
+    "the output directory: its rows and a checkpoint are written at every log point, so an "
+    "interrupted run (Ctrl-C, SIGTERM, a crash) keeps its rows, and the same command run again "
+    "resumes it (bit for bit, times aside); one that holds a finished run, or an interrupted run "
+    "of other arguments, is refused: see --overwrite"
+)
+_RUN_QUIET_HELP = "no progress bar; the line per log point on stderr stays"
+_DEMO_OUT_HELP = "the output directory (an earlier demo's files in it are replaced)"
+
 
 def _command(commands, name: str, help: str) -> argparse.ArgumentParser:
     """A command's parser, its help line its description, every flag's default shown."""
     return commands.add_parser(
         name, help=help, description=help, formatter_class=argparse.ArgumentDefaultsHelpFormatter
     )
+
+
+def _typed_options(sub, *options: tuple[str, object, object, str]) -> None:
+    """Options of one value each, given as ``(flag, type, default, help)``."""
+    for flag, kind, default, help in options:
+        sub.add_argument(flag, type=kind, default=default, help=help)
 
 
 def _task_arguments(sub, *, task_help="a registered task id (uqd tasks)", default=DEFAULT_TASK):
@@ -52,32 +67,23 @@ def _devices_argument(sub) -> None:
     )
 
 
-def _run_arguments(sub, *, sampling_size, generations, log_every, out, out_help, quiet_help):
+def _run_arguments(sub, *, generations: int, out: str, out_help: str, quiet_help: str) -> None:
     """The arguments of one run (``uqd run``, ``uqd demo``): task, S, generations, seed..."""
     _task_arguments(sub)
-    sub.add_argument(
-        "--sampling-size",
-        type=positive_int,
-        default=sampling_size,
-        help="S, evaluations per generation",
+    _typed_options(
+        sub,
+        ("--sampling-size", positive_int, 4096, "S, evaluations per generation"),
+        (
+            "--generations",
+            non_negative_int,
+            generations,
+            "generations after the initial population",
+        ),
+        ("--seed", seed, 0, "the run's seed, in [0, 2**32)"),
+        ("--log-every", positive_int, 50, "generations between logs"),
+        ("--num-reevals", positive_int, 512, "M, the corrected metrics' re-evaluations per cell"),
+        ("--num-cells", positive_int, 1024, "CVT cells"),
     )
-    sub.add_argument(
-        "--generations",
-        type=non_negative_int,
-        default=generations,
-        help="generations after the initial population",
-    )
-    sub.add_argument("--seed", type=seed, default=0, help="the run's seed, in [0, 2**32)")
-    sub.add_argument(
-        "--log-every", type=positive_int, default=log_every, help="generations between logs"
-    )
-    sub.add_argument(
-        "--num-reevals",
-        type=positive_int,
-        default=512,
-        help="M, the corrected metrics' re-evaluations per cell",
-    )
-    sub.add_argument("--num-cells", type=positive_int, default=1024, help="CVT cells")
     sub.add_argument("--out", default=out, help=out_help)
     sub.add_argument("--quiet", action="store_true", help=quiet_help)
     _devices_argument(sub)
@@ -89,11 +95,10 @@ def add_info_arguments(commands) -> None:
     tasks.add_argument("--markdown", action="store_true", help="print the docs/tasks.md catalogue")
     tasks.set_defaults(func=info.tasks_command)
     algorithms = _command(commands, "algorithms", "list the registered algorithms")
-    algorithms.add_argument(
-        "--sampling-size", type=positive_int, default=4096, help="S, for the budget columns"
-    )
-    algorithms.add_argument(
-        "--num-cells", type=positive_int, default=1024, help="archive cells, for the budgets"
+    _typed_options(
+        algorithms,
+        ("--sampling-size", positive_int, 4096, "S, for the budget columns"),
+        ("--num-cells", positive_int, 1024, "archive cells, for the budgets"),
     )
     algorithms.set_defaults(func=info.algorithms_command)
 
@@ -102,16 +107,7 @@ def add_run_arguments(commands) -> None:
     """``uqd run``."""
     sub = _command(commands, "run", "run one algorithm on one task")
     _run_arguments(
-        sub,
-        sampling_size=4096,
-        generations=500,
-        log_every=50,
-        out="uqd-run",
-        out_help="the output directory: its rows and a checkpoint are written at every log "
-        "point, so an interrupted run (Ctrl-C, SIGTERM, a crash) keeps its rows, and the same "
-        "command run again resumes it (bit for bit, times aside); one that holds a finished "
-        "run, or an interrupted run of other arguments, is refused: see --overwrite",
-        quiet_help="no progress bar; the line per log point on stderr stays",
+        sub, generations=500, out="uqd-run", out_help=_RUN_OUT_HELP, quiet_help=_RUN_QUIET_HELP
     )
     sub.add_argument("--algorithm", required=True, help="a registered algorithm (uqd algorithms)")
     sub.add_argument(
@@ -157,14 +153,13 @@ def add_reeval_study_arguments(commands) -> None:
         commands, "reeval-study", "the paper's Appendix-B study of the re-evaluation count M"
     )
     _task_arguments(sub)
-    sub.add_argument("--replications", type=positive_int, default=3, help="archives (runs) studied")
-    sub.add_argument(
-        "--sampling-size", type=positive_int, default=1024, help="S of the archives' runs"
+    _typed_options(
+        sub,
+        ("--replications", positive_int, 3, "archives (runs) studied"),
+        ("--sampling-size", positive_int, 1024, "S of the archives' runs"),
+        ("--generations", non_negative_int, 100, "generations of those runs"),
+        ("--num-cells", positive_int, 1024, "CVT cells"),
     )
-    sub.add_argument(
-        "--generations", type=non_negative_int, default=100, help="generations of those runs"
-    )
-    sub.add_argument("--num-cells", type=positive_int, default=1024, help="CVT cells")
     sub.add_argument(
         "--m-values",
         type=positive_int,
@@ -172,16 +167,17 @@ def add_reeval_study_arguments(commands) -> None:
         default=[16, 32, 64, 128, 256, 512, 1024, 2048, 4096, 8192, 16384],
         help="the re-evaluation counts M studied",
     )
-    sub.add_argument(
-        "--m-max", type=positive_int, default=16384, help="ground-truth re-evaluations"
+    _typed_options(
+        sub,
+        ("--m-max", positive_int, 16384, "ground-truth re-evaluations"),
+        (
+            "--episode-length",
+            positive_int,
+            None,
+            "physics tasks only (same as --task-option episode_length=N)",
+        ),
+        ("--seed", seed, 0, "the study's seed, in [0, 2**32)"),
     )
-    sub.add_argument(
-        "--episode-length",
-        type=positive_int,
-        default=None,
-        help="physics tasks only (same as --task-option episode_length=N)",
-    )
-    sub.add_argument("--seed", type=seed, default=0, help="the study's seed, in [0, 2**32)")
     sub.add_argument(
         "--out",
         default="uqd-reeval-study",
@@ -215,11 +211,10 @@ def add_score_arguments(commands) -> None:
         f"under --task-option's), else {DEFAULT_TASK}",
         default=None,
     )
-    sub.add_argument(
-        "--num-reevals", type=positive_int, default=512, help="M, re-evaluations per solution"
-    )
-    sub.add_argument(
-        "--seed", type=seed, default=0, help="seed of the re-evaluations, in [0, 2**32)"
+    _typed_options(
+        sub,
+        ("--num-reevals", positive_int, 512, "M, re-evaluations per solution"),
+        ("--seed", seed, 0, "seed of the re-evaluations, in [0, 2**32)"),
     )
     sub.add_argument("--json", action="store_true", help="print the scores as JSON")
     sub.add_argument(
@@ -228,14 +223,10 @@ def add_score_arguments(commands) -> None:
         help="pyribs files only (the other formats hold their own): the cells' centroids "
         "(.npy or .csv); None: the CVT of --num-cells and --centroid-seed, with a warning",
     )
-    sub.add_argument(
-        "--num-cells", type=positive_int, default=1024, help="pyribs files only: CVT cells"
-    )
-    sub.add_argument(
-        "--centroid-seed",
-        type=seed,
-        default=0,
-        help="pyribs files only: the CVT's seed (a sweep's centroid_seed)",
+    _typed_options(
+        sub,
+        ("--num-cells", positive_int, 1024, "pyribs files only: CVT cells"),
+        ("--centroid-seed", seed, 0, "pyribs files only: the CVT's seed (a sweep's centroid_seed)"),
     )
     sub.set_defaults(func=score.command)
 
@@ -244,13 +235,7 @@ def add_demo_arguments(commands) -> None:
     """``uqd demo``."""
     sub = _command(commands, "demo", "compare every algorithm on the noisy Arm")
     _run_arguments(
-        sub,
-        sampling_size=4096,
-        generations=100,
-        log_every=50,
-        out="uqd-demo",
-        out_help="the output directory (an earlier demo's files in it are replaced)",
-        quiet_help="no progress bar",
+        sub, generations=100, out="uqd-demo", out_help=_DEMO_OUT_HELP, quiet_help="no progress bar"
     )
     sub.set_defaults(func=demo.command)
 
