@@ -36,17 +36,26 @@ variant, so that the QD-Score of a zero-fitness task counts filled cells. The ph
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
+from types import MappingProxyType
 
 from uqd_envs import noise
 from uqd_envs.registry import Registry
 from uqd_envs.spec import TaskSpec
-from uqd_envs.tasks.ant import ant_bounds, make_ant
+from uqd_envs.tasks._physics import PhysicsTask
+from uqd_envs.tasks.ant import ANT, ant_bounds
 from uqd_envs.tasks.arm import make_arm
-from uqd_envs.tasks.hexapod import hexapod_bounds, make_hexapod, make_hexapod_closed_loop
+from uqd_envs.tasks.hexapod import HEXAPOD, HEXAPOD_CLOSED_LOOP, hexapod_bounds
 from uqd_envs.tasks.synthetic import make_direct_mapping, make_optimisation, optimisation_bounds
-from uqd_envs.tasks.walker import make_walker, walker_bounds
+from uqd_envs.tasks.walker import WALKER, walker_bounds
 
-__all__ = ["register_builtin_tasks", "ARM_SPECS", "PHYSICS_SPECS", "SYNTHETIC_SPECS"]
+__all__ = [
+    "ARM_SPECS",
+    "BUILTIN_SPECS",
+    "PHYSICS_SPECS",
+    "SYNTHETIC_SPECS",
+    "register_builtin_tasks",
+]
 
 
 def _arm_spec(
@@ -263,155 +272,130 @@ _BATCH_INVARIANCE = {
 }
 
 
-def _hexapod_spec(task_id: str, noise_model: noise.NoiseModel, description: str) -> TaskSpec:
-    return TaskSpec(
-        id=task_id,
+_MLP_GENES = {
+    "genotype_bounds": (-5.0, 5.0),
+    "init_bounds": (-5.0, 5.0),
+    "init_sampler": "mlp-lecun-uniform",
+}
+"""The genes of the closed-loop MLP policies."""
+
+
+def _physics_specs(
+    task: PhysicsTask,
+    descriptions: tuple[str, str],
+    *,
+    noise_model: noise.NoiseModel | None = None,
+    **fields: object,
+) -> tuple[tuple[TaskSpec, PhysicsTask], tuple[TaskSpec, PhysicsTask]]:
+    """The declared noisy and deterministic variants of a physics task, with their factory.
+
+    ``{name}-v0`` has the outcome noise ``noise_model`` (none by default) and, where the task
+    has reset noise, a stochastic simulation; ``{name}-deterministic-v0`` has neither. Both run
+    on the Brax spring pipeline by default; ``fields`` are the other spec fields.
+    """
+    noisy, deterministic = task.task_ids
+    common = {"descriptor_size": 2, "backends": ("brax-spring",), "jittable": True, **fields}
+    return (
+        (
+            TaskSpec(
+                id=noisy,
+                noise=noise.NoNoise() if noise_model is None else noise_model,
+                deterministic_simulation=not task.reset_noise,
+                description=descriptions[0],
+                **common,
+            ),
+            task,
+        ),
+        (
+            TaskSpec(
+                id=deterministic,
+                noise=noise.NoNoise(),
+                deterministic_simulation=True,
+                description=descriptions[1],
+                **common,
+            ),
+            task,
+        ),
+    )
+
+
+PHYSICS_SPECS: tuple[tuple[TaskSpec, PhysicsTask], ...] = (
+    *_physics_specs(
+        HEXAPOD,
+        (
+            "Hexapod (our MJCF), 36-gene open-loop controller, accumulated orientation error, "
+            "final xy; f, d += 0.05 N(0,1)",
+            "Hexapod without noise",
+        ),
+        noise_model=noise.AdditiveGaussian(fitness_std=0.05, descriptor_std=0.05),
         genotype_size=36,
         genotype_bounds=(0.0, 1.0),
         init_bounds=(0.0, 1.0),
         init_sampler="uniform",
-        descriptor_size=2,
         descriptor_bounds=((-2.0, -2.0), (2.0, 2.0)),
-        noise=noise_model,
-        deterministic_simulation=True,
         control_dt=0.02,
         preference=(140.0, 0.14),  # the trade-off paper's
-        backends=("brax-spring",),
-        jittable=True,
-        description=description,
         **hexapod_bounds(250),
         **_BATCH_INVARIANCE["hexapod"],
-    )
-
-
-def _hexapod_closed_loop_spec(task_id: str, *, deterministic: bool, description: str) -> TaskSpec:
-    return TaskSpec(
-        id=task_id,
+    ),
+    *_physics_specs(
+        HEXAPOD_CLOSED_LOOP,  # the uncertainty is the simulator's reset noise
+        (
+            "Hexapod (our MJCF), MLP 48-8-18 scaled to the joint ranges, accumulated "
+            "orientation error, final xy; reset noise on the joint angles q += U(+-0.05)",
+            "closed-loop Hexapod without reset noise",
+        ),
         genotype_size=554,
-        genotype_bounds=(-5.0, 5.0),
-        init_bounds=(-5.0, 5.0),
-        init_sampler="mlp-lecun-uniform",
-        descriptor_size=2,
+        **_MLP_GENES,
         descriptor_bounds=((-2.0, -2.0), (2.0, 2.0)),
-        noise=noise.NoNoise(),  # the uncertainty is the simulator's reset noise
-        deterministic_simulation=deterministic,
         control_dt=0.02,
-        backends=("brax-spring",),
-        jittable=True,
-        description=description,
         **hexapod_bounds(250),
         **_BATCH_INVARIANCE["hexapod-closed-loop"],
-    )
-
-
-def _walker_spec(task_id: str, *, deterministic: bool, description: str) -> TaskSpec:
-    return TaskSpec(
-        id=task_id,
+    ),
+    *_physics_specs(
+        WALKER,  # the uncertainty is the simulator's reset noise
+        (
+            "Brax Walker2d, MLP 17-8-6, forward velocity + healthy - control cost, "
+            "feet-contact fractions; reset noise q += U(+-0.005), qd = U(+-0.005)",
+            "Brax Walker2d without reset noise",
+        ),
         genotype_size=198,
-        genotype_bounds=(-5.0, 5.0),
-        init_bounds=(-5.0, 5.0),
-        init_sampler="mlp-lecun-uniform",
-        descriptor_size=2,
+        **_MLP_GENES,
         descriptor_bounds=((0.0, 0.0), (1.0, 1.0)),
-        noise=noise.NoNoise(),  # the uncertainty is the simulator's reset noise
-        deterministic_simulation=deterministic,
         control_dt=0.008,
         preference=(260.0, 0.04),  # the trade-off paper's
-        backends=("brax-spring",),
-        jittable=True,
-        description=description,
         **walker_bounds(1000),
         **_BATCH_INVARIANCE["walker"],
-    )
-
-
-def _ant_spec(task_id: str, *, deterministic: bool, description: str) -> TaskSpec:
-    return TaskSpec(
-        id=task_id,
+    ),
+    *_physics_specs(
+        ANT,  # the uncertainty is the simulator's reset noise
+        (
+            "Brax Ant, MLP 27-8-8, survival minus control cost, final xy; reset "
+            "noise q += U(+-0.1), qd = 0.1 N(0,1)",
+            "Brax Ant without reset noise",
+        ),
         genotype_size=296,
-        genotype_bounds=(-5.0, 5.0),
-        init_bounds=(-5.0, 5.0),
-        init_sampler="mlp-lecun-uniform",
-        descriptor_size=2,
+        **_MLP_GENES,
         descriptor_bounds=((-30.0, -30.0), (30.0, 30.0)),
-        noise=noise.NoNoise(),  # the uncertainty is the simulator's reset noise
-        deterministic_simulation=deterministic,
         control_dt=0.05,
         preference=(220.0, 6.0),  # the trade-off paper's
-        backends=("brax-spring",),
-        jittable=True,
-        description=description,
         **ant_bounds(250),
         **_BATCH_INVARIANCE["ant"],
-    )
-
-
-PHYSICS_SPECS: tuple[tuple[TaskSpec, object], ...] = (
-    (
-        _hexapod_spec(
-            "hexapod-v0",
-            noise.AdditiveGaussian(fitness_std=0.05, descriptor_std=0.05),
-            "Hexapod (our MJCF), 36-gene open-loop controller, accumulated orientation error, "
-            "final xy; f, d += 0.05 N(0,1)",
-        ),
-        make_hexapod,
-    ),
-    (
-        _hexapod_spec("hexapod-deterministic-v0", noise.NoNoise(), "Hexapod without noise"),
-        make_hexapod,
-    ),
-    (
-        _hexapod_closed_loop_spec(
-            "hexapod-closed-loop-v0",
-            deterministic=False,
-            description="Hexapod (our MJCF), MLP 48-8-18 scaled to the joint ranges, accumulated "
-            "orientation error, final xy; reset noise on the joint angles q += U(+-0.05)",
-        ),
-        make_hexapod_closed_loop,
-    ),
-    (
-        _hexapod_closed_loop_spec(
-            "hexapod-closed-loop-deterministic-v0",
-            deterministic=True,
-            description="closed-loop Hexapod without reset noise",
-        ),
-        make_hexapod_closed_loop,
-    ),
-    (
-        _walker_spec(
-            "walker-v0",
-            deterministic=False,
-            description="Brax Walker2d, MLP 17-8-6, forward velocity + healthy - control cost, "
-            "feet-contact fractions; reset noise q += U(+-0.005), qd = U(+-0.005)",
-        ),
-        make_walker,
-    ),
-    (
-        _walker_spec(
-            "walker-deterministic-v0",
-            deterministic=True,
-            description="Brax Walker2d without reset noise",
-        ),
-        make_walker,
-    ),
-    (
-        _ant_spec(
-            "ant-v0",
-            deterministic=False,
-            description="Brax Ant, MLP 27-8-8, survival minus control cost, final xy; reset "
-            "noise q += U(+-0.1), qd = 0.1 N(0,1)",
-        ),
-        make_ant,
-    ),
-    (
-        _ant_spec(
-            "ant-deterministic-v0",
-            deterministic=True,
-            description="Brax Ant without reset noise",
-        ),
-        make_ant,
     ),
 )
+
+
+BUILTIN_SPECS: Mapping[str, TaskSpec] = MappingProxyType(
+    {
+        spec.id: spec
+        for spec in (
+            *ARM_SPECS,
+            *(spec for spec, _ in SYNTHETIC_SPECS),
+            *(spec for spec, _ in PHYSICS_SPECS),
+        )
+    }
+)
+"""The declared spec of every built-in task, by id."""
 
 
 def register_builtin_tasks(registry: Registry) -> Registry:

@@ -13,12 +13,28 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import uqd_envs
-from uqd_envs.gymnasium_envs import ENV_IDS, clip_actions, episode_seeds
+from uqd_envs.gymnasium.envs import ENV_IDS, clip_actions, episode_seeds
 
 
 def test_every_task_has_a_noisy_and_a_deterministic_environment():
     assert len(ENV_IDS) == 2 * 12  # the Arm, four physics tasks and seven synthetic ones
     assert all(env_id in gymnasium.registry for env_id in ENV_IDS)
+
+
+def test_the_old_module_paths_re_export_the_gymnasium_layer():
+    import uqd_envs.episode_batches
+    import uqd_envs.gymnasium_envs
+    import uqd_envs.gymnasium_vector
+    import uqd_envs.rollout
+    from uqd_envs.gymnasium import envs, episode_batches, physics_batches, rollout, vector
+
+    assert uqd_envs.gymnasium_envs.episode_seeds is envs.episode_seeds
+    assert uqd_envs.gymnasium_vector.UncertainVectorEnv is vector.UncertainVectorEnv
+    assert uqd_envs.episode_batches.ArmEpisodes is episode_batches.ArmEpisodes
+    assert uqd_envs.episode_batches.AntEpisodes is physics_batches.AntEpisodes
+    assert uqd_envs.rollout is rollout.rollout  # the package's attribute stays the function
+    assert sys.modules["uqd_envs.rollout"].genotype_policy is uqd_envs.genotype_policy
+    assert gymnasium.__name__ == "gymnasium" and hasattr(gymnasium, "make")  # not shadowed
 
 
 def test_the_module_prefix_registers_without_a_prior_import():

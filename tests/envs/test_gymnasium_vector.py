@@ -13,8 +13,8 @@ from gymnasium.utils.env_checker import data_equivalence
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
-from uqd_envs.gymnasium_envs import ENV_IDS
-from uqd_envs.gymnasium_vector import UncertainVectorEnv
+from uqd_envs.gymnasium.envs import ENV_IDS
+from uqd_envs.gymnasium.vector import UncertainVectorEnv
 
 pytestmark = pytest.mark.filterwarnings("ignore:.*maximum and minimum values are equal")
 

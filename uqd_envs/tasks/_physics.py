@@ -1,17 +1,33 @@
-"""What the physics tasks share: their options, and the MuJoCo-backend closed-loop simulator."""
+"""What the physics tasks share: their definition record and its one constructor.
+
+A physics task (the Hexapods, the Walker, the Ant) is declared by a :class:`PhysicsTask`: its
+episode-length bounds, its Brax simulation, its MuJoCo model, its policy and its reset noise.
+The record is the task's factory (``PhysicsTask.__call__``): it checks the options, applies
+them to the spec and builds the :class:`~uqd_envs.task.Task` on the Brax or the MuJoCo backend.
+The Gymnasium layer (:mod:`uqd_envs.gymnasium`) reads the same record for its environments.
+"""
 
 from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
 from uqd_envs import _validation
+from uqd_envs.backends import brax as brax_backend
 from uqd_envs.policies import MLPPolicy
 from uqd_envs.spec import TaskSpec
+from uqd_envs.task import Task
 
-__all__ = ["MAX_EPISODE_LENGTH", "mujoco_policy_simulate", "resolve_options"]
+__all__ = [
+    "MAX_EPISODE_LENGTH",
+    "PhysicsTask",
+    "mujoco_mlp_simulation",
+    "mujoco_policy_simulate",
+    "resolve_options",
+]
 
 MAX_EPISODE_LENGTH = 100_000
 """The longest episode a physics task is made with: 100 times the Walker's 1000 steps.
@@ -125,3 +141,121 @@ def mujoco_policy_simulate(
         return result.fitness.astype(np.float32), result.descriptor.astype(np.float32)
 
     return simulate
+
+
+def mujoco_mlp_simulation(task: PhysicsTask, spec: TaskSpec, noise_scale: float, threads):
+    """The MuJoCo-backend ``simulate`` of a closed-loop MLP task (:func:`mujoco_policy_simulate`).
+
+    The task's model (``task.mujoco_model()``), policy, action scale and state descriptor.
+    """
+    physics = task.mujoco_model()
+    return mujoco_policy_simulate(
+        physics,
+        task.policy,
+        spec=spec,
+        noise_scale=noise_scale,
+        threads=threads,
+        descriptor_fn=physics.state_descriptor,
+        average_descriptor=task.average_descriptor,
+        action_scale=task.action_scale,
+    )
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True, eq=False)
+class PhysicsTask:
+    """The definition of a physics task, and its factory ``task(spec, **options) -> Task``.
+
+    Attributes:
+        name: The task's name: its ids are ``{name}-v0`` and ``{name}-deterministic-v0``.
+        title: What the messages call it (``"Hexapod"``).
+        bounds: ``episode_length -> spec fields`` that follow the episode length.
+        brax_simulation: ``(spec, pipeline, noise_scale) -> simulate`` on the Brax backend.
+        mujoco_model: Builds the task's MuJoCo model object (``AntModel``...): ``model``,
+            ``substeps``, ``dt``, ``reset_qpos_qvel``, ``observe``, ``reward``, ``done`` and
+            ``state_descriptor``.
+        mujoco_simulation: ``(task, spec, noise_scale, threads) -> simulate`` on the MuJoCo
+            backend (default :func:`mujoco_mlp_simulation`).
+        policy: The closed-loop policy's genotype layout (``None``: an open-loop controller).
+        action_scale: ``(nu,)`` float32 factors of the policy's outputs, or ``None``.
+        reset_noise: The reset-noise scale of the noisy variant (0: no reset noise).
+        average_descriptor: The descriptor is the state descriptor's mean over the unmasked
+            steps (else its value at the last one).
+        descriptor_reads_sensors: The state descriptor reads the MuJoCo sensors.
+        pipelines: The Brax pipelines the task supports (``None``: every one).
+        pipelines_note: Why the other pipelines are refused (for the error).
+    """
+
+    name: str
+    title: str
+    bounds: Callable[[int], dict]
+    brax_simulation: Callable[[TaskSpec, str, float], Callable]
+    mujoco_model: Callable[[], Any]
+    mujoco_simulation: Callable[..., Callable] = mujoco_mlp_simulation
+    policy: MLPPolicy | None = None
+    action_scale: np.ndarray | None = None
+    reset_noise: float = 0.0
+    average_descriptor: bool = False
+    descriptor_reads_sensors: bool = False
+    pipelines: tuple[str, ...] | None = None
+    pipelines_note: str = ""
+
+    @property
+    def __name__(self) -> str:
+        """The factory's name, ``make_{name}`` (``make_walker``...)."""
+        return "make_" + self.name.replace("-", "_")
+
+    @property
+    def task_ids(self) -> tuple[str, str]:
+        """The noisy and the deterministic task."""
+        return f"{self.name}-v0", f"{self.name}-deterministic-v0"
+
+    def __call__(
+        self,
+        spec: TaskSpec,
+        *,
+        episode_length: int | None = None,
+        pipeline: str = "spring",
+        backend: str = "brax",
+        threads: int | None = None,
+    ) -> Task:
+        """Builds the task.
+
+        Args:
+            spec: The registered spec.
+            episode_length: Control steps, at most 100_000 (default ``spec.episode_length``);
+                the fitness bounds and the QD offset follow it.
+            pipeline: Brax pipeline: ``"spring"`` (default), ``"mjx"``, ``"positional"`` or
+                ``"generalized"`` (those of :attr:`pipelines`).
+            backend: ``"brax"`` (default) or ``"mujoco"`` (MuJoCo C on the host; the reset
+                noise is drawn by ``numpy.random.default_rng(seed)`` from the individual's
+                key, as the Gymnasium environment draws it).
+            threads: MuJoCo backend only: simulation threads (default: every CPU).
+
+        Raises:
+            ValueError: For a bad episode length, pipeline, backend or thread count.
+        """
+        if self.pipelines is not None and pipeline not in self.pipelines:
+            raise ValueError(
+                f"pipeline: the {self.title} supports the pipelines {self.pipelines}, got "
+                f"{pipeline!r}{self.pipelines_note}"
+            )
+        spec, options, on_mujoco = resolve_options(
+            spec,
+            episode_length=episode_length,
+            pipeline=pipeline,
+            backend=backend,
+            threads=threads,
+            bounds=self.bounds,
+        )
+        noise_scale = 0.0 if spec.deterministic_simulation else self.reset_noise
+        init_fn = None if self.policy is None else self.policy.init
+        if on_mujoco:
+            simulate = self.mujoco_simulation(self, spec, noise_scale, threads)
+            return Task(spec, simulate, init_fn=init_fn, options=options)
+        return Task(
+            spec,
+            self.brax_simulation(spec, pipeline, noise_scale),
+            init_fn=init_fn,
+            options=options,
+            shards_on_cpu=brax_backend.shards_on_cpu(pipeline),
+        )

@@ -25,10 +25,9 @@ import numpy as np
 from uqd_envs.backends import brax as brax_backend
 from uqd_envs.policies import MLPPolicy
 from uqd_envs.spec import TaskSpec
-from uqd_envs.task import Task
-from uqd_envs.tasks._physics import mujoco_policy_simulate, resolve_options
+from uqd_envs.tasks._physics import PhysicsTask
 
-__all__ = ["ANT_POLICY", "AntModel", "ant_bounds", "make_ant"]
+__all__ = ["ANT", "ANT_POLICY", "AntModel", "ant_bounds", "make_ant"]
 
 ANT_POLICY = MLPPolicy((27, 8, 8))
 BOX = 30.0
@@ -85,6 +84,8 @@ class AntModel:
         del sensors
         return np.clip(states[:, self._q][:, :2], -BOX, BOX)
 
+    state_descriptor = position
+
 
 def ant_bounds(episode_length: int) -> dict:
     """Spec fields that depend on the episode length: reward per step in ``[-3, 1]``."""
@@ -95,45 +96,8 @@ def ant_bounds(episode_length: int) -> dict:
     }
 
 
-def make_ant(
-    spec: TaskSpec,
-    *,
-    episode_length: int | None = None,
-    pipeline: str = "spring",
-    backend: str = "brax",
-    threads: int | None = None,
-) -> Task:
-    """Builds an Ant task.
-
-    Args:
-        spec: The registered spec.
-        episode_length: Control steps, at most 100_000 (default ``spec.episode_length``, 250);
-            the fitness bounds and the QD offset follow it.
-        pipeline: Brax pipeline: ``"spring"`` (default), ``"mjx"``, ``"positional"`` or
-            ``"generalized"``.
-        backend: ``"brax"`` (default) or ``"mujoco"`` (MuJoCo C on the host).
-        threads: MuJoCo backend only: simulation threads (default: every CPU).
-    """
-    spec, options, on_mujoco = resolve_options(
-        spec,
-        episode_length=episode_length,
-        pipeline=pipeline,
-        backend=backend,
-        threads=threads,
-        bounds=ant_bounds,
-    )
-    noise_scale = 0.0 if spec.deterministic_simulation else RESET_NOISE_SCALE
-    if on_mujoco:
-        ant = AntModel()
-        simulate = mujoco_policy_simulate(
-            ant,
-            ANT_POLICY,
-            spec=spec,
-            noise_scale=noise_scale,
-            threads=threads,
-            descriptor_fn=ant.position,
-        )
-        return Task(spec, simulate, init_fn=ANT_POLICY.init, options=options)
+def _brax_simulation(spec: TaskSpec, pipeline: str, noise_scale: float):
+    """The Ant's ``simulate(params, keys)`` on the Brax ``pipeline``."""
     env = brax_backend.make_env("ant", pipeline, reset_noise_scale=noise_scale)
 
     def simulate(params, keys):
@@ -151,10 +115,20 @@ def make_ant(
         )
         return fitness, jnp.clip(position, -BOX, BOX)
 
-    return Task(
-        spec,
-        simulate,
-        init_fn=ANT_POLICY.init,
-        options=options,
-        shards_on_cpu=brax_backend.shards_on_cpu(pipeline),
-    )
+    return simulate
+
+
+ANT = PhysicsTask(
+    name="ant",
+    title="Ant",
+    bounds=ant_bounds,
+    brax_simulation=_brax_simulation,
+    mujoco_model=AntModel,
+    policy=ANT_POLICY,
+    reset_noise=RESET_NOISE_SCALE,
+)
+"""The Ant's definition, and its factory (default episode length 250; every pipeline)."""
+
+make_ant = ANT
+"""Builds an Ant task: ``make_ant(spec, *, episode_length, pipeline, backend, threads)`` (see
+:meth:`~uqd_envs.tasks._physics.PhysicsTask.__call__`)."""

@@ -53,11 +53,12 @@ import numpy as np
 from uqd_envs.backends import brax as brax_backend
 from uqd_envs.policies import MLPPolicy
 from uqd_envs.spec import TaskSpec
-from uqd_envs.task import Task
-from uqd_envs.tasks._physics import mujoco_policy_simulate, resolve_options
+from uqd_envs.tasks._physics import PhysicsTask
 
 __all__ = [
     "CLOSED_LOOP_POLICY",
+    "HEXAPOD",
+    "HEXAPOD_CLOSED_LOOP",
     "HEXAPOD_XML",
     "HexapodClosedLoopModel",
     "HexapodModel",
@@ -205,49 +206,9 @@ def hexapod_targets(params: jax.Array) -> jax.Array:
     return joints.reshape(params.shape[0], 3 * NUM_LEGS, PERIOD_SAMPLES).transpose(0, 2, 1)
 
 
-def _resolve_options(spec, episode_length, pipeline, backend, threads):
-    """The Hexapods' options (see :func:`~uqd_envs.tasks._physics.resolve_options`)."""
-    if pipeline not in HEXAPOD_PIPELINES:
-        raise ValueError(
-            f"pipeline: the Hexapod supports the pipelines {HEXAPOD_PIPELINES}, got {pipeline!r} "
-            "(Brax's positional pipeline blows up on this model and the generalized pipeline "
-            "lets it slide tens of metres in 5 s)"
-        )
-    return resolve_options(
-        spec,
-        episode_length=episode_length,
-        pipeline=pipeline,
-        backend=backend,
-        threads=threads,
-        bounds=hexapod_bounds,
-    )
-
-
-def make_hexapod(
-    spec: TaskSpec,
-    *,
-    episode_length: int | None = None,
-    pipeline: str = "spring",
-    backend: str = "brax",
-    threads: int | None = None,
-) -> Task:
-    """Builds a Hexapod task.
-
-    Args:
-        spec: The registered spec.
-        episode_length: Control steps of 0.02 s, at most 100_000 (default
-            ``spec.episode_length``, 250); the fitness bounds and the QD offset follow it.
-        pipeline: Brax pipeline: ``"spring"`` (default) or ``"mjx"``.
-        backend: ``"brax"`` (default) or ``"mujoco"`` (MuJoCo C on the host, with the model's
-            own solver settings and MuJoCo's default iteration limits).
-        threads: MuJoCo backend only: simulation threads (default: every CPU).
-
-    Raises:
-        ValueError: For another pipeline or backend.
-    """
-    spec, options, on_mujoco = _resolve_options(spec, episode_length, pipeline, backend, threads)
-    if on_mujoco:
-        return Task(spec, _mujoco_simulate(spec, threads), options=options)
+def _brax_simulation(spec: TaskSpec, pipeline: str, noise_scale: float):
+    """The open-loop Hexapod's ``simulate(params, keys)`` on the Brax ``pipeline``."""
+    del noise_scale  # the open-loop Hexapod has no reset noise
     system = brax_backend.load_system(HEXAPOD_XML, pipeline)
     samples_per_step = round(CONTROL_DT * PERIOD_SAMPLES)
 
@@ -266,12 +227,7 @@ def make_hexapod(
         )
         return fitness, jnp.clip(position, -BOX, BOX)
 
-    return Task(
-        spec,
-        simulate,
-        options=options,
-        shards_on_cpu=brax_backend.shards_on_cpu(pipeline),
-    )
+    return simulate
 
 
 class HexapodModel:
@@ -320,6 +276,8 @@ class HexapodModel:
         del sensors
         return np.clip(states[:, self._q][:, :2], -BOX, BOX)
 
+    state_descriptor = position
+
 
 _host_targets = jax.jit(hexapod_targets)
 """:func:`hexapod_targets` compiled for the MuJoCo backend's host loop: one program per batch
@@ -327,10 +285,12 @@ size, shared by every Hexapod task of the process (op by op, each of its ~20 ope
 compiled for every new batch size and dispatched on every call)."""
 
 
-def _mujoco_simulate(spec: TaskSpec, threads):
+def _mujoco_simulation(task, spec: TaskSpec, noise_scale: float, threads):
+    """The open-loop Hexapod's ``simulate(params, keys)`` on the MuJoCo backend."""
     from uqd_envs.backends import mujoco as mujoco_backend
 
-    hexapod = HexapodModel()
+    del noise_scale  # the open-loop Hexapod has no reset noise
+    hexapod = task.mujoco_model()
     simulator = mujoco_backend.BatchSimulator(hexapod.model, threads)
     samples_per_step = round(CONTROL_DT * PERIOD_SAMPLES)
 
@@ -394,46 +354,11 @@ class HexapodClosedLoopModel(HexapodModel):
         return closed_loop_observation(states[:, self._q], states[:, self._v])
 
 
-def make_hexapod_closed_loop(
-    spec: TaskSpec,
-    *,
-    episode_length: int | None = None,
-    pipeline: str = "spring",
-    backend: str = "brax",
-    threads: int | None = None,
-) -> Task:
-    """Builds a closed-loop Hexapod task (an MLP policy, reset noise on the joints).
-
-    Args:
-        spec: The registered spec.
-        episode_length: Control steps of 0.02 s, at most 100_000 (default
-            ``spec.episode_length``, 250); the fitness bounds and the QD offset follow it.
-        pipeline: Brax pipeline: ``"spring"`` (default) or ``"mjx"``.
-        backend: ``"brax"`` (default) or ``"mujoco"`` (MuJoCo C on the host; the reset noise is
-            drawn by ``numpy.random.default_rng(seed)`` from the individual's key, as the
-            Gymnasium environment ``UncertainHexapodClosedLoop-v0`` draws it).
-        threads: MuJoCo backend only: simulation threads (default: every CPU).
-
-    Raises:
-        ValueError: For another pipeline or backend.
-    """
-    spec, options, on_mujoco = _resolve_options(spec, episode_length, pipeline, backend, threads)
-    noise_scale = 0.0 if spec.deterministic_simulation else CLOSED_LOOP_RESET_NOISE
-    policy = CLOSED_LOOP_POLICY
-    if on_mujoco:
-        hexapod = HexapodClosedLoopModel()
-        simulate = mujoco_policy_simulate(
-            hexapod,
-            policy,
-            spec=spec,
-            noise_scale=noise_scale,
-            threads=threads,
-            descriptor_fn=hexapod.position,
-            action_scale=JOINT_HALF_RANGES,
-        )
-        return Task(spec, simulate, init_fn=policy.init, options=options)
+def _closed_loop_brax_simulation(spec: TaskSpec, pipeline: str, noise_scale: float):
+    """The closed-loop Hexapod's ``simulate(params, keys)`` on the Brax ``pipeline``."""
     system = brax_backend.load_system(HEXAPOD_XML, pipeline, edit_model=limit_actuator_forces)
     scale = jnp.asarray(JOINT_HALF_RANGES)
+    policy = CLOSED_LOOP_POLICY
 
     def reset(key):
         return closed_loop_reset(system.init_q, key, noise_scale)
@@ -455,10 +380,43 @@ def make_hexapod_closed_loop(
         )
         return fitness, jnp.clip(position, -BOX, BOX)
 
-    return Task(
-        spec,
-        simulate,
-        init_fn=policy.init,
-        options=options,
-        shards_on_cpu=brax_backend.shards_on_cpu(pipeline),
-    )
+    return simulate
+
+
+_HEXAPOD_OPTIONS = {
+    "title": "Hexapod",
+    "bounds": hexapod_bounds,
+    "pipelines": HEXAPOD_PIPELINES,
+    "pipelines_note": " (Brax's positional pipeline blows up on this model and the generalized "
+    "pipeline lets it slide tens of metres in 5 s)",
+}
+
+HEXAPOD = PhysicsTask(
+    name="hexapod",
+    brax_simulation=_brax_simulation,
+    mujoco_model=HexapodModel,
+    mujoco_simulation=_mujoco_simulation,
+    **_HEXAPOD_OPTIONS,
+)
+"""The open-loop Hexapod's definition, and its factory (control steps of 0.02 s, default 250;
+the pipelines ``"spring"`` and ``"mjx"``; on MuJoCo with the model's own solver settings and
+MuJoCo's default iteration limits)."""
+
+HEXAPOD_CLOSED_LOOP = PhysicsTask(
+    name="hexapod-closed-loop",
+    brax_simulation=_closed_loop_brax_simulation,
+    mujoco_model=HexapodClosedLoopModel,
+    policy=CLOSED_LOOP_POLICY,
+    action_scale=JOINT_HALF_RANGES,
+    reset_noise=CLOSED_LOOP_RESET_NOISE,
+    **_HEXAPOD_OPTIONS,
+)
+"""The closed-loop Hexapod's definition (an MLP policy, reset noise on the joints), and its
+factory."""
+
+make_hexapod = HEXAPOD
+"""Builds a Hexapod task: ``make_hexapod(spec, *, episode_length, pipeline, backend, threads)``
+(see :meth:`~uqd_envs.tasks._physics.PhysicsTask.__call__`)."""
+
+make_hexapod_closed_loop = HEXAPOD_CLOSED_LOOP
+"""Builds a closed-loop Hexapod task (see :meth:`~uqd_envs.tasks._physics.PhysicsTask.__call__`)."""

@@ -30,11 +30,11 @@ import numpy as np
 from uqd_envs.backends import brax as brax_backend
 from uqd_envs.policies import MLPPolicy
 from uqd_envs.spec import TaskSpec
-from uqd_envs.task import Task
-from uqd_envs.tasks._physics import mujoco_policy_simulate, resolve_options
+from uqd_envs.tasks._physics import PhysicsTask
 
 __all__ = [
     "FEET",
+    "WALKER",
     "WALKER_POLICY",
     "WalkerModel",
     "foot_floor_distance",
@@ -140,6 +140,8 @@ class WalkerModel:
         distance = centre_z - self._half_length * np.abs(axis_z) - self._radius
         return (distance <= 0.0).astype(np.float64)
 
+    state_descriptor = feet_contact
+
 
 def _walker_xml() -> str:
     import importlib.util
@@ -203,48 +205,9 @@ def foot_floor_distance(
     return lowest - radius
 
 
-def make_walker(
-    spec: TaskSpec,
-    *,
-    episode_length: int | None = None,
-    pipeline: str = "spring",
-    backend: str = "brax",
-    threads: int | None = None,
-) -> Task:
-    """Builds a Walker task.
-
-    Args:
-        spec: The registered spec.
-        episode_length: Control steps, at most 100_000 (default ``spec.episode_length``,
-            1000); the QD offset follows it.
-        pipeline: Brax pipeline: ``"spring"`` (default), ``"mjx"``, ``"positional"`` or
-            ``"generalized"``.
-        backend: ``"brax"`` (default) or ``"mujoco"`` (MuJoCo C on the host).
-        threads: MuJoCo backend only: simulation threads (default: every CPU).
-    """
-    spec, options, on_mujoco = resolve_options(
-        spec,
-        episode_length=episode_length,
-        pipeline=pipeline,
-        backend=backend,
-        threads=threads,
-        bounds=walker_bounds,
-    )
-    noise_scale = 0.0 if spec.deterministic_simulation else RESET_NOISE_SCALE
-    if on_mujoco:
-        walker = WalkerModel()
-        simulate = mujoco_policy_simulate(
-            walker,
-            WALKER_POLICY,
-            spec=spec,
-            noise_scale=noise_scale,
-            threads=threads,
-            descriptor_fn=walker.feet_contact,
-            average_descriptor=True,
-        )
-        return Task(spec, simulate, init_fn=WALKER_POLICY.init, options=options)
+def _brax_simulation(spec: TaskSpec, pipeline: str, noise_scale: float):
+    """The Walker's ``simulate(params, keys)`` on the Brax ``pipeline``."""
     env = brax_backend.make_env("walker2d", pipeline, reset_noise_scale=noise_scale)
-
     model = env.sys.mj_model
     geoms = np.array([model.geom(name).id for name in FEET])
     links = jnp.asarray(model.geom_bodyid[geoms] - 1)  # Brax links skip the world body
@@ -280,10 +243,22 @@ def make_walker(
             average_descriptor=True,
         )
 
-    return Task(
-        spec,
-        simulate,
-        init_fn=WALKER_POLICY.init,
-        options=options,
-        shards_on_cpu=brax_backend.shards_on_cpu(pipeline),
-    )
+    return simulate
+
+
+WALKER = PhysicsTask(
+    name="walker",
+    title="Walker",
+    bounds=walker_bounds,
+    brax_simulation=_brax_simulation,
+    mujoco_model=WalkerModel,
+    policy=WALKER_POLICY,
+    reset_noise=RESET_NOISE_SCALE,
+    average_descriptor=True,
+    descriptor_reads_sensors=True,
+)
+"""The Walker's definition, and its factory (default episode length 1000; every pipeline)."""
+
+make_walker = WALKER
+"""Builds a Walker task: ``make_walker(spec, *, episode_length, pipeline, backend, threads)``
+(see :meth:`~uqd_envs.tasks._physics.PhysicsTask.__call__`)."""
