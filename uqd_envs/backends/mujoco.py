@@ -37,6 +37,7 @@ import mujoco.batch
 import numpy as np
 
 from uqd_envs import _validation
+from uqd_envs.backends._episode_scores import EpisodeScores
 
 __all__ = [
     "BatchSimulator",
@@ -324,91 +325,6 @@ class EpisodeResult:
 SCORE_EVERY_ROWS = 16384
 
 
-class _EpisodeScores:
-    """The per-step rewards and descriptors of the running rows, scored in batches of steps.
-
-    The steps' states, controls and sensors are buffered as they come (references, no copies)
-    and the row-wise ``reward_fn`` and ``descriptor_fn`` run once on every buffered step at
-    once: for the small batches that remain when episodes terminate, the per-call cost of numpy
-    would otherwise outweigh the work. Each row's sums are taken in step order, as one step at
-    a time would take them.
-
-    Args:
-        batch: Rows of the batch.
-        reward_fn: As for :func:`run_episodes`.
-        descriptor_fn: As for :func:`run_episodes`.
-        average: Average the descriptors over the scored steps (zero where there are none);
-            otherwise keep each row's last one (NaN where there is none, until
-            :meth:`set_descriptor`).
-    """
-
-    def __init__(self, batch: int, reward_fn, descriptor_fn, average: bool) -> None:
-        self.reward_fn, self.descriptor_fn = reward_fn, descriptor_fn
-        self.total = np.zeros(batch)
-        self._average = bool(average)
-        # the last descriptors, or the descriptor sums, (B, d) (allocated when d is known)
-        self._descriptor = None
-        self._count = np.zeros(batch, dtype=np.int64)  # scored steps per row
-        self._steps: list[tuple[np.ndarray, ...]] = []
-        self._buffered = 0
-
-    @property
-    def scored(self) -> np.ndarray:
-        """``(B,)`` booleans: the rows with at least one scored step."""
-        return self._count > 0
-
-    def _descriptors(self, size: int) -> np.ndarray:
-        if self._descriptor is None:
-            fill = 0.0 if self._average else np.nan
-            self._descriptor = np.full((len(self.total), size), fill)
-        return self._descriptor
-
-    def add(self, rows, before, after, controls, sensors) -> None:
-        """Buffers one step of the rows ``rows`` (in the order of the other arrays)."""
-        self._steps.append((rows, before, after, controls, sensors))
-        self._buffered += len(rows)
-        if self._buffered >= SCORE_EVERY_ROWS:
-            self.score()
-
-    def score(self) -> None:
-        """Scores the buffered steps and adds them to the rows' sums."""
-        if not self._steps:
-            return
-        steps = zip(*self._steps, strict=True)
-        rows, before, after, controls, sensors = (np.concatenate(x) for x in steps)
-        self._steps, self._buffered = [], 0
-        controls = controls.astype(np.float64, copy=False)  # as the controller gave them
-        reward = np.asarray(self.reward_fn(before, after, controls), np.float64)
-        descriptor = np.asarray(self.descriptor_fn(after, sensors), np.float64)
-        batch = len(self.total)
-        # old + values, per row and in order: bincount adds in the order of its input
-        index = np.concatenate([np.arange(batch), rows])
-
-        def sums(old, values):
-            return np.bincount(index, np.concatenate([old, values]), minlength=batch)
-
-        self.total = sums(self.total, reward)
-        self._count += np.bincount(rows, minlength=batch)
-        descriptors = self._descriptors(descriptor.shape[1])
-        if self._average:
-            for j in range(descriptor.shape[1]):
-                descriptors[:, j] = sums(descriptors[:, j], descriptor[:, j])
-        else:  # each row's last scored step: its first occurrence in the reversed order
-            reached, first_reversed = np.unique(rows[::-1], return_index=True)
-            descriptors[reached] = descriptor[len(rows) - 1 - first_reversed]
-
-    def set_descriptor(self, rows: np.ndarray, descriptor: np.ndarray) -> None:
-        """Sets the last descriptors ``(n, d)`` of the rows ``rows`` (which have none)."""
-        descriptor = np.asarray(descriptor, np.float64)
-        self._descriptors(descriptor.shape[1])[rows] = descriptor
-
-    def descriptor(self) -> np.ndarray:
-        """``(B, d)``: the last descriptors, or their means, of what has been scored."""
-        if not self._average:
-            return self._descriptor
-        return self._descriptor / np.maximum(self._count, 1)[:, None]
-
-
 def run_episodes(
     simulator: BatchSimulator,
     states: np.ndarray,
@@ -456,25 +372,16 @@ def run_episodes(
     initial = current  # for the episodes that end at once
     rows = np.arange(batch, dtype=np.int32)  # the running simulations; a new array when one stops
     blew_up = np.zeros(batch, dtype=bool)
-    scores = _EpisodeScores(batch, reward_fn, descriptor_fn, average_descriptor)
+    scores = EpisodeScores(
+        batch, reward_fn, descriptor_fn, average_descriptor, score_every=SCORE_EVERY_ROWS
+    )
     nu = simulator.model.nu
     for step in range(episode_length):
         # only the running episodes are simulated and scored: a terminated or blown-up one is
         # masked from here on anyway, so its state is frozen (the Brax backend steps it, masked)
         if not len(rows):
             break
-        controls = np.asarray(controller(step, current, rows))
-        if controls.shape != (len(rows), nu):
-            raise ValueError(
-                f"the controller must return ({len(rows)}, {nu}), got {controls.shape}"
-            )
-        # MuJoCo replaces a non-finite control by zero (with a warning); on Brax it makes the
-        # state NaN: here, as there, the individual is invalid (and is stepped with zeros).
-        # A sum is finite only if every term is: one reduction checks the usual, finite case
-        finite_controls = None
-        if not math.isfinite(controls.sum()):
-            finite_controls = np.isfinite(controls).all(axis=1)
-            controls = np.where(finite_controls[:, None], controls, 0.0)
+        controls, finite_controls = _controls(controller, step, current, rows, nu)
         # while every simulation runs (rows only shrink), the simulator steps them all
         after, sensors = simulator.step(controls, substeps, None if len(rows) == batch else rows)
         done = np.asarray(done_fn(after), bool)
@@ -493,6 +400,36 @@ def run_episodes(
         blew_up[rows[~finite]] = True
         before, rows, current = current[keeps], rows[keeps], after[keeps]
         scores.add(rows, before, current, controls[keeps], sensors[keeps])
+    return _result(simulator, scores, initial, blew_up, descriptor_fn, average_descriptor)
+
+
+def _controls(controller, step: int, current, rows, nu: int):
+    """The controller's ``(n, nu)`` controls of the running rows, and which were finite.
+
+    MuJoCo replaces a non-finite control by zero (with a warning); on Brax it makes the state
+    NaN: here, as there, the individual is invalid (and is stepped with zeros). The second value
+    is ``None`` when every control is finite (the usual case, checked by one reduction: a sum is
+    finite only if every term is), else the rows' ``(n,)`` finiteness.
+    """
+    controls = np.asarray(controller(step, current, rows))
+    if controls.shape != (len(rows), nu):
+        raise ValueError(f"the controller must return ({len(rows)}, {nu}), got {controls.shape}")
+    finite_controls = None
+    if not math.isfinite(controls.sum()):
+        finite_controls = np.isfinite(controls).all(axis=1)
+        controls = np.where(finite_controls[:, None], controls, 0.0)
+    return controls, finite_controls
+
+
+def _result(
+    simulator: BatchSimulator,
+    scores: EpisodeScores,
+    initial: np.ndarray,
+    blew_up: np.ndarray,
+    descriptor_fn,
+    average_descriptor: bool,
+) -> EpisodeResult:
+    """The episodes' outcome once they have all stopped (see :func:`run_episodes`)."""
     scores.score()
     # the last descriptor of an episode that ended at once (no step counted) is its initial
     # state's; an average over no step is zero and needs none
