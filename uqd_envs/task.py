@@ -105,10 +105,10 @@ class GroundTruth(NamedTuple):
 
 def _remade_task(task_id: str, overrides: dict[str, Any], spec: TaskSpec) -> Task:
     """The unpickled :class:`Task`: ``uqd_envs.make(task_id, **overrides)``, of spec ``spec``."""
-    import uqd_envs
+    from uqd_envs import default_registry
 
     try:
-        task = uqd_envs.make(task_id, **overrides)
+        task = default_registry.make(task_id, **overrides)
     except ValueError as error:
         raise ValueError(
             f"cannot unpickle task {task_id!r}: {error} (a task registered at runtime must be "
