@@ -16,25 +16,35 @@ other task is one fused program. Everything JAX computes is sharded over the loc
 there are several (see :mod:`uqd_envs.sharding`), and the outcomes return to the default device.
 
 :func:`traced_evaluation` is the same evaluation inside a traced program (an algorithm's fused
-generation loop).
+generation loop). :func:`resampling_chunk` is the compiled re-evaluation of a chunk of archive
+rows that :func:`uqd_envs.metrics.reevaluate` runs: ``M`` samples of each row, one key per
+sample, with a fast path for tasks whose noise is on the outcome only.
 """
 
 from __future__ import annotations
 
 import functools
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from uqd_envs import sharding
 from uqd_envs.compiled import compiled
+from uqd_envs.streams import OUTCOME_STREAM, subkeys
 
 if TYPE_CHECKING:
     from uqd_envs.task import Task
 
-__all__ = ["compiled_evaluation", "masked_evaluation", "outcome_shapes", "traced_evaluation"]
+__all__ = [
+    "compiled_evaluation",
+    "masked_evaluation",
+    "outcome_shapes",
+    "resampling_chunk",
+    "traced_evaluation",
+]
 
 
 def masked_evaluation(task: Task, genotypes, mask, keys):
@@ -180,3 +190,137 @@ def compiled_evaluation(task: Task, rows: int, key: Any) -> tuple[Callable, floa
     if task.stages_evaluation:
         return _staged_evaluation(task, rows, key, placement)
     return _fused_evaluation(task, rows, key, placement)
+
+
+# -- the re-evaluation of a chunk of archive rows (uqd_envs.metrics.reevaluate) ------------------
+
+
+class _Resampling(NamedTuple):
+    """What a re-evaluation chunk's programs share: the task, ``M``, the slot draw, the path."""
+
+    task: Task
+    num_reevals: int
+    selector: Callable | None
+    fast: bool
+
+
+def _sample_keys(row_keys: jax.Array, num_reevals: int) -> tuple[jax.Array, jax.Array]:
+    select_keys, eval_keys = jax.vmap(lambda key: tuple(jax.random.split(key)))(row_keys)
+    sample_keys = jax.vmap(lambda k: jax.random.split(k, num_reevals))(eval_keys)
+    return select_keys, sample_keys
+
+
+def _slots(select_keys, slot_fitness, selector, num_reevals):
+    """``(n, M)`` slot draws; without a selector every sample takes the row's best slot."""
+    if selector is None:  # (uqd_envs.metrics.best_selector, which draws no key)
+        return jax.vmap(lambda f: jnp.full((num_reevals,), jnp.argmax(f), jnp.int32))(slot_fitness)
+    return jax.vmap(lambda k, f: selector(k, f, num_reevals))(select_keys, slot_fitness)
+
+
+def _resampling_inputs(plan: _Resampling, slot_genotypes, slot_fitness, row_key_data):
+    """Keys, slot draws and per-sample genotypes of ``(n, S, G)`` slots, ``(n, S)`` fitness."""
+    n, _, genes = slot_genotypes.shape
+    row_keys = jax.random.wrap_key_data(row_key_data)  # (n, 2) raw uint32
+    select_keys, sample_keys = _sample_keys(row_keys, plan.num_reevals)
+    slot_index = _slots(select_keys, slot_fitness, plan.selector, plan.num_reevals)  # (n, M)
+    params = jnp.take_along_axis(slot_genotypes, slot_index[..., None], axis=1)
+    params = plan.task.clip_params(params)  # as every evaluation does (uqd_envs.task)
+    return slot_index, params.reshape(n * plan.num_reevals, genes), sample_keys.reshape(-1)
+
+
+def _noisy_samples(plan: _Resampling, outcomes, flat_params, flat_keys):
+    """The outcome noise of each sample, on its noiseless ``(n * M,)``, ``(n * M, d)`` outcome."""
+    task = plan.task
+    fitness, descriptors = outcomes
+    outcome_keys = None
+    if not task.spec.noise.is_deterministic:
+        outcome_keys = subkeys(flat_keys, OUTCOME_STREAM)
+    return task.apply_outcome_noise(
+        outcome_keys, flat_params, fitness, descriptors.reshape(flat_params.shape[0], -1)
+    )
+
+
+def _noisy_slot_samples(plan: _Resampling, slot_outcomes, slot_index, flat_params, flat_keys):
+    """The samples of one noiseless simulation per slot (``(n * S,)``, ``(n * S, d)``)."""
+    fitness, descriptors = slot_outcomes
+    n = slot_index.shape[0]
+    fitness = jnp.take_along_axis(fitness.reshape(n, -1), slot_index, axis=1)
+    descriptors = jnp.take_along_axis(
+        descriptors.reshape(n, -1, descriptors.shape[-1]), slot_index[..., None], axis=1
+    )
+    return _noisy_samples(plan, (fitness.reshape(-1), descriptors), flat_params, flat_keys)
+
+
+def _samples_last(fitness: jax.Array, descriptors: jax.Array, n: int):
+    """``(n*M,)``, ``(n*M, d)`` samples as ``(n, M)`` and ``(n, d, M)``: samples contiguous."""
+    fitness = fitness.reshape(n, -1)
+    descriptors = jnp.swapaxes(descriptors.reshape(n, fitness.shape[1], -1), 1, 2)
+    return fitness, descriptors
+
+
+def _resample(plan, slot_genotypes, slot_fitness, row_key_data, *, stages, simulate, evaluate):
+    """The chunk's samples: ``fitness (n, M)``, ``descriptors (n, d, M)``, ``slot_index (n, M)``.
+
+    The fast path simulates once per slot (or per sample where a row has more slots than
+    samples) and redraws the outcome noise per sample; the other path evaluates every sample.
+    """
+    inputs, slot_samples, samples, layout = stages
+    n, num_slots, genes = slot_genotypes.shape
+    slot_index, flat_params, flat_keys = inputs(slot_genotypes, slot_fitness, row_key_data)
+    if plan.fast and plan.num_reevals < num_slots:  # fewer samples than slots: simulate those
+        outcome = samples(simulate(flat_params, None), flat_params, flat_keys)
+    elif plan.fast:
+        slot_params = plan.task.clip_params(slot_genotypes.reshape(n * num_slots, genes))
+        outcome = slot_samples(simulate(slot_params, None), slot_index, flat_params, flat_keys)
+    else:
+        outcome = evaluate(flat_params, flat_keys)
+    return (*layout(*outcome, n), slot_index)
+
+
+@functools.lru_cache(maxsize=64)
+def resampling_chunk(task: Task, num_reevals: int, selector: Callable | None, fast: bool):
+    """The re-evaluation of a chunk of archive rows, compiled once per (task, M, selector, path).
+
+    ``run(slot_genotypes (n, S, G), slot_fitness (n, S), row_key_data (n, 2)) -> (fitness
+    (n, M), descriptors (n, d, M), slot_index (n, M))``: each row's ``M`` samples, the keys of
+    sample ``j`` of row ``i`` drawn from ``row_key_data[i]`` alone (see
+    :func:`uqd_envs.metrics.reevaluate`). ``fast`` (``TaskSpec.has_outcome_only_noise``)
+    simulates once per slot and redraws only the outcome noise, with the same keys and samples.
+
+    Three stages: the keys, slot draws and per-sample genotypes; the task's simulation (the
+    full evaluation of every sample, or on the fast path one noiseless simulation per slot);
+    the outcome noise. A task that stages its evaluation runs them as separate programs around
+    its own simulation program, which its other callers of the same batch size share; any other
+    task fuses them into one compiled function.
+    """
+    plan = _Resampling(task, num_reevals, selector, fast)
+    stages = (
+        functools.partial(_resampling_inputs, plan),
+        functools.partial(_noisy_slot_samples, plan),
+        functools.partial(_noisy_samples, plan),
+        _samples_last,
+    )
+    if not task.stages_evaluation:  # one compiled function
+        return jax.jit(
+            functools.partial(
+                _resample, plan, stages=stages, simulate=task.simulate_fn, evaluate=task.evaluate_fn
+            )
+        )
+
+    def host_simulate(params, keys):
+        return task.simulate_fn(np.asarray(params), keys)
+
+    inputs, slot_samples, samples, layout = stages
+    stages = (
+        jax.jit(inputs),
+        jax.jit(slot_samples),
+        jax.jit(samples),
+        jax.jit(layout, static_argnums=2),
+    )
+    return functools.partial(
+        _resample,
+        plan,
+        stages=stages,
+        simulate=task.simulate_stage if task.spec.jittable else host_simulate,
+        evaluate=task._evaluate_checked,  # the archive's genotypes were checked on entry
+    )

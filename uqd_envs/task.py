@@ -48,6 +48,7 @@ import jax.numpy as jnp
 
 from uqd_envs import _validation, evaluation, sharding
 from uqd_envs.spec import TaskSpec
+from uqd_envs.streams import OUTCOME_STREAM, PARAMS_STREAM, SIMULATION_STREAM, subkeys
 
 __all__ = [
     "GroundTruth",
@@ -59,21 +60,6 @@ __all__ = [
     "SIMULATION_STREAM",
     "OUTCOME_STREAM",
 ]
-
-PARAMS_STREAM = 0
-SIMULATION_STREAM = 1
-OUTCOME_STREAM = 2
-
-
-def subkeys(keys: jax.Array, stream: int) -> jax.Array:
-    """The per-individual keys of one random stream: ``fold_in(keys[i], stream)``.
-
-    Args:
-        keys: ``(B,)`` typed keys, one per individual.
-        stream: ``PARAMS_STREAM``, ``SIMULATION_STREAM`` or ``OUTCOME_STREAM``.
-    """
-    return jax.vmap(lambda key: jax.random.fold_in(key, stream))(keys)
-
 
 SimulateFn = Callable[[jax.Array, jax.Array | None], tuple[jax.Array, jax.Array]]
 """``(params (B, G), keys (B,) or None) -> (fitness (B,), descriptor (B, d))``, noiseless."""

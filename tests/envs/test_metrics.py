@@ -249,7 +249,7 @@ def test_results_do_not_depend_on_the_chunk_size_or_on_other_rows(centroids):
 
 
 def test_an_archive_that_fills_up_is_scored_by_one_compiled_program(centroids):
-    from uqd_envs.metrics.reevaluation import _chunk_fn
+    from uqd_envs.evaluation import resampling_chunk
 
     # a task object of its own, with its own compiled programs (uqd_envs.make hands out the
     # registry's shared one, which other tests of the worker may have scored other shapes with)
@@ -271,7 +271,7 @@ def test_an_archive_that_fills_up_is_scored_by_one_compiled_program(centroids):
             num_reevals=16,
         )
         assert np.sum(np.asarray(result.fitness) > -np.inf) == count
-    run, _ = _chunk_fn(task, 16, "median", None, task.spec.has_outcome_only_noise)
+    run = resampling_chunk(task, 16, None, task.spec.has_outcome_only_noise)
     assert run._cache_size() == 1
 
 
@@ -306,7 +306,7 @@ def test_rescoring_an_archive_whose_filling_changed_compiles_nothing_new(centroi
 
 
 def test_the_padding_keys_are_the_first_keys_of_a_split_of_their_count():
-    from uqd_envs.metrics.reevaluation import _first_keys
+    from uqd_envs.metrics.estimates import first_keys as _first_keys
 
     for count in (1, 2, 3, 31, 32, 33):
         key = jax.random.key(count)

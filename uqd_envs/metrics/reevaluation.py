@@ -46,13 +46,16 @@ the stored values of ``D`` fresh in-cell draws per cell, inserted by Deep-Grid's
 into an empty depth-``D`` archive (at most ``D`` rows per cell, in row order); its loss also
 counts the noise of those ``D`` draws and the change of statistic, so it is not 0 on a
 deterministic task. Use it to compare with the paper's figures.
+
+**Ground truth.** ``ground_truth=True`` takes the task's ground truth
+(:meth:`uqd_envs.Task.ground_truth`) instead of ``M`` samples: each row's expected fitness and
+descriptor, and their true spreads as the stds (docs/methodology.md: Ground truth). For
+symmetric noise the median of infinitely many samples is the expectation, so this is the limit
+of the sampled result; ``key`` then draws nothing.
 """
 
 from __future__ import annotations
 
-import functools
-import warnings
-from collections.abc import Callable
 from typing import Any, Literal, NamedTuple
 
 import jax
@@ -60,8 +63,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from uqd_envs import _validation, compiled, sharding
-from uqd_envs.archive import Archive, cell_index, empty_archive, fill_archive
-from uqd_envs.task import OUTCOME_STREAM, Task, subkeys
+from uqd_envs.archive import Archive
+from uqd_envs.evaluation import resampling_chunk
+from uqd_envs.metrics.estimates import filled_archive, first_keys, row_statistics, stored_archive
+from uqd_envs.metrics.selectors import Selector, best_selector, roulette_selector
+from uqd_envs.task import Task
 
 __all__ = [
     "ReevaluationResult",
@@ -73,12 +79,6 @@ __all__ = [
 
 Statistic = Literal["median", "mean"]
 Uncorrected = Literal["matched", "authors"]
-
-Selector = Callable[[jax.Array, jax.Array, int], jax.Array]
-"""``selector(key, slot_fitness (D,), num_samples) -> (num_samples,) int32`` slot indices.
-
-Empty slots have fitness ``-inf`` and must never be drawn when a slot is filled.
-"""
 
 
 class ReevaluationResult(NamedTuple):
@@ -108,175 +108,146 @@ class ReevaluationResult(NamedTuple):
     uncorrected: Archive | None = None
 
 
-def best_selector(key: jax.Array, slot_fitness: jax.Array, num_samples: int) -> jax.Array:
-    """Always the best slot (the "best-solution" variant); ``key`` is unused."""
-    del key
-    return jnp.full((num_samples,), jnp.argmax(slot_fitness), jnp.int32)
+class _Source(NamedTuple):
+    """The archive :func:`reevaluate` was given, checked: every row with ``D >= 1`` slots.
 
-
-def roulette_selector(key: jax.Array, slot_fitness: jax.Array, num_samples: int) -> jax.Array:
-    """Deep-Grid's in-cell selector: min-max normalised fitness roulette.
-
-    See docs/methodology.md: Deep-Grid.
-
-    Slot ``k`` is drawn with probability ``w_k / sum(w)``, ``w_k = (F_k - min F) / (max F -
-    min F)`` over the filled slots (0 for empty ones), so the worst of two or more distinct
-    fitnesses is never drawn. When the weights are undefined (one occupant, or all equal) the draw
-    is uniform over the filled slots.
+    Attributes:
+        genotypes: float32 ``(N, D, G)``.
+        slot_fitness: float32 ``(N, D)``: the stored fitness (0 where not given), ``-inf`` in
+            empty slots.
+        centroids: float32 ``(C, d)``.
+        host_fitness: ``slot_fitness`` on the host.
+        stored_descriptors: float32 ``(N, D, d)`` stored descriptors, or ``None``.
     """
-    filled = slot_fitness > -jnp.inf
-    low = jnp.min(jnp.where(filled, slot_fitness, jnp.inf))
-    high = jnp.max(jnp.where(filled, slot_fitness, -jnp.inf))
-    spread = high - low
-    weights = jnp.where(filled, (slot_fitness - low) / jnp.where(spread > 0, spread, 1.0), 0.0)
-    weights = jnp.where(spread > 0, weights, filled.astype(weights.dtype))
-    # inverse-CDF sampling: O(num_samples log D), the same law as a categorical draw
-    cumulative = jnp.cumsum(weights)
-    draws = jax.random.uniform(key, (num_samples,)) * cumulative[-1]
-    slots = jnp.searchsorted(cumulative, draws, side="right")
-    last = weights.shape[0] - 1 - jnp.argmax(weights[::-1] > 0)  # rounding guard: never past it
-    return jnp.minimum(slots, last).astype(jnp.int32)
+
+    genotypes: jax.Array
+    slot_fitness: jax.Array
+    centroids: jax.Array
+    host_fitness: np.ndarray | None = None
+    stored_descriptors: np.ndarray | None = None
 
 
-def _statistics(fitness: np.ndarray, descriptors: np.ndarray, statistic: Statistic):
-    """Per-row estimates and stds of ``fitness (n, M)`` and ``descriptors (n, d, M)``.
+class _Chunks(NamedTuple):
+    """How one call of :func:`reevaluate` cuts the filled rows of its archive into chunks.
 
-    Computed with NumPy on the host: its selection-based median is an order of magnitude faster
-    than a sort under XLA on a CPU. Failed samples (fitness ``-inf``) count in the fitness
-    estimate (a mostly failing solution gets ``-inf``) but not in the descriptor estimate nor the
-    standard deviations.
+    Attributes:
+        filled_rows: int ``(n,)`` the filled rows' indices, in row order.
+        row_occupancy: bool ``(N,)`` which rows are filled.
+        chunk: Rows per chunk.
+        num_chunks: Chunks to evaluate.
+        padding: Rows of padding in the last chunk.
     """
-    valid = np.isfinite(fitness)
-    reduce = np.median if statistic == "median" else np.mean
-    with np.errstate(invalid="ignore"):
-        fitness_estimate = reduce(fitness, axis=-1)
-    if valid.all():
-        descriptor_estimate = reduce(descriptors, axis=-1)
-        fitness_std = np.std(fitness, axis=-1)
-        descriptor_std = np.std(descriptors, axis=-1)
-    else:
-        nan_reduce = np.nanmedian if statistic == "median" else np.nanmean
-        masked_f = np.where(valid, fitness, np.nan)
-        masked_d = np.where(valid[:, None, :], descriptors, np.nan)
-        with np.errstate(invalid="ignore"), warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)  # all-failed rows give NaN
-            descriptor_estimate = np.nan_to_num(nan_reduce(masked_d, axis=-1), nan=0.0)
-            fitness_std = np.nanstd(masked_f, axis=-1)
-            descriptor_std = np.nanstd(masked_d, axis=-1)
-    fitness_estimate = np.where(np.isnan(fitness_estimate), -np.inf, fitness_estimate)
-    return tuple(
-        np.asarray(x, np.float32)
-        for x in (fitness_estimate, descriptor_estimate, fitness_std, descriptor_std)
+
+    filled_rows: np.ndarray
+    row_occupancy: np.ndarray
+    chunk: int
+    num_chunks: int
+    padding: int
+
+
+def _chunks(task: Task, host_fitness: np.ndarray, num_reevals: int, most: int) -> _Chunks:
+    """The chunks of at most ``most`` evaluations (``num_reevals`` per row) of the filled rows."""
+    num_rows = host_fitness.shape[0]
+    row_occupancy = np.any(host_fitness > -np.inf, axis=1)
+    filled_rows = np.flatnonzero(row_occupancy)
+    rows_per_chunk = max(1, most // num_reevals)
+    # jittable tasks: one chunk shape per archive size, so that an archive that fills up does
+    # not compile a new program at every power of two; host simulators pay for every padded
+    # row instead, so their chunk follows the filled rows
+    sized_by = num_rows if task.spec.jittable else len(filled_rows)
+    chunk = min(rows_per_chunk, 1 << max(0, (sized_by - 1).bit_length()))
+    num_chunks = -(-len(filled_rows) // chunk)
+    padding = num_chunks * chunk - len(filled_rows)
+    return _Chunks(filled_rows, row_occupancy, chunk, num_chunks, padding)
+
+
+def _keys(key: jax.Array, num_rows: int, chunks: _Chunks) -> tuple[np.ndarray, jax.Array]:
+    """The chunks' row keys (uint32 ``(num_chunks * chunk, 2)``) and the authors' draw key.
+
+    One key per row (by row index), plus fresh keys for the padding of the last chunk.
+    """
+    row_root, pad_root = jax.random.split(key)
+    row_keys = np.asarray(jax.random.key_data(jax.random.split(row_root, num_rows)))
+    # (the last padding key draws the slots of the authors' uncorrected archive: padding rows'
+    # results are discarded, so this leaves every sample as it was)
+    pad_keys = first_keys(pad_root, max(chunks.padding, 1) + 1)
+    draw_root = jax.random.wrap_key_data(pad_keys[-1], impl=jax.random.key_impl(key))
+    chunk_keys = np.concatenate([row_keys[chunks.filled_rows], pad_keys[:-1][: chunks.padding]])
+    return chunk_keys, draw_root
+
+
+def _empty_estimates(num_rows: int, descriptor_size: int, num_reevals: int):
+    """The estimates of empty rows: fitness, descriptors, their stds; and the slot draws."""
+    estimates = (
+        np.full((num_rows,), -np.inf, np.float32),
+        np.zeros((num_rows, descriptor_size), np.float32),
+        np.full((num_rows,), np.nan, np.float32),
+        np.full((num_rows, descriptor_size), np.nan, np.float32),
     )
+    return estimates, np.zeros((num_rows, num_reevals), np.int32)
 
 
-def _samples_last(fitness: jax.Array, descriptors: jax.Array, n: int):
-    """``(n*M,)``, ``(n*M, d)`` samples as ``(n, M)`` and ``(n, d, M)``: samples contiguous."""
-    fitness = fitness.reshape(n, -1)
-    descriptors = jnp.swapaxes(descriptors.reshape(n, fitness.shape[1], -1), 1, 2)
-    return fitness, descriptors
+def _true_estimates(task: Task, archive: _Source, chunks: _Chunks, num_reevals: int):
+    """The task's ground truth of each filled row's best slot, as the estimates and stds."""
+    genotypes, host_fitness = archive.genotypes, archive.host_fitness
+    num_rows, descriptor_size = host_fitness.shape[0], task.spec.descriptor_size
+    estimates, slot_draws = _empty_estimates(num_rows, descriptor_size, num_reevals)
+    filled_rows = chunks.filled_rows
+    best = np.argmax(host_fitness, axis=1)
+    slot_draws[:] = best[:, None]
+    if len(filled_rows):
+        chosen = np.asarray(genotypes)[filled_rows, best[filled_rows]]
+        truth = task.ground_truth(chosen)
+        for estimate, output in zip(estimates, truth, strict=True):
+            estimate[filled_rows] = np.asarray(output)
+    return estimates, slot_draws
 
 
-def _sample_keys(row_keys: jax.Array, num_reevals: int) -> tuple[jax.Array, jax.Array]:
-    select_keys, eval_keys = jax.vmap(lambda key: tuple(jax.random.split(key)))(row_keys)
-    sample_keys = jax.vmap(lambda k: jax.random.split(k, num_reevals))(eval_keys)
-    return select_keys, sample_keys
+def _chunk_inputs(genotypes, host_fitness, chunks: _Chunks) -> tuple[np.ndarray, np.ndarray]:
+    """The filled rows' slot genotypes ``(n + padding, S, G)`` and fitness, zero-padded."""
+    _, num_slots, genes = genotypes.shape
+    rows, filled = chunks.num_chunks * chunks.chunk, len(chunks.filled_rows)
+    block_genotypes = np.zeros((rows, num_slots, genes), np.float32)
+    block_genotypes[:filled] = np.asarray(genotypes)[chunks.filled_rows]
+    block_fitness = np.zeros((rows, num_slots), np.float32)
+    block_fitness[:filled] = host_fitness[chunks.filled_rows]
+    return block_genotypes, block_fitness
 
 
-def _slots(select_keys, slot_fitness, selector, num_reevals):
-    if selector is None:
-        return jax.vmap(lambda f: best_selector(None, f, num_reevals))(slot_fitness)
-    return jax.vmap(lambda k, f: selector(k, f, num_reevals))(select_keys, slot_fitness)
+def _sampled_estimates(task: Task, archive: _Source, chunks: _Chunks, chunk_keys, options):
+    """Each filled row's statistic of ``M`` samples, chunk by chunk, and its slot draws.
 
-
-@functools.lru_cache(maxsize=64)
-def _chunk_fn(task: Task, num_reevals: int, statistic: Statistic, selector, fast: bool):
-    """The per-chunk computation, compiled once per (task, M, statistic, selector, path).
-
-    Three stages: ``prepare`` (keys, slot draws, per-sample genotypes), ``simulate`` (the task:
-    a full evaluation of every sample, or on the fast path one noiseless simulation per slot,
-    or per sample where a row has more slots than samples) and ``finish`` (fast path: redraw
-    the outcome noise per sample). A task that stages its evaluation (the physics tasks and
-    every host-simulated one, see :attr:`~uqd_envs.Task.stages_evaluation`) runs the three as
-    separate programs around its own simulation program, which its other callers of the same
-    batch size share; any other task fuses them into one compiled function.
+    Pipelined: the next chunk is dispatched (asynchronously) before this one is reduced on the
+    host, so the simulation and NumPy's statistics overlap; at most two chunks are alive.
     """
+    num_reevals, statistic, selector = options
+    genotypes, host_fitness = archive.genotypes, archive.host_fitness
+    num_rows, descriptor_size = host_fitness.shape[0], task.spec.descriptor_size
+    estimates, slot_draws = _empty_estimates(num_rows, descriptor_size, num_reevals)
+    block_genotypes, block_fitness = _chunk_inputs(genotypes, host_fitness, chunks)
+    run = resampling_chunk(task, num_reevals, selector, task.spec.has_outcome_only_noise)
 
-    def prepare(slot_genotypes, slot_fitness, row_key_data):
-        # slot_genotypes (n, S, G), slot_fitness (n, S), row_key_data (n, 2) raw uint32
-        n, _, genes = slot_genotypes.shape
-        row_keys = jax.random.wrap_key_data(row_key_data)
-        select_keys, sample_keys = _sample_keys(row_keys, num_reevals)
-        slot_index = _slots(select_keys, slot_fitness, selector, num_reevals)  # (n, M)
-        params = jnp.take_along_axis(slot_genotypes, slot_index[..., None], axis=1)
-        params = task.clip_params(params)  # as every evaluation does (uqd_envs.task)
-        return slot_index, params.reshape(n * num_reevals, genes), sample_keys.reshape(-1)
-
-    def noisy(outcomes, flat_params, flat_keys):
-        fitness, descriptors = outcomes  # (n * M,), (n * M, d): one per sample, noiseless
-        outcome_keys = None
-        if not task.spec.noise.is_deterministic:
-            outcome_keys = subkeys(flat_keys, OUTCOME_STREAM)
-        return task.apply_outcome_noise(
-            outcome_keys, flat_params, fitness, descriptors.reshape(flat_params.shape[0], -1)
-        )
-
-    def finish(slot_outcomes, slot_index, flat_params, flat_keys):
-        fitness, descriptors = slot_outcomes  # (n * S,), (n * S, d): one per slot
-        n = slot_index.shape[0]
-        fitness = jnp.take_along_axis(fitness.reshape(n, -1), slot_index, axis=1)
-        descriptors = jnp.take_along_axis(
-            descriptors.reshape(n, -1, descriptors.shape[-1]), slot_index[..., None], axis=1
-        )
-        return noisy((fitness.reshape(-1), descriptors), flat_params, flat_keys)
-
-    def staged(slot_genotypes, slot_fitness, row_key_data, *, stages, simulate, evaluate):
-        prepare_stage, finish_stage, noisy_stage, layout_stage = stages
-        n, num_slots, genes = slot_genotypes.shape
-        slot_index, flat_params, flat_keys = prepare_stage(
-            slot_genotypes, slot_fitness, row_key_data
-        )
-        if fast and num_reevals < num_slots:  # fewer samples than slots: simulate the samples
-            outcome = noisy_stage(simulate(flat_params, None), flat_params, flat_keys)
-        elif fast:
-            slot_params = task.clip_params(slot_genotypes.reshape(n * num_slots, genes))
-            slot_outcomes = simulate(slot_params, None)
-            outcome = finish_stage(slot_outcomes, slot_index, flat_params, flat_keys)
-        else:
-            outcome = evaluate(flat_params, flat_keys)
-        return (*layout_stage(*outcome, n), slot_index)
-
-    if not task.stages_evaluation:  # one compiled function
-        run = jax.jit(
-            functools.partial(
-                staged,
-                stages=(prepare, finish, noisy, _samples_last),
-                simulate=task.simulate_fn,
-                evaluate=task.evaluate_fn,
-            )
-        )
-    else:  # the task's simulation program between compiled stages
-
-        def host_simulate(params, keys):
-            return task.simulate_fn(np.asarray(params), keys)
-
-        run = functools.partial(
-            staged,
-            stages=(
-                jax.jit(prepare),
-                jax.jit(finish),
-                jax.jit(noisy),
-                jax.jit(_samples_last, static_argnums=2),
-            ),
-            simulate=task.simulate_stage if task.spec.jittable else host_simulate,
-            evaluate=task._evaluate_checked,  # the archive's genotypes were checked on entry
-        )
-
-    def reduce(samples):
+    def store(start, samples):
+        rows = chunks.filled_rows[start : start + chunks.chunk]
         fitness, descriptors = (np.asarray(x) for x in samples[:2])
-        return _statistics(fitness, descriptors, statistic)
+        outputs = row_statistics(fitness, descriptors, statistic)
+        for estimate, output in zip(estimates, outputs, strict=True):
+            estimate[rows] = output[: len(rows)]
+        slot_draws[rows] = np.asarray(samples[2])[: len(rows)]
 
-    return run, reduce
+    pending = None
+    for start in range(0, len(chunks.filled_rows), chunks.chunk):
+        block = slice(start, start + chunks.chunk)
+        inputs = (block_genotypes[block], block_fitness[block], chunk_keys[block])
+        if task.spec.jittable:  # each device re-evaluates its own rows
+            inputs = sharding.shard_batch(*inputs, on_cpu=task.shards_on_cpu)
+        samples = run(*inputs)
+        if pending is not None:
+            store(*pending)
+        pending = (start, samples)
+    if pending is not None:
+        store(*pending)
+    return estimates, slot_draws
 
 
 def _check_inputs(task, genotypes, fitness, occupancy, centroids):
@@ -329,6 +300,41 @@ def _check_inputs(task, genotypes, fitness, occupancy, centroids):
     return genotypes, slot_fitness.astype(jnp.float32), centroids
 
 
+def _stored_descriptors(descriptors, fitness, genotypes, centroids) -> np.ndarray | None:
+    """The stored descriptors as ``(N, D, d)`` float32 (``None`` when not given)."""
+    if descriptors is None:
+        return None
+    if fitness is None:
+        raise ValueError("descriptors need the stored fitness too (pass fitness)")
+    stored = np.asarray(_validation.as_float_array("descriptors", descriptors), np.float32)
+    rows, depth = genotypes.shape[:2]
+    size = centroids.shape[1]
+    expected = (rows, size) if depth == 1 and stored.ndim == 2 else (rows, depth, size)
+    if stored.shape != expected:
+        raise ValueError(
+            f"descriptors must have shape {expected} (one per genotype), got shape {stored.shape}"
+        )
+    return stored.reshape(rows, depth, size)
+
+
+def _check_options(task: Task, statistic, selector, uncorrected, ground_truth) -> None:
+    if statistic not in ("median", "mean"):
+        raise ValueError(f"statistic must be 'median' or 'mean', got {statistic!r}")
+    if selector is not None and not callable(selector):
+        raise TypeError(f"selector must be callable, got {type(selector).__name__}")
+    if uncorrected not in ("matched", "authors"):
+        raise ValueError(f"uncorrected must be 'matched' or 'authors', got {uncorrected!r}")
+    if not isinstance(ground_truth, bool):
+        raise TypeError(f"ground_truth must be a bool, got {type(ground_truth).__name__}")
+    if ground_truth and not task.spec.has_ground_truth:
+        raise ValueError(
+            f"ground_truth=True needs a task with a ground truth; {task.spec.id!r} has none "
+            "(see TaskSpec.has_ground_truth)"
+        )
+    if ground_truth and selector is not None:
+        raise ValueError("ground_truth=True takes each row's best slot: pass no selector")
+
+
 def reevaluate(
     task: Task,
     genotypes: Any,
@@ -365,17 +371,11 @@ def reevaluate(
         statistic: ``"median"`` (the paper) or ``"mean"``.
         selector: For deep archives, draws the slot of each sample (see :data:`Selector`);
             ``None`` re-evaluates the best slot.
-        uncorrected: How the ``uncorrected`` archive is built from the stored values:
-            ``"matched"`` (the same ``M`` draws and statistic as the corrected archive) or
-            ``"authors"`` (the mean of ``D`` fresh draws, add-all insertion); see the module
-            docstring.
+        uncorrected: ``"matched"`` or ``"authors"``: how the ``uncorrected`` archive is built
+            from the stored values (see the module docstring).
         max_evaluations_per_chunk: Bound on the evaluations materialised at once.
-        ground_truth: Use the task's ground truth (:meth:`uqd_envs.Task.ground_truth`)
-            instead of ``num_reevals`` samples: each row's expected fitness and descriptor,
-            and their true spreads as the stds (docs/methodology.md: Ground truth). For
-            symmetric noise the median of infinitely many samples is the expectation, so this
-            is the limit of the sampled result; ``key`` then draws nothing. Needs a task with
-            ``spec.has_ground_truth`` and no ``selector``.
+        ground_truth: Use the task's ground truth instead of ``num_reevals`` samples (see the
+            module docstring); needs a task with ``spec.has_ground_truth`` and no ``selector``.
 
     Returns:
         A :class:`ReevaluationResult`. An archive with no filled row (or no row at all,
@@ -388,201 +388,59 @@ def reevaluate(
             a missing fitness for a deep archive, a non-positive count, or ``ground_truth``
             for a task without one or with a selector.
     """
-    genotypes, slot_fitness, centroids = _check_inputs(
-        task, genotypes, fitness, occupancy, centroids
+    archive = _Source(*_check_inputs(task, genotypes, fitness, occupancy, centroids))
+    archive = archive._replace(
+        host_fitness=np.asarray(archive.slot_fitness),
+        stored_descriptors=_stored_descriptors(descriptors, fitness, archive.genotypes, centroids),
     )
-    stored_descriptors = None
-    if descriptors is not None:
-        if fitness is None:
-            raise ValueError("descriptors need the stored fitness too (pass fitness)")
-        stored_descriptors = np.asarray(
-            _validation.as_float_array("descriptors", descriptors), np.float32
-        )
-        rows, depth = genotypes.shape[:2]
-        expected = (
-            (rows, centroids.shape[1])
-            if depth == 1 and stored_descriptors.ndim == 2
-            else (
-                rows,
-                depth,
-                centroids.shape[1],
-            )
-        )
-        if stored_descriptors.shape != expected:
-            raise ValueError(
-                f"descriptors must have shape {expected} (one per genotype), got shape "
-                f"{stored_descriptors.shape}"
-            )
-        stored_descriptors = stored_descriptors.reshape(rows, depth, centroids.shape[1])
     key = _validation.as_key("key", key)
     num_reevals = _validation.as_positive_int("num_reevals", num_reevals)
     max_evaluations_per_chunk = _validation.as_positive_int(
         "max_evaluations_per_chunk", max_evaluations_per_chunk
     )
-    if statistic not in ("median", "mean"):
-        raise ValueError(f"statistic must be 'median' or 'mean', got {statistic!r}")
-    if selector is not None and not callable(selector):
-        raise TypeError(f"selector must be callable, got {type(selector).__name__}")
-    if uncorrected not in ("matched", "authors"):
-        raise ValueError(f"uncorrected must be 'matched' or 'authors', got {uncorrected!r}")
-
-    if not isinstance(ground_truth, bool):
-        raise TypeError(f"ground_truth must be a bool, got {type(ground_truth).__name__}")
-    if ground_truth and not task.spec.has_ground_truth:
-        raise ValueError(
-            f"ground_truth=True needs a task with a ground truth; {task.spec.id!r} has none "
-            "(see TaskSpec.has_ground_truth)"
-        )
-    if ground_truth and selector is not None:
-        raise ValueError("ground_truth=True takes each row's best slot: pass no selector")
-
-    num_rows, num_slots, genes = genotypes.shape
-    host_fitness = np.asarray(slot_fitness)
-    row_occupancy = np.any(host_fitness > -np.inf, axis=1)
-    filled_rows = np.flatnonzero(row_occupancy)
-    num_filled = len(filled_rows)
-    descriptor_size = centroids.shape[1]
-
-    # one key per row (by row index), plus fresh keys for the padding of the last chunk
-    rows_per_chunk = max(1, max_evaluations_per_chunk // num_reevals)
-    # jittable tasks: one chunk shape per archive size, so that an archive that fills up does
-    # not compile a new program at every power of two; host simulators pay for every padded
-    # row instead, so their chunk follows the filled rows
-    sized_by = num_rows if task.spec.jittable else num_filled
-    chunk = min(rows_per_chunk, 1 << max(0, (sized_by - 1).bit_length()))
-    num_chunks = -(-num_filled // chunk)
-    padding = num_chunks * chunk - num_filled
-    row_root, pad_root = jax.random.split(key)
-    row_keys = np.asarray(jax.random.key_data(jax.random.split(row_root, num_rows)))
-    # (the last padding key draws the slots of the authors' uncorrected archive: padding rows'
-    # results are discarded, so this leaves every sample as it was)
-    pad_keys = _first_keys(pad_root, max(padding, 1) + 1)
-    draw_root = jax.random.wrap_key_data(pad_keys[-1], impl=jax.random.key_impl(key))
-    pad_keys = pad_keys[:-1]
-
+    _check_options(task, statistic, selector, uncorrected, ground_truth)
+    chunks = _chunks(task, archive.host_fitness, num_reevals, max_evaluations_per_chunk)
+    chunk_keys, draw_root = _keys(key, archive.genotypes.shape[0], chunks)
     compiled.release_if_crowded()  # see uqd_envs.compiled
-    estimates = (
-        np.full((num_rows,), -np.inf, np.float32),
-        np.zeros((num_rows, descriptor_size), np.float32),
-        np.full((num_rows,), np.nan, np.float32),
-        np.full((num_rows, descriptor_size), np.nan, np.float32),
-    )
-
-    slot_draws = np.zeros((num_rows, num_reevals), np.int32)
-
-    def store(start, samples):
-        rows = filled_rows[start : start + chunk]
-        for estimate, output in zip(estimates, reduce(samples), strict=True):
-            estimate[rows] = output[: len(rows)]
-        slot_draws[rows] = np.asarray(samples[2])[: len(rows)]
-
     if ground_truth:
-        best = np.argmax(host_fitness, axis=1)
-        slot_draws[:] = best[:, None]
-        if num_filled:
-            chosen = np.asarray(genotypes)[filled_rows, best[filled_rows]]
-            truth = task.ground_truth(chosen)
-            for estimate, output in zip(estimates, truth, strict=True):
-                estimate[filled_rows] = np.asarray(output)
+        estimates, slot_draws = _true_estimates(task, archive, chunks, num_reevals)
     else:
-        keys = np.concatenate([row_keys[filled_rows], pad_keys[:padding]])
-        block_genotypes = np.zeros((num_chunks * chunk, num_slots, genes), np.float32)
-        block_genotypes[:num_filled] = np.asarray(genotypes)[filled_rows]
-        block_fitness = np.zeros((num_chunks * chunk, num_slots), np.float32)
-        block_fitness[:num_filled] = host_fitness[filled_rows]
-        run, reduce = _chunk_fn(
-            task, num_reevals, statistic, selector, task.spec.has_outcome_only_noise
-        )
-        # pipelined: the next chunk is dispatched (asynchronously) before this one is reduced
-        # on the host, so the simulation and NumPy's statistics overlap; at most two chunks
-        # are alive
-        pending = None
-        for start in range(0, num_filled, chunk):
-            block = slice(start, start + chunk)
-            inputs = (block_genotypes[block], block_fitness[block], keys[block])
-            if task.spec.jittable:  # each device re-evaluates its own rows
-                inputs = sharding.shard_batch(*inputs, on_cpu=task.shards_on_cpu)
-            samples = run(*inputs)
-            if pending is not None:
-                store(*pending)
-            pending = (start, samples)
-        if pending is not None:
-            store(*pending)
-    estimate_f, estimate_d, std_f, std_d = (jnp.asarray(e) for e in estimates)
+        options = (num_reevals, statistic, selector)
+        estimates, slot_draws = _sampled_estimates(task, archive, chunks, chunk_keys, options)
+    matched_draws = slot_draws[chunks.filled_rows] if uncorrected == "matched" else None
+    return _result(archive, chunks, estimates, (matched_draws, statistic, selector, draw_root))
 
-    best_slot = jnp.argmax(slot_fitness, axis=1)
+
+def _result(archive: _Source, chunks: _Chunks, estimates, uncorrected) -> ReevaluationResult:
+    """The corrected (and uncorrected) archive of the estimates, each row's best slot placed.
+
+    ``uncorrected`` is ``(matched_draws, statistic, selector, draw_root)`` (see
+    :func:`~uqd_envs.metrics.estimates.stored_archive`).
+    """
+    estimate_f, estimate_d, std_f, std_d = (jnp.asarray(e) for e in estimates)
+    genotypes, centroids = archive.genotypes, archive.centroids
+    best_slot = jnp.argmax(archive.slot_fitness, axis=1)
     top_genotypes = jnp.take_along_axis(genotypes, best_slot[:, None, None], axis=1)[:, 0]
-    corrected = _filled_archive(centroids, top_genotypes, estimate_f, estimate_d)
     uncorrected_archive = None
-    if stored_descriptors is not None:
-        if uncorrected == "matched":
-            draws = slot_draws[filled_rows]
-        else:
-            draw = selector if selector is not None else best_selector
-            # every row draws (the filled ones first, each with its own key, whatever the
-            # others): a batch of the archive's size, whose programs the next call reuses
-            row_draws = jax.random.split(draw_root, num_rows)
-            order = np.concatenate([filled_rows, np.flatnonzero(~row_occupancy)])
-            draws = np.asarray(
-                jax.vmap(lambda k, f: draw(k, f, num_slots))(
-                    row_draws, jnp.asarray(host_fitness[order])
-                )
-            )[:num_filled]
-        stored_f = np.take_along_axis(host_fitness[filled_rows], draws, axis=1)
-        stored_d = np.take_along_axis(stored_descriptors[filled_rows], draws[..., None], axis=1)
-        stored_statistic = statistic if uncorrected == "matched" else "mean"
-        f, d, _, _ = _statistics(stored_f, np.swapaxes(stored_d, 1, 2), stored_statistic)
-        stored_estimate_f = np.full((num_rows,), -np.inf, np.float32)
-        stored_estimate_d = np.zeros((num_rows, descriptor_size), np.float32)
-        stored_estimate_f[filled_rows], stored_estimate_d[filled_rows] = f, d
-        if uncorrected == "authors":
-            stored_estimate_f = _add_all_cap(
-                stored_estimate_f, stored_estimate_d, centroids, num_slots
-            )
-        uncorrected_archive = _filled_archive(
-            centroids, top_genotypes, stored_estimate_f, stored_estimate_d
+    if archive.stored_descriptors is not None:
+        matched_draws, statistic, selector, draw_root = uncorrected
+        uncorrected_archive = stored_archive(
+            archive.host_fitness,
+            archive.stored_descriptors,
+            chunks.filled_rows,
+            matched_draws,
+            centroids=centroids,
+            genotypes=top_genotypes,
+            statistic=statistic,
+            selector=selector,
+            draw_root=draw_root,
         )
     return ReevaluationResult(
-        corrected=corrected,
+        corrected=filled_archive(centroids, top_genotypes, estimate_f, estimate_d),
         fitness=estimate_f,
         descriptors=estimate_d,
         fitness_std=std_f,
         descriptor_std=std_d,
-        occupancy=jnp.asarray(row_occupancy),
+        occupancy=jnp.asarray(chunks.row_occupancy),
         uncorrected=uncorrected_archive,
     )
-
-
-def _filled_archive(centroids, genotypes, fitness, descriptors) -> Archive:
-    """:func:`~uqd_envs.archive.fill_archive`, or the empty archive for no rows at all."""
-    if genotypes.shape[0] == 0:
-        return empty_archive(centroids.shape[0], genotypes.shape[1], centroids.shape[1])
-    return fill_archive(centroids, genotypes, fitness, descriptors)
-
-
-def _first_keys(key: jax.Array, count: int) -> np.ndarray:
-    """``key_data(split(key, count))`` as uint32 ``(count, 2)``, with one program per power of two.
-
-    JAX's partitionable Threefry draws ``split(key, n)[i]`` from ``i`` alone, so the first
-    ``count`` keys of a split into the next power of two are those of ``split(key, count)``: an
-    archive whose number of filled cells changes from one log point to the next then compiles no
-    new split (and no slice: the keys are cut on the host).
-    """
-    data = jax.random.key_data(jax.random.split(key, 1 << (count - 1).bit_length()))
-    return np.asarray(data)[:count]
-
-
-def _add_all_cap(fitness: np.ndarray, descriptors: np.ndarray, centroids, depth: int) -> np.ndarray:
-    """Drops (fitness ``-inf``) the rows after the ``depth``-th, in row order, of each cell.
-
-    Into an empty archive, Deep-Grid's add-all rule keeps the first ``depth`` newcomers of a
-    cell; the cell's best is then the best of those, which an elitist fill of the kept rows gives.
-    """
-    filled = np.flatnonzero(fitness > -np.inf)
-    cells = np.asarray(cell_index(jnp.asarray(descriptors[filled]), centroids))
-    order = np.argsort(cells, kind="stable")
-    sorted_cells = cells[order]
-    rank = np.arange(len(order)) - np.searchsorted(sorted_cells, sorted_cells, side="left")
-    fitness = fitness.copy()
-    fitness[filled[order[rank >= depth]]] = -np.inf
-    return fitness
