@@ -78,6 +78,7 @@ from uqd_algos.algorithms.adaptive_sampling_steps import (
 from uqd_algos.containers import Candidates, CellStore
 from uqd_algos.core import Algorithm, Budget, Problem, Request, check_int, check_sampling_size
 from uqd_algos.modules import insertion, selection, variation
+from uqd_algos.modules.variation import IsoLineSigmas
 from uqd_envs import archive
 from uqd_envs.archive import CellLookup
 
@@ -85,7 +86,7 @@ __all__ = ["AdaptiveSamplingConfig", "AdaptiveState"]
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
-class AdaptiveSamplingConfig:
+class AdaptiveSamplingConfig(IsoLineSigmas):
     """Adaptive-sampling.
 
     Attributes:
@@ -94,15 +95,11 @@ class AdaptiveSamplingConfig:
             again (500, the authors' sample-buffer length).
         max_drift_depth: The stack of drifted members holds ``depth * max_drift_depth``
             entries.
-        iso_sigma: Iso+LineDD isotropic std.
-        line_sigma: Iso+LineDD line std.
     """
 
     depth: int = 10
     max_samples_per_solution: int = 500
     max_drift_depth: int = 4
-    iso_sigma: float = 0.005
-    line_sigma: float = 0.05
 
     name = "adaptive-sampling"
 

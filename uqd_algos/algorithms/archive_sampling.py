@@ -22,21 +22,18 @@ from uqd_algos.modules.extraction import Extraction
 __all__ = ["ArchiveSamplingConfig"]
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class ArchiveSamplingConfig(Composed):
     """Archive-sampling.
 
     Attributes:
-        depth: Slots per cell ``D``.
-        num_samples: Evaluations per offspring ``N``.
-        iso_sigma: Iso+LineDD isotropic std.
-        line_sigma: Iso+LineDD line std.
+        depth: Slots per cell ``D``, every one re-evaluated each generation.
+        num_samples: Evaluations per offspring ``N`` (the paper's 1; 2 in the authors' newer
+            code).
     """
 
     depth: int = 2
     num_samples: int = 1
-    iso_sigma: float = 0.005
-    line_sigma: float = 0.05
 
     positive_fields = ("depth", "num_samples")
     name = "archive-sampling"

@@ -25,40 +25,30 @@ the top layer (each cell's first slot by the rule).
 from __future__ import annotations
 
 import dataclasses
-from typing import ClassVar, Literal
+from typing import ClassVar
 
 from uqd_algos.algorithms.reproducibility_rules import ReproducibilityRule
-from uqd_algos.compose import Composed, Composition
+from uqd_algos.compose import Composition
 from uqd_algos.modules.extraction import Extraction
 
 __all__ = ["ArchiveSamplingReproducibilityConfig"]
 
 
-@dataclasses.dataclass(frozen=True)
-class ArchiveSamplingReproducibilityConfig(ReproducibilityRule, Composed):
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class ArchiveSamplingReproducibilityConfig(ReproducibilityRule):
     """Archive-sampling with a reproducibility-aware order of each cell's depth.
 
     Attributes:
-        rule: ``"reprod"``, ``"weighted"`` or ``"delta"`` (see the module docstring).
-        depth: Slots per cell ``D``.
-        num_samples: Evaluations per offspring ``N``.
+        depth: Slots per cell ``D``, in the order of the rule.
+        num_samples: Evaluations per offspring ``N``, and per initial individual.
         reevaluations: ``r``, evaluations of each stored slot per generation.
         buffer_size: ``E``, samples each slot keeps.
-        preference: ``(delta_f, delta_r)``; ``None`` takes the task's.
-        rho: ``rho`` of the weighted rule's ``w``.
-        iso_sigma: Iso+LineDD isotropic std.
-        line_sigma: Iso+LineDD line std.
     """
 
-    rule: Literal["reprod", "weighted", "delta"] = "weighted"
     depth: int = 2
     num_samples: int = 2
     reevaluations: int = 1
     buffer_size: int = 500
-    preference: tuple[float, float] | None = None
-    rho: float = 1e-4
-    iso_sigma: float = 0.005
-    line_sigma: float = 0.05
 
     positive_fields = ("depth", "num_samples", "reevaluations", "buffer_size")
     rule_names: ClassVar[dict[str, str]] = {
@@ -67,10 +57,6 @@ class ArchiveSamplingReproducibilityConfig(ReproducibilityRule, Composed):
         "delta": "archive-sampling-delta",
     }
     ordered_insertion = "top-k"
-
-    def __post_init__(self) -> None:
-        self.check_rule()
-        super().__post_init__()
 
     @property
     def composition(self) -> Composition:

@@ -18,21 +18,17 @@ from uqd_algos.compose import Composed, Composition
 __all__ = ["DeepGridConfig"]
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class DeepGridConfig(Composed):
     """Deep-Grid (``num_samples = 1``) and Deep-Grid-sampling.
 
     Attributes:
-        depth: Slots per cell ``D``.
-        num_samples: Evaluations per offspring ``N``.
-        iso_sigma: Iso+LineDD isotropic std.
-        line_sigma: Iso+LineDD line std.
+        depth: Slots per cell ``D``; newcomers to a full cell overwrite random occupants.
+        num_samples: Evaluations per offspring ``N``: 1 is Deep-Grid, more is Deep-Grid-sampling.
     """
 
     depth: int = 32
     num_samples: int = 1
-    iso_sigma: float = 0.005
-    line_sigma: float = 0.05
 
     positive_fields = ("depth", "num_samples")
 

@@ -21,12 +21,12 @@ from uqd_algos.modules.extraction import Extraction
 __all__ = ["ExtractMapElitesConfig"]
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class ExtractMapElitesConfig(Composed):
     """Extract-MAP-Elites.
 
     Attributes:
-        depth: Slots per cell ``D``.
+        depth: Slots per cell ``D``, whose ranks weigh the extraction's draw.
         num_samples: Evaluations per offspring ``N``.
         extraction_share: ``p``, the share of ``S`` spent on re-evaluating stored solutions.
         extraction_cap: The most evaluations spent on them per generation.
@@ -34,8 +34,6 @@ class ExtractMapElitesConfig(Composed):
         extraction_weights: The in-cell rank weight of the draw (``"exponential"``: ``e^-k``;
             ``"harmonic"``, ``"linear"``, ``"uniform"``).
         buffer_size: ``E``, samples each slot keeps.
-        iso_sigma: Iso+LineDD isotropic std.
-        line_sigma: Iso+LineDD line std.
     """
 
     depth: int = 8
@@ -45,8 +43,6 @@ class ExtractMapElitesConfig(Composed):
     extraction_samples: int = 1
     extraction_weights: Literal["exponential", "harmonic", "linear", "uniform"] = "exponential"
     buffer_size: int = 500
-    iso_sigma: float = 0.005
-    line_sigma: float = 0.05
 
     positive_fields = ("depth", "num_samples")
     name = "extract-map-elites"

@@ -18,7 +18,7 @@ from uqd_algos.compose import Composed, Composition
 __all__ = ["MapElitesConfig"]
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class MapElitesConfig(Composed):
     """MAP-Elites and its single-depth variants.
 
@@ -26,14 +26,10 @@ class MapElitesConfig(Composed):
         num_samples: Evaluations per offspring ``N`` (1 for MAP-Elites, 32 for ME-sampling).
         emitter: ``"isoline"`` (Iso+LineDD from the archive) or ``"random"`` (uniform in the
             genotype bounds).
-        iso_sigma: Iso+LineDD isotropic std.
-        line_sigma: Iso+LineDD line std.
     """
 
     num_samples: int = 1
     emitter: Literal["isoline", "random"] = "isoline"
-    iso_sigma: float = 0.005
-    line_sigma: float = 0.05
 
     positive_fields = ("num_samples",)
 

@@ -18,7 +18,7 @@ from uqd_algos.compose import Composed, Composition
 __all__ = ["MapElitesLowSpreadConfig"]
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class MapElitesLowSpreadConfig(Composed):
     """MAP-Elites-Low-Spread.
 
@@ -27,14 +27,10 @@ class MapElitesLowSpreadConfig(Composed):
         batch_ties: Which of several passing candidates of one cell wins: ``"fittest"`` (the
             largest mean fitness) or ``"last"`` (in batch order, what QDax's scatter does on a
             CPU).
-        iso_sigma: Iso+LineDD isotropic std.
-        line_sigma: Iso+LineDD line std.
     """
 
     num_samples: int = 32
     batch_ties: Literal["fittest", "last"] = "fittest"
-    iso_sigma: float = 0.005
-    line_sigma: float = 0.05
 
     positive_fields = ("num_samples",)
     name = "map-elites-low-spread"

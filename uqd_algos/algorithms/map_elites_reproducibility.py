@@ -19,33 +19,23 @@ its ``N`` descriptor samples; its fitness and descriptor are the means. The rule
 from __future__ import annotations
 
 import dataclasses
-from typing import ClassVar, Literal
+from typing import ClassVar
 
 from uqd_algos.algorithms.reproducibility_rules import ReproducibilityRule
-from uqd_algos.compose import Composed, Composition
+from uqd_algos.compose import Composition
 
 __all__ = ["MapElitesReproducibilityConfig"]
 
 
-@dataclasses.dataclass(frozen=True)
-class MapElitesReproducibilityConfig(ReproducibilityRule, Composed):
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class MapElitesReproducibilityConfig(ReproducibilityRule):
     """MAP-Elites-sampling with a reproducibility-aware rule for the cell's elite.
 
     Attributes:
-        rule: ``"reprod"``, ``"weighted"`` or ``"delta"`` (see the module docstring).
         num_samples: Evaluations per offspring ``N``.
-        preference: ``(delta_f, delta_r)``; ``None`` takes the task's.
-        rho: ``rho`` of the weighted rule's ``w``.
-        iso_sigma: Iso+LineDD isotropic std.
-        line_sigma: Iso+LineDD line std.
     """
 
-    rule: Literal["reprod", "weighted", "delta"] = "weighted"
     num_samples: int = 32
-    preference: tuple[float, float] | None = None
-    rho: float = 1e-4
-    iso_sigma: float = 0.005
-    line_sigma: float = 0.05
 
     positive_fields = ("num_samples",)
     rule_names: ClassVar[dict[str, str]] = {
@@ -54,10 +44,6 @@ class MapElitesReproducibilityConfig(ReproducibilityRule, Composed):
         "delta": "map-elites-delta",
     }
     ordered_insertion = "elitist"
-
-    def __post_init__(self) -> None:
-        self.check_rule()
-        super().__post_init__()
 
     @property
     def composition(self) -> Composition:

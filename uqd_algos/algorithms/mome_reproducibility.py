@@ -24,7 +24,7 @@ from uqd_algos.modules import pareto
 __all__ = ["MomeReproducibilityConfig"]
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class MomeReproducibilityConfig(Composed):
     """MOME-R.
 
@@ -36,8 +36,6 @@ class MomeReproducibilityConfig(Composed):
         projection: The final archive: ``"preference"``, ``"fitness"`` or ``"reproducibility"``.
         preference: ``(delta_f, delta_r)`` of the preference projection; ``None`` takes the
             task's.
-        iso_sigma: Iso+LineDD isotropic std.
-        line_sigma: Iso+LineDD line std.
     """
 
     front_size: int = 50
@@ -45,8 +43,6 @@ class MomeReproducibilityConfig(Composed):
     crowding: bool = False
     projection: Literal["preference", "fitness", "reproducibility"] = "preference"
     preference: tuple[float, float] | None = None
-    iso_sigma: float = 0.005
-    line_sigma: float = 0.05
 
     positive_fields = ("front_size", "num_samples")
     name = "mome-r"

@@ -19,21 +19,17 @@ from uqd_algos.modules.extraction import Extraction
 __all__ = ["ParallelAdaptiveSamplingConfig"]
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class ParallelAdaptiveSamplingConfig(Composed):
     """Parallel-Adaptive-Sampling.
 
     Attributes:
-        depth: Slots per cell ``D``.
-        max_samples: Optional cap on ``N_t``.
-        iso_sigma: Iso+LineDD isotropic std.
-        line_sigma: Iso+LineDD line std.
+        depth: Slots per cell ``D`` (as in Archive-sampling).
+        max_samples: Optional cap on ``N_t`` (8 in the authors' newer code).
     """
 
     depth: int = 2
     max_samples: int | None = None
-    iso_sigma: float = 0.005
-    line_sigma: float = 0.05
 
     positive_fields = ("depth",)
     name = "parallel-adaptive-sampling"

@@ -9,7 +9,10 @@ and gives the modules it sets (ordering, insertion and the preference).
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+import dataclasses
+from typing import Any, ClassVar, Literal
+
+from uqd_algos.compose import Composed
 
 __all__ = ["RULES", "ReproducibilityRule"]
 
@@ -17,24 +20,31 @@ RULES = ("reprod", "weighted", "delta")
 _ORDERINGS = {"reprod": "reproducibility", "weighted": "weighted", "delta": "fitness"}
 
 
-class ReproducibilityRule:
-    """Mixin of a composed config with a ``rule``, a ``preference`` and a ``rho`` field.
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class ReproducibilityRule(Composed):
+    """Base of the composed configs with a ``rule``, a ``preference`` and a ``rho``.
 
     A subclass gives ``rule_names``, the registry name of each rule, and ``ordered_insertion``,
     the insertion of the ``reprod`` and ``weighted`` orderings (``"elitist"`` for one slot per
     cell, ``"top-k"`` for a depth).
+
+    Attributes:
+        rule: ``"reprod"``, ``"weighted"`` or ``"delta"`` (see the config's module docstring).
+        preference: ``(delta_f, delta_r)``; ``None`` takes the task's.
+        rho: ``rho`` of the weighted rule's ``w``.
     """
 
-    rule: str
-    preference: tuple[float, float] | None
-    rho: float
+    rule: Literal["reprod", "weighted", "delta"] = "weighted"
+    preference: tuple[float, float] | None = None
+    rho: float = 1e-4
+
     rule_names: ClassVar[dict[str, str]]
     ordered_insertion: ClassVar[str]
 
-    def check_rule(self) -> None:
-        """Raises ``ValueError`` for an unknown ``rule``."""
+    def __post_init__(self) -> None:
         if self.rule not in RULES:
             raise ValueError(f"rule must be one of {RULES}, got {self.rule!r}")
+        super().__post_init__()
 
     @property
     def name(self) -> str:

@@ -37,7 +37,7 @@ One generation:
 from __future__ import annotations
 
 import functools
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 from uqd_algos.compose import generation, layouts, ordering
 from uqd_algos.compose.composition import FINALS, INSERTIONS, ORDERINGS, Composition
@@ -45,6 +45,7 @@ from uqd_algos.compose.insertion_rules import INSERTION_RULES
 from uqd_algos.compose.layouts import Layout
 from uqd_algos.compose.plan import Plan, make_plan
 from uqd_algos.core import Algorithm, Budget, Problem, _unrunnable, check_int
+from uqd_algos.modules.variation import IsoLineSigmas
 
 __all__ = [
     "FINALS",
@@ -98,21 +99,21 @@ def build(config: Any, problem: Problem) -> Algorithm:
     )
 
 
-class Composed:
+class Composed(IsoLineSigmas):
     """Mixin of the algorithm configs declared by a :class:`Composition`.
 
-    A subclass is a frozen dataclass with a ``name``, ``iso_sigma`` and ``line_sigma`` fields
-    and a ``composition`` property (built with :meth:`modules`); this gives it the ``budget``
-    and ``build`` of the algorithm protocol (:class:`~uqd_algos.core.AlgorithmConfig`), and
-    checks it when it is made: its ``positive_fields`` are positive ints, and its composition is
-    one that can run.
+    A subclass is a frozen dataclass with a ``name`` and a ``composition`` property (built with
+    :meth:`modules`); it has the ``iso_sigma`` and ``line_sigma`` fields of
+    :class:`~uqd_algos.modules.variation.IsoLineSigmas`. This gives it the
+    ``budget`` and ``build`` of the algorithm protocol
+    (:class:`~uqd_algos.core.AlgorithmConfig`), and checks it when it is made: its
+    ``positive_fields`` are positive ints, and its composition is one that can run.
     """
 
-    name: str
-    composition: Composition
-    iso_sigma: float
-    line_sigma: float
     positive_fields: ClassVar[tuple[str, ...]] = ()
+    if TYPE_CHECKING:  # a subclass's field or property, not a field of this mixin
+        name: str
+        composition: Composition
 
     def __post_init__(self) -> None:
         for name in self.positive_fields:

@@ -96,15 +96,14 @@ def estimate(plan: Plan, state: ArchiveState, pool, genotypes, sample_f, sample_
     return Candidates(genotypes, mean_f, mean_d, counts, extra or None), cells, pool
 
 
-def new_solutions(
-    plan: Plan, state: ArchiveState, pool, request: Request, fitness, descriptors, layout, count
-):
+def new_solutions(plan: Plan, state: ArchiveState, pool, request: Request, fitness, descriptors):
     """The offspring's candidates, their cells (or None) and the pool (see :func:`estimate`)."""
+    count = plan.most_offspring
     if plan.composition.adaptive_samples:
-        candidates = layouts.median_sampled(plan, request, fitness, descriptors, layout, count)
+        candidates = layouts.median_sampled(plan, request, fitness, descriptors, count)
         return candidates, None, pool
     genotypes, sample_f, sample_d = layouts.offspring_samples(
-        plan, request, fitness, descriptors, layout, count
+        plan, request, fitness, descriptors, count
     )
     return estimate(plan, state, pool, genotypes, sample_f, sample_d)
 

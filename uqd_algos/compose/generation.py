@@ -104,12 +104,12 @@ def ask(plan: Plan, key: jax.Array, state: ArchiveState) -> Request:
     return Request(genotypes, mask, layout)
 
 
-def settle(plan: Plan, key, state: ArchiveState, request: Request, fitness, descriptors, count):
+def settle(plan: Plan, key, state: ArchiveState, request: Request, fitness, descriptors):
     """Insert the extracted solutions (first) and the offspring into the remainder."""
     layout = request.info
     pool = state.samples
     candidates, cells, pool = estimation.new_solutions(
-        plan, state, pool, request, fitness, descriptors, layout, count
+        plan, state, pool, request, fitness, descriptors
     )
     store = state.store
     if plan.size:
@@ -129,5 +129,5 @@ def tell(
     plan: Plan, key: jax.Array, state: ArchiveState, request: Request, fitness, descriptors
 ) -> ArchiveState:
     """The container after one generation's evaluations."""
-    state = settle(plan, key, state, request, fitness, descriptors, plan.most_offspring)
+    state = settle(plan, key, state, request, fitness, descriptors)
     return state._replace(generation=state.generation + 1)

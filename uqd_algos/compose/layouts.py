@@ -125,20 +125,13 @@ def extraction_samples(
     return sample_f, sample_d
 
 
-def offspring_samples(
-    plan: Plan,
-    request: Request,
-    fitness: jax.Array,
-    descriptors: jax.Array,
-    layout: Layout,
-    count: int,
-):
+def offspring_samples(plan: Plan, request: Request, fitness, descriptors, count: int):
     """The ``N`` samples of each offspring: ``(genotypes (B, G), fitness (B, N), descriptors)``.
 
-    After a rank-weighted extraction the offspring start at ``layout.offset``; the rows of
-    offspring beyond ``layout.offspring`` get fitness ``-inf``.
+    After a rank-weighted extraction the offspring start at the layout's ``offset``; the rows
+    of offspring beyond its ``offspring`` get fitness ``-inf``.
     """
-    n, rows, block = plan.samples, plan.rows, plan.block
+    n, rows, block, layout = plan.samples, plan.rows, plan.block, request.info
     if plan.compact:
         first = layout.offset + jnp.arange(count) * n
         picks = jnp.minimum(first[:, None] + jnp.arange(n), rows - 1)
@@ -153,16 +146,9 @@ def offspring_samples(
     return genotypes, sample_f, sample_d
 
 
-def median_sampled(
-    plan: Plan,
-    request: Request,
-    fitness: jax.Array,
-    descriptors: jax.Array,
-    layout: Layout,
-    count: int,
-) -> Candidates:
+def median_sampled(plan: Plan, request: Request, fitness, descriptors, count: int) -> Candidates:
     """PAS's offspring: the means of their ``N_t`` samples (masked rows left out)."""
-    block, offspring_rows = plan.block, plan.offspring_rows
+    block, offspring_rows, layout = plan.block, plan.offspring_rows, request.info
     row = jnp.arange(offspring_rows)
     owner = jnp.minimum(row // layout.samples, count - 1)
     real = request.mask[block:]

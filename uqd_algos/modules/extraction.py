@@ -33,7 +33,7 @@ RANK_WEIGHTS = ("exponential", "harmonic", "linear", "uniform")
 
 @dataclasses.dataclass(frozen=True)
 class Extraction:
-    """The extraction module.
+    """The extraction module (its ``kind`` may be given by position, the rest by keyword).
 
     Attributes:
         kind: ``"none"``, ``"all"`` or ``"rank-weighted"``.
@@ -45,6 +45,7 @@ class Extraction:
     """
 
     kind: Literal["none", "all", "rank-weighted"] = "none"
+    _: dataclasses.KW_ONLY
     samples: int = 1
     share: float = 0.25
     cap: int = 2048

@@ -5,10 +5,25 @@ See docs/methodology.md: Iso+LineDD variation.
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 
-__all__ = ["isoline_variation", "uniform_genotypes"]
+__all__ = ["IsoLineSigmas", "isoline_variation", "uniform_genotypes"]
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class IsoLineSigmas:
+    """The two stds of Iso+LineDD, fields of every algorithm config that varies by it.
+
+    Attributes:
+        iso_sigma: Iso+LineDD isotropic std.
+        line_sigma: Iso+LineDD line std.
+    """
+
+    iso_sigma: float = 0.005
+    line_sigma: float = 0.05
 
 
 def isoline_variation(
