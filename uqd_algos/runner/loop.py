@@ -43,17 +43,14 @@ def drive(
         scores = log_point(driver, 0, clock, rows, on_log)
     else:
         driver.resume(resume)
-        clock, done, rows, scores = (
-            Clock.resumed(resume),
-            resume.generation,
-            list(resume.rows),
-            None,
-        )
+        clock, done, rows = Clock.resumed(resume), resume.generation, list(resume.rows)
+        scores = None
     description = f"{driver.name} on {plan.task.spec.id}"
     with Progress(progress, description, plan.generations, done) as advance:
         while done < plan.generations:
             length = min(plan.log_every - done % plan.log_every, plan.generations - done)
-            length = min(length, driver.longest_advance or length)
+            if driver.longest_advance is not None:
+                length = min(length, driver.longest_advance)
             played = driver.advance(done, length)
             clock = clock.plus(played.algorithm_s, played.compile_s)
             check_budget(driver.name, done, played.used, plan.sampling_size)
