@@ -8,6 +8,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from uqd_envs import archive
+from uqd_envs import centroids as cvt
 
 UNIT_BOX = ((0.0, 0.0), (1.0, 1.0))
 
@@ -27,19 +28,19 @@ def test_cvt_is_seeded_and_inside_the_box():
 def test_cvt_centroids_are_computed_once_per_process_and_stay_those_of_the_seed():
     bounds = ((-2.0, 0.0), (2.0, 1.0))
     first = archive.cvt_centroids(jax.random.key(5), 16, descriptor_bounds=bounds, num_samples=900)
-    calls = archive._unit_cvt.cache_info().hits
+    calls = cvt._unit_cvt.cache_info().hits
     unit_box = archive.cvt_centroids(
         jax.random.key(5), 16, descriptor_bounds=UNIT_BOX, num_samples=900
     )
-    assert archive._unit_cvt.cache_info().hits == calls + 1  # another box: the same unit centroids
+    assert cvt._unit_cvt.cache_info().hits == calls + 1  # another box: the same unit centroids
     # what the cache holds is what a fresh computation gives, and it cannot be written to
     seed = tuple(int(w) for w in np.asarray(jax.random.key_data(jax.random.key(5))))
-    fresh = archive._unit_cvt.__wrapped__(seed, 16, 2, 900, 300, 1e-4)
+    fresh = cvt._unit_cvt.__wrapped__(seed, 16, 2, 900, 300, 1e-4)
     np.testing.assert_allclose(unit_box, fresh, rtol=1e-6)
     np.testing.assert_allclose(
         first, np.array([-2.0, 0.0]) + fresh * np.array([4.0, 1.0]), rtol=1e-6
     )
-    kept = archive._unit_cvt(seed, 16, 2, 900, 300, 1e-4)
+    kept = cvt._unit_cvt(seed, 16, 2, 900, 300, 1e-4)
     with pytest.raises(ValueError, match="read-only"):
         kept[0, 0] = 7.0
 
@@ -56,7 +57,7 @@ def test_cvt_cells_have_near_equal_areas():
     assert counts.max() < 1.4 * 200_000 / 64
 
 
-@pytest.mark.parametrize("num_centres", [1, 16, archive._DIRECT_ASSIGNMENT_CELLS, 200])
+@pytest.mark.parametrize("num_centres", [1, 16, cvt._DIRECT_ASSIGNMENT_CELLS, 200])
 @pytest.mark.parametrize("dims", [1, 2, 3])
 def test_lloyd_assigns_each_point_to_its_nearest_centre_on_either_path(num_centres, dims):
     # the direct distances (up to _DIRECT_ASSIGNMENT_CELLS centres) and the k-d tree (beyond)
@@ -65,7 +66,7 @@ def test_lloyd_assigns_each_point_to_its_nearest_centre_on_either_path(num_centr
     points = rng.random((9000, dims))  # more than two of the direct path's blocks
     centres = rng.random((num_centres, dims))
     expected = np.argmin(((points[:, None, :] - centres[None]) ** 2).sum(-1), axis=1)
-    labels = archive._nearest_centres(points, centres)
+    labels = cvt._nearest_centres(points, centres)
     assert labels.shape == (9000,)
     np.testing.assert_array_equal(labels, expected)
 
@@ -76,7 +77,7 @@ def test_kmeans_plus_plus_seeds_as_written_down_bit_for_bit(dims):
     # of NumPy's row sums, so a key's centroids stay what they were
     points = np.random.default_rng(dims).random((3000, dims))
     rng, twin = np.random.default_rng(7), np.random.default_rng(7)
-    seeded = archive._kmeans_plus_plus(rng, points, 50)
+    seeded = cvt._kmeans_plus_plus(rng, points, 50)
     expected = np.empty((50, dims))
     expected[0] = points[twin.integers(len(points))]
     nearest = np.sum((points - expected[0]) ** 2, axis=1)
@@ -92,7 +93,7 @@ def _plain_lloyd(points, centres, max_iterations, tolerance):
     """Lloyd's algorithm as written down: every point searched in every iteration."""
     threshold = tolerance * float(np.mean(np.var(points, axis=0)))
     for _ in range(max_iterations):
-        labels = archive._nearest_centres(points, centres)
+        labels = cvt._nearest_centres(points, centres)
         counts = np.bincount(labels, minlength=len(centres))
         sums = np.stack(
             [np.bincount(labels, weights=column, minlength=len(centres)) for column in points.T],
@@ -124,9 +125,9 @@ def test_lloyd_with_bounds_gives_plain_lloyds_centroids_bit_for_bit(num_centres,
     # (tolerance 0: all 60 iterations, through the settled phase where most points skip)
     rng = np.random.default_rng(num_centres + dims)
     points = rng.random((6000, dims))
-    start = archive._kmeans_plus_plus(rng, points, num_centres)
+    start = cvt._kmeans_plus_plus(rng, points, num_centres)
     expected = _plain_lloyd(points, start.copy(), 60, tolerance)
-    np.testing.assert_array_equal(archive._lloyd(points, start.copy(), 60, tolerance), expected)
+    np.testing.assert_array_equal(cvt._lloyd(points, start.copy(), 60, tolerance), expected)
 
 
 def test_lloyd_with_bounds_searches_again_the_points_of_tied_centres():
@@ -138,7 +139,7 @@ def test_lloyd_with_bounds_searches_again_the_points_of_tied_centres():
         np.array([[0.5, 0.5], [0.5, 0.5], [0.0, 0.0]]),
     ):
         np.testing.assert_array_equal(
-            archive._lloyd(points, centres.copy(), 20, 0.0),
+            cvt._lloyd(points, centres.copy(), 20, 0.0),
             _plain_lloyd(points, centres.copy(), 20, 0.0),
         )
 
