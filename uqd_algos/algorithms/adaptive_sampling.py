@@ -64,7 +64,7 @@ import jax.numpy as jnp
 
 from uqd_algos import containers
 from uqd_algos.algorithms import adaptive_sampling_steps as steps
-from uqd_algos.algorithms.adaptive_sampling_steps import (
+from uqd_algos.algorithms.adaptive_sampling_state import (
     IDLE,
     MEMBER,
     NEW,
