@@ -15,13 +15,9 @@ differently by batch size (within ``spec.batch_invariance_rtol``/``atol`` on sho
 docs/methodology.md: Batch invariance).
 
 **Staged evaluation.** A task with a simulated episode (and a host-simulated task) evaluates in
-three compiled stages: :meth:`Task.simulation_inputs`, :attr:`Task.simulate_stage` and
-:meth:`Task.apply_outcome_noise`. The simulation, which dominates compilation (about 10 s for a
-Brax episode on a CPU), is then one program per batch size that every caller of the task shares:
-:meth:`Task.evaluate`, the re-evaluations of :mod:`uqd_envs.metrics` and the runner's requests,
-instead of one copy fused into each caller's program. A task without an episode (the Arm)
-evaluates as one fused program: its simulation compiles in well under a second, and three
-dispatches would cost more than it runs.
+three compiled stages (:meth:`Task.simulation_inputs`, :attr:`Task.simulate_stage`,
+:meth:`Task.apply_outcome_noise`) around one simulation program per batch size that every caller
+shares; any other task as one fused program (see :mod:`uqd_envs.evaluation`).
 
 **Genotypes outside the bounds.** Every evaluation clips each gene to ``spec.genotype_bounds``
 first, on every task and backend: the genotype outside the bounds evaluates exactly as the
@@ -41,12 +37,13 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from types import MappingProxyType
-from typing import Any, NamedTuple
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 
 from uqd_envs import _validation, evaluation, sharding
+from uqd_envs.outcomes import GroundTruth, checked_outcome
 from uqd_envs.spec import TaskSpec
 from uqd_envs.streams import OUTCOME_STREAM, PARAMS_STREAM, SIMULATION_STREAM, subkeys
 
@@ -66,27 +63,6 @@ SimulateFn = Callable[[jax.Array, jax.Array | None], tuple[jax.Array, jax.Array]
 
 InitFn = Callable[[jax.Array, int], jax.Array]
 """``(key, n) -> (n, G)`` initial genotypes."""
-
-
-class GroundTruth(NamedTuple):
-    """A batch's expected outcomes and spreads (:meth:`Task.ground_truth`).
-
-    Attributes:
-        fitness: ``(B,)`` expected fitness.
-        descriptor: ``(B, d)`` expected descriptor.
-        fitness_std: ``(B,)`` standard deviation of the fitness.
-        descriptor_std: ``(B, d)`` standard deviation of each descriptor dimension.
-    """
-
-    fitness: jax.Array
-    descriptor: jax.Array
-    fitness_std: jax.Array
-    descriptor_std: jax.Array
-
-    @property
-    def spread(self) -> jax.Array:
-        """``(B,)`` mean descriptor std over the dimensions: minus the reproducibility."""
-        return jnp.mean(self.descriptor_std, axis=-1)
 
 
 def _remade_task(task_id: str, overrides: dict[str, Any], spec: TaskSpec) -> Task:
@@ -282,20 +258,11 @@ class Task:
         return self._outcome_stage(outcome_keys, params, fitness, descriptor)
 
     def compiled_evaluation(self, rows: int, key: Any) -> tuple[Callable, float]:
-        """The compiled, masked, keyed evaluation of requests of ``rows`` rows.
+        """The compiled, masked, keyed evaluation of requests of ``rows`` rows, and its seconds.
 
-        See :func:`uqd_envs.evaluation.compiled_evaluation`: ``evaluate(genotypes (R, G),
-        mask (R,), key) -> (fitness (R,), descriptors (R, d))``, ``key`` split into one key per
-        row, padding rows (``mask`` false) with fitness ``-inf``; compiled here, ahead of any
-        clock, once per process for each row count.
-
-        Args:
-            rows: ``R``.
-            key: A key of the kind ``evaluate`` will be given (only its shape and dtype are
-                read; a ``jax.ShapeDtypeStruct`` will do).
-
-        Returns:
-            ``evaluate`` and the seconds its compilation took.
+        ``evaluate(genotypes (R, G), mask (R,), key) -> (fitness (R,), descriptors (R, d))``, with
+        ``key`` split into one key per row and fitness ``-inf`` on padding rows; ``key`` here is
+        an example (its shape and dtype). See :func:`uqd_envs.evaluation.compiled_evaluation`.
 
         Raises:
             TypeError: If ``rows`` is not an integer.
@@ -397,7 +364,7 @@ class Task:
             ValueError: If ``fitness`` is not ``(B,)`` or ``descriptor`` not ``(B, d)`` (a
                 simulator's output of another shape is refused, never broadcast).
         """
-        fitness, descriptor = self._checked_outcome(params.shape[0], fitness, descriptor)
+        fitness, descriptor = checked_outcome(self._spec, params.shape[0], fitness, descriptor)
         params = self.clip_params(params)
         valid = jnp.isfinite(fitness) & jnp.all(jnp.isfinite(descriptor), axis=-1)
         noise = self._spec.noise
@@ -442,28 +409,11 @@ class Task:
             )
         return GroundTruth(*self._ground_truth(params))
 
-    def _checked_outcome(self, batch: int, fitness: Any, descriptor: Any) -> tuple[jax.Array, ...]:
-        """The simulator's ``fitness (B,)`` and ``descriptor (B, d)`` as float32, shapes checked.
-
-        Raises:
-            ValueError: If a shape is not exactly the declared one (``(B, 1)`` broadcast into a
-                2-D descriptor would duplicate its column).
-        """
-        fitness = jnp.asarray(fitness, jnp.float32)
-        descriptor = jnp.asarray(descriptor, jnp.float32)
-        expected = ((batch,), (batch, self._spec.descriptor_size))
-        if (fitness.shape, descriptor.shape) != expected:
-            raise ValueError(
-                f"the simulator of task {self._spec.id!r} returned fitness of shape "
-                f"{fitness.shape} and descriptor of shape {descriptor.shape} for {batch} "
-                f"genotypes; the spec declares fitness {expected[0]} and descriptor "
-                f"{expected[1]} (descriptor_size={self._spec.descriptor_size})"
-            )
-        return fitness, descriptor
-
     def _true_outcome(self, params: jax.Array) -> tuple[jax.Array, ...]:
         params = self.clip_params(params)
-        fitness, descriptor = self._checked_outcome(params.shape[0], *self._simulate(params, None))
+        fitness, descriptor = checked_outcome(
+            self._spec, params.shape[0], *self._simulate(params, None)
+        )
         valid = jnp.isfinite(fitness) & jnp.all(jnp.isfinite(descriptor), axis=-1)
         truth = jax.vmap(self._spec.noise.true_outcome)(params, fitness, descriptor)
         fitness, descriptor, fitness_std, descriptor_std = (
