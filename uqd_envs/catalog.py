@@ -43,11 +43,11 @@ from uqd_envs import noise
 from uqd_envs.registry import Registry
 from uqd_envs.spec import TaskSpec
 from uqd_envs.tasks._physics import PhysicsTask
-from uqd_envs.tasks.ant import ANT, ant_bounds
+from uqd_envs.tasks.ant import ANT
 from uqd_envs.tasks.arm import make_arm
-from uqd_envs.tasks.hexapod import HEXAPOD, HEXAPOD_CLOSED_LOOP, hexapod_bounds
+from uqd_envs.tasks.hexapod import HEXAPOD, HEXAPOD_CLOSED_LOOP
 from uqd_envs.tasks.synthetic import make_direct_mapping, make_optimisation, optimisation_bounds
-from uqd_envs.tasks.walker import WALKER, walker_bounds
+from uqd_envs.tasks.walker import WALKER
 
 __all__ = [
     "ARM_SPECS",
@@ -284,6 +284,7 @@ def _physics_specs(
     task: PhysicsTask,
     descriptions: tuple[str, str],
     *,
+    episode_length: int,
     noise_model: noise.NoiseModel | None = None,
     **fields: object,
 ) -> tuple[tuple[TaskSpec, PhysicsTask], tuple[TaskSpec, PhysicsTask]]:
@@ -291,10 +292,19 @@ def _physics_specs(
 
     ``{name}-v0`` has the outcome noise ``noise_model`` (none by default) and, where the task
     has reset noise, a stochastic simulation; ``{name}-deterministic-v0`` has neither. Both run
-    on the Brax spring pipeline by default; ``fields`` are the other spec fields.
+    on the Brax spring pipeline by default, for ``episode_length`` control steps (the fitness
+    bounds and QD offset follow it: ``task.bounds``), with the task's batch-invariance
+    tolerances; ``fields`` are the other spec fields.
     """
     noisy, deterministic = task.task_ids
-    common = {"descriptor_size": 2, "backends": ("brax-spring",), "jittable": True, **fields}
+    common = {
+        "descriptor_size": 2,
+        "backends": ("brax-spring",),
+        "jittable": True,
+        **fields,
+        **task.bounds(episode_length),
+        **_BATCH_INVARIANCE[task.name],
+    }
     return (
         (
             TaskSpec(
@@ -328,6 +338,7 @@ PHYSICS_SPECS: tuple[tuple[TaskSpec, PhysicsTask], ...] = (
             "Hexapod without noise",
         ),
         noise_model=noise.AdditiveGaussian(fitness_std=0.05, descriptor_std=0.05),
+        episode_length=250,
         genotype_size=36,
         genotype_bounds=(0.0, 1.0),
         init_bounds=(0.0, 1.0),
@@ -335,8 +346,6 @@ PHYSICS_SPECS: tuple[tuple[TaskSpec, PhysicsTask], ...] = (
         descriptor_bounds=((-2.0, -2.0), (2.0, 2.0)),
         control_dt=0.02,
         preference=(140.0, 0.14),  # the trade-off paper's
-        **hexapod_bounds(250),
-        **_BATCH_INVARIANCE["hexapod"],
     ),
     *_physics_specs(
         HEXAPOD_CLOSED_LOOP,  # the uncertainty is the simulator's reset noise
@@ -345,12 +354,11 @@ PHYSICS_SPECS: tuple[tuple[TaskSpec, PhysicsTask], ...] = (
             "orientation error, final xy; reset noise on the joint angles q += U(+-0.05)",
             "closed-loop Hexapod without reset noise",
         ),
+        episode_length=250,
         genotype_size=554,
         **_MLP_GENES,
         descriptor_bounds=((-2.0, -2.0), (2.0, 2.0)),
         control_dt=0.02,
-        **hexapod_bounds(250),
-        **_BATCH_INVARIANCE["hexapod-closed-loop"],
     ),
     *_physics_specs(
         WALKER,  # the uncertainty is the simulator's reset noise
@@ -359,13 +367,12 @@ PHYSICS_SPECS: tuple[tuple[TaskSpec, PhysicsTask], ...] = (
             "feet-contact fractions; reset noise q += U(+-0.005), qd = U(+-0.005)",
             "Brax Walker2d without reset noise",
         ),
+        episode_length=1000,
         genotype_size=198,
         **_MLP_GENES,
         descriptor_bounds=((0.0, 0.0), (1.0, 1.0)),
         control_dt=0.008,
         preference=(260.0, 0.04),  # the trade-off paper's
-        **walker_bounds(1000),
-        **_BATCH_INVARIANCE["walker"],
     ),
     *_physics_specs(
         ANT,  # the uncertainty is the simulator's reset noise
@@ -374,13 +381,12 @@ PHYSICS_SPECS: tuple[tuple[TaskSpec, PhysicsTask], ...] = (
             "noise q += U(+-0.1), qd = 0.1 N(0,1)",
             "Brax Ant without reset noise",
         ),
+        episode_length=250,
         genotype_size=296,
         **_MLP_GENES,
         descriptor_bounds=((-30.0, -30.0), (30.0, 30.0)),
         control_dt=0.05,
         preference=(220.0, 6.0),  # the trade-off paper's
-        **ant_bounds(250),
-        **_BATCH_INVARIANCE["ant"],
     ),
 )
 

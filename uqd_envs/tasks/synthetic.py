@@ -71,11 +71,8 @@ def sphere(params: jax.Array) -> tuple[jax.Array, jax.Array]:
 def rastrigin(params: jax.Array) -> tuple[jax.Array, jax.Array]:
     """The noiseless Rastrigin: ``f = -(10 n + sum (x^2 - 10 cos 2 pi x))``, ``d = (x_0, x_1)``.
 
-    Args:
-        params: ``(..., n)`` genes in ``[0, 1]`` (clipped), ``n >= 2``.
-
-    Returns:
-        ``fitness (...,)`` and ``descriptor (..., 2)``, float32.
+    ``x = 10 g - 5`` for the ``(..., n)`` genes ``g`` in ``[0, 1]`` (clipped), ``n >= 2``; the
+    fitness ``(...,)`` and descriptor ``(..., 2)`` are float32, as :func:`sphere`'s.
     """
     x = _coordinates(params)
     n = x.shape[-1]
