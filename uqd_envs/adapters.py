@@ -283,59 +283,76 @@ def load_archive(path: Any, *, centroids: Any = None) -> ArchiveArrays:
     path = _our_archive_in(path) or Path(path)
     suffix = path.suffix.lower()
     if suffix in (".csv", ".parquet"):
-        import pandas as pd
-
-        if not path.is_file():
-            raise FileNotFoundError(f"no archive at {str(path)!r}")
-        frame = pd.read_csv(path) if suffix == ".csv" else pd.read_parquet(path)
-        solution, measures = (
-            _numbered(frame.columns, "solution"),
-            _numbered(frame.columns, "measures"),
-        )
-        missing = [c for c in ("objective", "index") if c not in frame.columns]
-        if missing or not solution or not measures:
-            raise ValueError(
-                f"{path}: not a pyribs archive's data (columns solution_*, objective, "
-                f"measures_*, index); missing {missing or 'solution_* or measures_*'}"
-            )
-        if centroids is None:
-            raise ValueError(
-                f"{path}: a pyribs archive's data holds no centroids: give those of its cells "
-                "(np.save of archive.centroids, or the CVT it was built on)"
-            )
-        centroids = np.asarray(centroids, np.float32)
-        if centroids.ndim != 2 or centroids.shape[1] != len(measures):
-            raise ValueError(
-                f"centroids must be (C, {len(measures)}) for {path}'s {len(measures)} measures, "
-                f"got shape {centroids.shape}"
-            )
-        index = frame["index"].to_numpy(np.int64)
-        if index.size and (index.min() < 0 or index.max() >= len(centroids)):
-            raise ValueError(
-                f"{path}: cell indices reach {int(index.max())}, beyond the {len(centroids)} "
-                "centroids given: are they the archive's?"
-            )
-        return _cells(
-            len(centroids),
-            index,
-            frame[solution].to_numpy(np.float32),
-            frame["objective"].to_numpy(np.float32),
-            frame[measures].to_numpy(np.float32),
-            centroids,
-            len(solution),
-        )
+        return _load_pyribs(path, suffix, centroids)
     if suffix == ".npz":
-        if not path.is_file():
-            raise FileNotFoundError(f"no archive at {str(path)!r}")
-        with np.load(path) as saved:
-            missing = [
-                k for k in ("centroids", "genotypes", "fitness", "descriptors") if k not in saved
-            ]
-            if missing:
-                raise ValueError(f"{path}: not one of our archives (no {missing})")
-            genotypes, fitness = saved["genotypes"], saved["fitness"]
-            descriptors, own = saved["descriptors"], saved["centroids"]
-        return _full_size(path, genotypes, fitness, descriptors, own)
+        return _load_ours(path)
+    return _load_qdax(path)
+
+
+def _load_pyribs(path, suffix: str, centroids: Any) -> ArchiveArrays:
+    """A pyribs archive's data saved as ``.csv`` or ``.parquet``, on the cells of ``centroids``."""
+    import pandas as pd
+
+    if not path.is_file():
+        raise FileNotFoundError(f"no archive at {str(path)!r}")
+    frame = pd.read_csv(path) if suffix == ".csv" else pd.read_parquet(path)
+    solution, measures = (
+        _numbered(frame.columns, "solution"),
+        _numbered(frame.columns, "measures"),
+    )
+    missing = [c for c in ("objective", "index") if c not in frame.columns]
+    if missing or not solution or not measures:
+        raise ValueError(
+            f"{path}: not a pyribs archive's data (columns solution_*, objective, "
+            f"measures_*, index); missing {missing or 'solution_* or measures_*'}"
+        )
+    if centroids is None:
+        raise ValueError(
+            f"{path}: a pyribs archive's data holds no centroids: give those of its cells "
+            "(np.save of archive.centroids, or the CVT it was built on)"
+        )
+    centroids = np.asarray(centroids, np.float32)
+    if centroids.ndim != 2 or centroids.shape[1] != len(measures):
+        raise ValueError(
+            f"centroids must be (C, {len(measures)}) for {path}'s {len(measures)} measures, "
+            f"got shape {centroids.shape}"
+        )
+    index = frame["index"].to_numpy(np.int64)
+    if index.size and (index.min() < 0 or index.max() >= len(centroids)):
+        raise ValueError(
+            f"{path}: cell indices reach {int(index.max())}, beyond the {len(centroids)} "
+            "centroids given: are they the archive's?"
+        )
+    return _cells(
+        len(centroids),
+        index,
+        frame[solution].to_numpy(np.float32),
+        frame["objective"].to_numpy(np.float32),
+        frame[measures].to_numpy(np.float32),
+        centroids,
+        len(solution),
+    )
+
+
+def _load_ours(path) -> ArchiveArrays:
+    """One of our ``.npz`` archives (``archives.npz`` of ``uqd run --out``, ``result.npz``)."""
+    if not path.is_file():
+        raise FileNotFoundError(f"no archive at {str(path)!r}")
+    with np.load(path) as saved:
+        missing = [
+            k for k in ("centroids", "genotypes", "fitness", "descriptors") if k not in saved
+        ]
+        if missing:
+            raise ValueError(f"{path}: not one of our archives (no {missing})")
+        genotypes, fitness = saved["genotypes"], saved["fitness"]
+        descriptors, own = saved["descriptors"], saved["centroids"]
+    return _full_size(path, genotypes, fitness, descriptors, own)
+
+
+def _load_qdax(path) -> ArchiveArrays:
+    """A QDax repertoire's four ``.npy`` files in the directory (or with the prefix) ``path``."""
+    from pathlib import Path
+
     prefix = f"{path}{'/' if path.is_dir() else ''}"
     files = [Path(prefix + name) for name in _QDAX_FILES]
     if not all(f.is_file() for f in files):
