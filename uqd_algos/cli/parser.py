@@ -27,6 +27,8 @@ _RUN_OUT_HELP = (
 )
 _RUN_QUIET_HELP = "no progress bar; the line per log point on stderr stays"
 _DEMO_OUT_HELP = "the output directory (an earlier demo's files in it are replaced)"
+_GENERATIONS_HELP = "generations after the initial population"
+_EPISODE_LENGTH_HELP = "physics tasks only (same as --task-option episode_length=N)"
 
 
 def _command(commands, name: str, help: str) -> argparse.ArgumentParser:
@@ -73,12 +75,7 @@ def _run_arguments(sub, *, generations: int, out: str, out_help: str, quiet_help
     _typed_options(
         sub,
         ("--sampling-size", positive_int, 4096, "S, evaluations per generation"),
-        (
-            "--generations",
-            non_negative_int,
-            generations,
-            "generations after the initial population",
-        ),
+        ("--generations", non_negative_int, generations, _GENERATIONS_HELP),
         ("--seed", seed, 0, "the run's seed, in [0, 2**32)"),
         ("--log-every", positive_int, 50, "generations between logs"),
         ("--num-reevals", positive_int, 512, "M, the corrected metrics' re-evaluations per cell"),
@@ -118,6 +115,15 @@ def add_run_arguments(commands) -> None:
         "the run starts, and an interrupted one is resumed)",
     )
     sub.set_defaults(func=run_command.command)
+
+
+def add_demo_arguments(commands) -> None:
+    """``uqd demo``."""
+    sub = _command(commands, "demo", "compare every algorithm on the noisy Arm")
+    _run_arguments(
+        sub, generations=100, out="uqd-demo", out_help=_DEMO_OUT_HELP, quiet_help="no progress bar"
+    )
+    sub.set_defaults(func=demo.command)
 
 
 def add_sweep_arguments(commands) -> None:
@@ -170,12 +176,7 @@ def add_reeval_study_arguments(commands) -> None:
     _typed_options(
         sub,
         ("--m-max", positive_int, 16384, "ground-truth re-evaluations"),
-        (
-            "--episode-length",
-            positive_int,
-            None,
-            "physics tasks only (same as --task-option episode_length=N)",
-        ),
+        ("--episode-length", positive_int, None, _EPISODE_LENGTH_HELP),
         ("--seed", seed, 0, "the study's seed, in [0, 2**32)"),
     )
     sub.add_argument(
@@ -229,15 +230,6 @@ def add_score_arguments(commands) -> None:
         ("--centroid-seed", seed, 0, "pyribs files only: the CVT's seed (a sweep's centroid_seed)"),
     )
     sub.set_defaults(func=score.command)
-
-
-def add_demo_arguments(commands) -> None:
-    """``uqd demo``."""
-    sub = _command(commands, "demo", "compare every algorithm on the noisy Arm")
-    _run_arguments(
-        sub, generations=100, out="uqd-demo", out_help=_DEMO_OUT_HELP, quiet_help="no progress bar"
-    )
-    sub.set_defaults(func=demo.command)
 
 
 def build_parser() -> argparse.ArgumentParser:
