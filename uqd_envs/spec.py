@@ -117,85 +117,11 @@ class TaskSpec:
     batch_invariance_atol: float = 0.0
 
     def __post_init__(self) -> None:
-        if not isinstance(self.id, str) or not _ID_PATTERN.fullmatch(self.id):
-            raise ValueError(
-                f"id must look like 'name-v0' (lower-case words, a version suffix), got {self.id!r}"
-            )
-        for name in ("genotype_size", "descriptor_size"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"{name} must be a positive int, got {value!r}")
-        object.__setattr__(
-            self,
-            "genotype_bounds",
-            _validation.as_float_pair("genotype_bounds", self.genotype_bounds),
-        )
-        object.__setattr__(
-            self, "init_bounds", _validation.as_float_pair("init_bounds", self.init_bounds)
-        )
-        (gene_low, gene_high), (init_low, init_high) = self.genotype_bounds, self.init_bounds
-        if init_low < gene_low or init_high > gene_high:
-            raise ValueError(
-                f"init_bounds must lie inside genotype_bounds {self.genotype_bounds} (every "
-                f"evaluation clips genes to them), got {self.init_bounds}"
-            )
-        object.__setattr__(
-            self, "fitness_bounds", _validation.as_float_pair("fitness_bounds", self.fitness_bounds)
-        )
-        if self.init_sampler not in ("uniform", "half-normal", "mlp-lecun-uniform"):
-            raise ValueError(
-                "init_sampler must be 'uniform', 'half-normal' or 'mlp-lecun-uniform', got "
-                f"{self.init_sampler!r}"
-            )
-        if not (isinstance(self.init_std, int | float) and math.isfinite(self.init_std)) or (
-            self.init_std < 0 or (self.init_sampler == "half-normal") != (self.init_std > 0)
-        ):
-            raise ValueError(
-                "init_std must be a finite number > 0 for the 'half-normal' sampler and 0 "
-                f"otherwise, got {self.init_std!r} with init_sampler={self.init_sampler!r}"
-            )
-        object.__setattr__(self, "init_std", float(self.init_std))
-        try:
-            low, high = (tuple(float(v) for v in side) for side in self.descriptor_bounds)
-        except (TypeError, ValueError) as error:
-            raise TypeError(
-                "descriptor_bounds must be (low, high), each a sequence of descriptor_size "
-                f"numbers, got {self.descriptor_bounds!r}"
-            ) from error
-        if len(low) != self.descriptor_size or len(high) != self.descriptor_size:
-            raise ValueError(
-                f"descriptor_bounds must have {self.descriptor_size} values per side "
-                f"(descriptor_size), got {len(low)} and {len(high)}"
-            )
-        if not all(lo < hi for lo, hi in zip(low, high, strict=True)):
-            raise ValueError(f"descriptor_bounds must satisfy low < high, got {(low, high)!r}")
-        object.__setattr__(self, "descriptor_bounds", (low, high))
-        if not math.isfinite(float(self.qd_offset)):
-            raise ValueError(f"qd_offset must be finite, got {self.qd_offset!r}")
-        object.__setattr__(self, "qd_offset", float(self.qd_offset))
-        lowest = self.fitness_bounds[0]
-        if math.isfinite(lowest) and self.qd_offset < -lowest:
-            # (with no finite lower bound no offset could promise it)
-            raise ValueError(
-                f"qd_offset must be at least -fitness_bounds[0] = {-lowest:g}, so that every "
-                f"filled cell adds fitness + qd_offset >= 0 to the QD-Score, got {self.qd_offset:g}"
-            )
-        if not isinstance(self.noise, NoiseModel):
-            raise TypeError(
-                f"noise must be a uqd_envs.noise.NoiseModel, got {type(self.noise).__name__}"
-            )
-        if self.preference is not None:
-            object.__setattr__(self, "preference", check_preference("preference", self.preference))
-        for name in ("batch_invariance_rtol", "batch_invariance_atol"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int | float):
-                raise TypeError(f"{name} must be a number, got {value!r}")
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
-            object.__setattr__(self, name, float(value))
-        if not self.backends or not all(isinstance(b, str) for b in self.backends):
-            raise ValueError(f"backends must be a non-empty tuple of names, got {self.backends!r}")
-        object.__setattr__(self, "backends", tuple(self.backends))
+        _check_id_sizes_and_bounds(self)
+        _check_init(self)
+        _check_descriptor_bounds(self)
+        _check_qd_offset(self)
+        _check_noise_and_rest(self)
 
     @property
     def name(self) -> str:
@@ -234,3 +160,102 @@ class TaskSpec:
         outcome (fitness and descriptor) alone, not on the parameters.
         """
         return self.deterministic_simulation and not self.noise.perturbs_params
+
+
+def _check_id_sizes_and_bounds(spec: TaskSpec) -> None:
+    """The id, the sizes and the genotype, init and fitness bounds."""
+    if not isinstance(spec.id, str) or not _ID_PATTERN.fullmatch(spec.id):
+        raise ValueError(
+            f"id must look like 'name-v0' (lower-case words, a version suffix), got {spec.id!r}"
+        )
+    for name in ("genotype_size", "descriptor_size"):
+        value = getattr(spec, name)
+        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+            raise ValueError(f"{name} must be a positive int, got {value!r}")
+    object.__setattr__(
+        spec,
+        "genotype_bounds",
+        _validation.as_float_pair("genotype_bounds", spec.genotype_bounds),
+    )
+    object.__setattr__(
+        spec, "init_bounds", _validation.as_float_pair("init_bounds", spec.init_bounds)
+    )
+
+
+def _check_init(spec: TaskSpec) -> None:
+    """The init bounds inside the genotype bounds, then the fitness bounds, the init sampler."""
+    (gene_low, gene_high), (init_low, init_high) = spec.genotype_bounds, spec.init_bounds
+    if init_low < gene_low or init_high > gene_high:
+        raise ValueError(
+            f"init_bounds must lie inside genotype_bounds {spec.genotype_bounds} (every "
+            f"evaluation clips genes to them), got {spec.init_bounds}"
+        )
+    object.__setattr__(
+        spec, "fitness_bounds", _validation.as_float_pair("fitness_bounds", spec.fitness_bounds)
+    )
+    if spec.init_sampler not in ("uniform", "half-normal", "mlp-lecun-uniform"):
+        raise ValueError(
+            "init_sampler must be 'uniform', 'half-normal' or 'mlp-lecun-uniform', got "
+            f"{spec.init_sampler!r}"
+        )
+    if not (isinstance(spec.init_std, int | float) and math.isfinite(spec.init_std)) or (
+        spec.init_std < 0 or (spec.init_sampler == "half-normal") != (spec.init_std > 0)
+    ):
+        raise ValueError(
+            "init_std must be a finite number > 0 for the 'half-normal' sampler and 0 "
+            f"otherwise, got {spec.init_std!r} with init_sampler={spec.init_sampler!r}"
+        )
+    object.__setattr__(spec, "init_std", float(spec.init_std))
+
+
+def _check_descriptor_bounds(spec: TaskSpec) -> None:
+    """The descriptor box: ``descriptor_size`` values a side, ``low < high``."""
+    try:
+        low, high = (tuple(float(v) for v in side) for side in spec.descriptor_bounds)
+    except (TypeError, ValueError) as error:
+        raise TypeError(
+            "descriptor_bounds must be (low, high), each a sequence of descriptor_size "
+            f"numbers, got {spec.descriptor_bounds!r}"
+        ) from error
+    if len(low) != spec.descriptor_size or len(high) != spec.descriptor_size:
+        raise ValueError(
+            f"descriptor_bounds must have {spec.descriptor_size} values per side "
+            f"(descriptor_size), got {len(low)} and {len(high)}"
+        )
+    if not all(lo < hi for lo, hi in zip(low, high, strict=True)):
+        raise ValueError(f"descriptor_bounds must satisfy low < high, got {(low, high)!r}")
+    object.__setattr__(spec, "descriptor_bounds", (low, high))
+
+
+def _check_qd_offset(spec: TaskSpec) -> None:
+    """A finite offset that makes every filled cell add ``>= 0`` to the QD-Score."""
+    if not math.isfinite(float(spec.qd_offset)):
+        raise ValueError(f"qd_offset must be finite, got {spec.qd_offset!r}")
+    object.__setattr__(spec, "qd_offset", float(spec.qd_offset))
+    lowest = spec.fitness_bounds[0]
+    if math.isfinite(lowest) and spec.qd_offset < -lowest:
+        # (with no finite lower bound no offset could promise it)
+        raise ValueError(
+            f"qd_offset must be at least -fitness_bounds[0] = {-lowest:g}, so that every "
+            f"filled cell adds fitness + qd_offset >= 0 to the QD-Score, got {spec.qd_offset:g}"
+        )
+
+
+def _check_noise_and_rest(spec: TaskSpec) -> None:
+    """The noise model, the preference, the tolerances and the backends."""
+    if not isinstance(spec.noise, NoiseModel):
+        raise TypeError(
+            f"noise must be a uqd_envs.noise.NoiseModel, got {type(spec.noise).__name__}"
+        )
+    if spec.preference is not None:
+        object.__setattr__(spec, "preference", check_preference("preference", spec.preference))
+    for name in ("batch_invariance_rtol", "batch_invariance_atol"):
+        value = getattr(spec, name)
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise TypeError(f"{name} must be a number, got {value!r}")
+        if not (math.isfinite(value) and value >= 0):
+            raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
+        object.__setattr__(spec, name, float(value))
+    if not spec.backends or not all(isinstance(b, str) for b in spec.backends):
+        raise ValueError(f"backends must be a non-empty tuple of names, got {spec.backends!r}")
+    object.__setattr__(spec, "backends", tuple(spec.backends))
