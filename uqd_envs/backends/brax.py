@@ -14,12 +14,13 @@ an open-loop controller (the Hexapod), straight on a Brax pipeline without an en
 from __future__ import annotations
 
 import contextlib
+import functools
 import importlib
 import io
 import os
 import warnings
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -197,33 +198,51 @@ def rollout(
         ``fitness (B,)`` and ``descriptor (B, d)`` (NaN when the physics blew up; the task turns
         those into invalid individuals).
     """
+    episode = _Episode(
+        env, policy, episode_length, reward_fn, descriptor_fn, done_fn, average_descriptor
+    )
+    return jax.vmap(functools.partial(_episode, episode))(params, keys)
 
-    def episode(genotype, key):
-        state = env.reset(key)
-        layers = policy.unflatten(genotype)  # once per episode, not once per step
 
-        def step(carry, _):
-            previous, alive, total, descriptor = carry
-            state = env.step(previous, policy.apply_layers(layers, previous.obs))
-            done = state.done if done_fn is None else done_fn(state)
-            alive = alive * (1.0 - done)
-            total = total + alive * reward_fn(previous, state)
-            value = descriptor_fn(state)
-            if average_descriptor:  # the sum over the unmasked steps
-                descriptor = descriptor + alive * value
-            else:  # the value at the last unmasked step
-                descriptor = jnp.where(alive > 0, value, descriptor)
-            return (state, alive, total, descriptor), alive
+class _Episode(NamedTuple):
+    """What every episode of one :func:`rollout` shares (its arguments)."""
 
-        first = descriptor_fn(state)
-        start_descriptor = jnp.zeros_like(first) if average_descriptor else first
-        start = (state, jnp.float32(1.0), jnp.float32(0.0), start_descriptor)
-        (_, _, total, descriptor), alive = jax.lax.scan(step, start, None, length=episode_length)
-        if average_descriptor:
-            return total, descriptor / jnp.maximum(alive.sum(), 1.0)
-        return total, descriptor
+    env: Any
+    policy: MLPPolicy
+    length: int
+    reward_fn: Callable[[Any, Any], jax.Array]
+    descriptor_fn: Callable[[Any], jax.Array]
+    done_fn: Callable[[Any], jax.Array] | None
+    average_descriptor: bool
 
-    return jax.vmap(episode)(params, keys)
+
+def _episode_step(episode: _Episode, layers, carry, _):
+    """One control step: ``(state, alive, total reward, descriptor)``, and ``alive``."""
+    previous, alive, total, descriptor = carry
+    state = episode.env.step(previous, episode.policy.apply_layers(layers, previous.obs))
+    done = state.done if episode.done_fn is None else episode.done_fn(state)
+    alive = alive * (1.0 - done)
+    total = total + alive * episode.reward_fn(previous, state)
+    value = episode.descriptor_fn(state)
+    if episode.average_descriptor:  # the sum over the unmasked steps
+        descriptor = descriptor + alive * value
+    else:  # the value at the last unmasked step
+        descriptor = jnp.where(alive > 0, value, descriptor)
+    return (state, alive, total, descriptor), alive
+
+
+def _episode(episode: _Episode, genotype, key):
+    """One individual's episode: ``(fitness, descriptor)``."""
+    state = episode.env.reset(key)
+    layers = episode.policy.unflatten(genotype)  # once per episode, not once per step
+    first = episode.descriptor_fn(state)
+    start_descriptor = jnp.zeros_like(first) if episode.average_descriptor else first
+    start = (state, jnp.float32(1.0), jnp.float32(0.0), start_descriptor)
+    step = functools.partial(_episode_step, episode, layers)
+    (_, _, total, descriptor), alive = jax.lax.scan(step, start, None, length=episode.length)
+    if episode.average_descriptor:
+        return total, descriptor / jnp.maximum(alive.sum(), 1.0)
+    return total, descriptor
 
 
 def rollout_system(
@@ -301,20 +320,18 @@ def rollout_open_loop(
     :func:`rollout_system`).
 
     Args:
-        system: A Brax ``System`` (see :func:`load_system`).
-        pipeline: The Brax pipeline that steps it.
+        system: The ``System``, as for :func:`rollout_system`.
+        pipeline: Its pipeline, as for :func:`rollout_system`.
         targets: float32 ``(B, P, A)``: one period of ``P`` samples of the ``A`` actuator
             controls, per individual.
-        episode_length: Control steps.
-        substeps: Physics steps per control step.
+        episode_length: As for :func:`rollout_system`.
+        substeps: As for :func:`rollout_system`.
         samples_per_step: How many samples of the period one control step advances.
-        reward_fn: ``pipeline_state -> ()`` the per-step reward.
-        descriptor_fn: ``pipeline_state -> (d,)`` the quantity whose final value is the
-            descriptor.
+        reward_fn: As for :func:`rollout_system`.
+        descriptor_fn: As for :func:`rollout_system`.
 
     Returns:
-        ``fitness (B,)`` (the sum of the rewards) and ``descriptor (B, d)``; NaN where the physics
-        blew up.
+        As :func:`rollout_system`: ``fitness (B,)`` and ``descriptor (B, d)``.
     """
     period = targets.shape[1]
     return rollout_system(
