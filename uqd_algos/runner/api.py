@@ -13,7 +13,7 @@ from uqd_algos.runner import loop, setup
 from uqd_algos.runner.builtin import builtin_driver, builtin_state_template
 from uqd_algos.runner.driver import Driver
 from uqd_algos.runner.external import external_driver, external_state_template
-from uqd_envs import _validation
+from uqd_envs import validation
 from uqd_envs.task import Task
 
 __all__ = ["run", "state_template"]
@@ -36,8 +36,8 @@ def state_template(
     data-dependent shapes), nothing else. ``None`` for an external algorithm that keeps no
     checkpointable state (a pyribs scheduler: see :mod:`uqd_algos.external`).
     """
-    key = _validation.as_key("key", key)
-    num_cells = _validation.as_positive_int("num_cells", num_cells)
+    key = validation.as_key("key", key)
+    num_cells = validation.as_positive_int("num_cells", num_cells)
     if isinstance(algorithm, str):
         algorithm = make_config(algorithm)
     if isinstance(algorithm, ExternalConfig):

@@ -24,7 +24,7 @@ from uqd_algos.core import (
     check_sampling_size_int,
 )
 from uqd_algos.records import Checkpoint
-from uqd_envs import _validation, archive
+from uqd_envs import archive, validation
 from uqd_envs.spec import TaskSpec
 from uqd_envs.task import Task
 
@@ -64,10 +64,10 @@ def checked_counts(generations, log_every, num_reevals, num_cells, key) -> Count
     """
     return Counts(
         generations=check_int("generations", generations, minimum=0),
-        log_every=_validation.as_positive_int("log_every", log_every),
-        num_reevals=_validation.as_positive_int("num_reevals", num_reevals),
-        num_cells=_validation.as_positive_int("num_cells", num_cells),
-        key=_validation.as_key("key", key),
+        log_every=validation.as_positive_int("log_every", log_every),
+        num_reevals=validation.as_positive_int("num_reevals", num_reevals),
+        num_cells=validation.as_positive_int("num_cells", num_cells),
+        key=validation.as_key("key", key),
     )
 
 
