@@ -392,12 +392,7 @@ def run_episodes(
             scores.add(rows, current, after, controls, sensors)
             current = after
             continue
-        finite = np.isfinite(after).all(axis=1)
-        if finite_controls is not None:
-            finite &= finite_controls
-        keeps = finite & ~done
-        # the step that terminates an episode is masked, as on the Brax backend
-        blew_up[rows[~finite]] = True
+        keeps = _running_after(after, done, finite_controls, rows, blew_up)
         before, rows, current = current[keeps], rows[keeps], after[keeps]
         scores.add(rows, before, current, controls[keeps], sensors[keeps])
     return _result(simulator, scores, initial, blew_up, descriptor_fn, average_descriptor)
@@ -419,6 +414,19 @@ def _controls(controller, step: int, current, rows, nu: int):
         finite_controls = np.isfinite(controls).all(axis=1)
         controls = np.where(finite_controls[:, None], controls, 0.0)
     return controls, finite_controls
+
+
+def _running_after(after, done, finite_controls, rows, blew_up: np.ndarray) -> np.ndarray:
+    """Which of the stepped rows go on after a step in which some may stop: bool ``(n,)``.
+
+    A row stops where its episode terminates (that step is masked, as on the Brax backend) or
+    its state or control is not finite; the latter rows are marked in ``blew_up (B,)``.
+    """
+    finite = np.isfinite(after).all(axis=1)
+    if finite_controls is not None:
+        finite &= finite_controls
+    blew_up[rows[~finite]] = True
+    return finite & ~done
 
 
 def _result(
