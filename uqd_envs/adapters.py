@@ -413,13 +413,13 @@ def score_archive(
             archive of another descriptor space, or of other descriptor bounds), or other
             shapes do not fit the task.
     """
-    from uqd_envs import _validation, metrics
+    from uqd_envs import metrics, validation
 
     if not isinstance(archive, ArchiveArrays):
         raise TypeError(f"archive must be ArchiveArrays, got {type(archive).__name__}")
     spec = task.spec
     centroids = np.asarray(
-        _validation.as_centroids("archive.centroids", archive.centroids, spec.descriptor_size)
+        validation.as_centroids("archive.centroids", archive.centroids, spec.descriptor_size)
     )
     low, high = (np.asarray(side, np.float32) for side in spec.descriptor_bounds)
     slack = 1e-6 * np.maximum(1.0, high - low)

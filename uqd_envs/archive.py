@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from uqd_envs import _validation
+from uqd_envs import validation
 from uqd_envs.centroids import cvt_centroids, grid_centroids
 
 __all__ = [
@@ -68,9 +68,9 @@ def empty_archive(num_cells: int, genotype_size: int, descriptor_size: int) -> A
         genotype_size: Genes per genotype ``G``.
         descriptor_size: Descriptor dimension ``d``.
     """
-    num_cells = _validation.as_positive_int("num_cells", num_cells)
-    genotype_size = _validation.as_positive_int("genotype_size", genotype_size)
-    descriptor_size = _validation.as_positive_int("descriptor_size", descriptor_size)
+    num_cells = validation.as_positive_int("num_cells", num_cells)
+    genotype_size = validation.as_positive_int("genotype_size", genotype_size)
+    descriptor_size = validation.as_positive_int("descriptor_size", descriptor_size)
     return Archive(
         genotypes=jnp.zeros((num_cells, genotype_size), jnp.float32),
         fitness=jnp.full((num_cells,), -jnp.inf, jnp.float32),
@@ -79,11 +79,11 @@ def empty_archive(num_cells: int, genotype_size: int, descriptor_size: int) -> A
 
 
 def _check_centroids(centroids: Any) -> jax.Array:
-    return _validation.as_centroids("centroids", centroids)
+    return validation.as_centroids("centroids", centroids)
 
 
 def _check_descriptors(descriptors: Any, descriptor_size: int) -> jax.Array:
-    descriptors = _validation.as_float_array("descriptors", descriptors, ndim=2)
+    descriptors = validation.as_float_array("descriptors", descriptors, ndim=2)
     if descriptors.shape[1] != descriptor_size:
         raise ValueError(
             f"descriptors must have shape (batch, {descriptor_size}) to match the centroids, "
@@ -151,7 +151,7 @@ def cell_lookup(
         raise ValueError(f"cell_lookup supports descriptor sizes up to 3, got {dims}")
     if buckets_per_dim is None:
         buckets_per_dim = 2 * int(np.ceil(num_cells ** (1.0 / dims)))
-    buckets_per_dim = _validation.as_positive_int("buckets_per_dim", buckets_per_dim)
+    buckets_per_dim = validation.as_positive_int("buckets_per_dim", buckets_per_dim)
     span = np.maximum(host.max(0) - host.min(0), 1e-6)
     low = host.min(0) - margin * span
     high = host.max(0) + margin * span
@@ -299,14 +299,14 @@ def insert_elitist(
     """
     genotype_size = archive.genotypes.shape[1]
     descriptor_size = archive.descriptors.shape[1]
-    genotypes = _validation.as_float_array("genotypes", genotypes, ndim=2)
+    genotypes = validation.as_float_array("genotypes", genotypes, ndim=2)
     batch = genotypes.shape[0]
     if genotypes.shape[1] != genotype_size:
         raise ValueError(
             f"genotypes must have shape (batch, {genotype_size}) to match the archive, "
             f"got shape {genotypes.shape}"
         )
-    fitness = _validation.as_float_array("fitness", fitness, ndim=1)
+    fitness = validation.as_float_array("fitness", fitness, ndim=1)
     descriptors = _check_descriptors(descriptors, descriptor_size)
     cells_shape, cells_dtype = jnp.shape(cells), jnp.result_type(cells)
     if not jnp.issubdtype(cells_dtype, jnp.integer):
@@ -342,7 +342,7 @@ def fill_archive(
     """
     points = centroids.centroids if isinstance(centroids, CellLookup) else centroids
     points = _check_centroids(points)
-    genotypes = _validation.as_float_array("genotypes", genotypes, ndim=2)
+    genotypes = validation.as_float_array("genotypes", genotypes, ndim=2)
     archive = empty_archive(points.shape[0], genotypes.shape[1], points.shape[1])
     cells = cell_index(descriptors, centroids)
     return insert_elitist(archive, cells, genotypes, fitness, descriptors)

@@ -27,7 +27,7 @@ from collections.abc import Sequence
 import jax
 import jax.numpy as jnp
 
-from uqd_envs import _validation
+from uqd_envs import validation
 
 __all__ = [
     "NoiseModel",
@@ -446,7 +446,7 @@ class FitnessGatedDescriptor(_FitnessDependentDescriptor):
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "std", _check_std("std", self.std))
-        fitness_range = _validation.as_float_pair("fitness_range", self.fitness_range)
+        fitness_range = validation.as_float_pair("fitness_range", self.fitness_range)
         object.__setattr__(self, "fitness_range", fitness_range)
 
     def validate_for(self, *, genotype_size: int, descriptor_size: int) -> None:  # noqa: D102

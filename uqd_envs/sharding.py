@@ -42,7 +42,7 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from uqd_envs import _validation
+from uqd_envs import validation
 
 __all__ = ["batch_sharding", "device_names", "gather", "shard_batch", "use_cpu_cores"]
 
@@ -67,7 +67,7 @@ def use_cpu_cores(count: int | None = None) -> int:
     """
     if count is None:
         count = os.cpu_count() or 1
-    count = _validation.as_positive_int("count", count)
+    count = validation.as_positive_int("count", count)
     if jax.config.jax_num_cpu_devices == count:
         return count
     try:

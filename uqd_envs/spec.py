@@ -12,7 +12,7 @@ import math
 import re
 from typing import Literal
 
-from uqd_envs import _validation
+from uqd_envs import validation
 from uqd_envs.noise import NoiseModel
 
 __all__ = ["BATCH_INVARIANCE_STEPS", "TaskSpec", "check_preference"]
@@ -175,10 +175,10 @@ def _check_id_sizes_and_bounds(spec: TaskSpec) -> None:
     object.__setattr__(
         spec,
         "genotype_bounds",
-        _validation.as_float_pair("genotype_bounds", spec.genotype_bounds),
+        validation.as_float_pair("genotype_bounds", spec.genotype_bounds),
     )
     object.__setattr__(
-        spec, "init_bounds", _validation.as_float_pair("init_bounds", spec.init_bounds)
+        spec, "init_bounds", validation.as_float_pair("init_bounds", spec.init_bounds)
     )
 
 
@@ -191,7 +191,7 @@ def _check_init(spec: TaskSpec) -> None:
             f"evaluation clips genes to them), got {spec.init_bounds}"
         )
     object.__setattr__(
-        spec, "fitness_bounds", _validation.as_float_pair("fitness_bounds", spec.fitness_bounds)
+        spec, "fitness_bounds", validation.as_float_pair("fitness_bounds", spec.fitness_bounds)
     )
     if spec.init_sampler not in ("uniform", "half-normal", "mlp-lecun-uniform"):
         raise ValueError(

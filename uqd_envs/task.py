@@ -42,7 +42,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from uqd_envs import _validation, evaluation, sharding
+from uqd_envs import evaluation, sharding, validation
 from uqd_envs.outcomes import GroundTruth, checked_outcome
 from uqd_envs.spec import TaskSpec
 from uqd_envs.streams import OUTCOME_STREAM, PARAMS_STREAM, SIMULATION_STREAM, subkeys
@@ -239,8 +239,8 @@ class Task:
                 gene beyond float32's range becomes), or the number of keys is not ``B``; or
                 if the simulator returns outcomes of other shapes than ``(B,)`` and ``(B, d)``.
         """
-        params = _validation.as_genotypes("params", params, self._spec.genotype_size)
-        keys = _validation.as_keys("keys", keys, params.shape[0], count_name="params.shape[0]")
+        params = validation.as_genotypes("params", params, self._spec.genotype_size)
+        keys = validation.as_keys("keys", keys, params.shape[0], count_name="params.shape[0]")
         return self._evaluate_checked(params, keys)
 
     def _evaluate_checked(self, params: jax.Array, keys: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -268,7 +268,7 @@ class Task:
             TypeError: If ``rows`` is not an integer.
             ValueError: If ``rows`` is negative.
         """
-        rows = _validation.check_int("rows", rows, minimum=0)
+        rows = validation.check_int("rows", rows, minimum=0)
         return evaluation.compiled_evaluation(self, rows, key)
 
     @property
@@ -402,7 +402,7 @@ class Task:
                 f"(noise {type(self._spec.noise).__name__}, deterministic_simulation="
                 f"{self._spec.deterministic_simulation})"
             )
-        params = _validation.as_genotypes("params", params, self._spec.genotype_size)
+        params = validation.as_genotypes("params", params, self._spec.genotype_size)
         if self._ground_truth is None:
             self._ground_truth = (
                 jax.jit(self._true_outcome) if self._spec.jittable else self._true_outcome
@@ -438,8 +438,8 @@ class Task:
         Returns:
             float32 ``(n, G)`` genotypes.
         """
-        key = _validation.as_key("key", key)
-        n = _validation.as_positive_int("n", n)
+        key = validation.as_key("key", key)
+        n = validation.as_positive_int("n", n)
         if self._init_fn is not None:
             return jnp.asarray(self._init_fn(key, n), jnp.float32)
         low, high = self._spec.init_bounds
@@ -459,8 +459,8 @@ class Task:
         Returns:
             float32 ``(n, G)`` genotypes.
         """
-        key = _validation.as_key("key", key)
-        n = _validation.as_positive_int("n", n)
+        key = validation.as_key("key", key)
+        n = validation.as_positive_int("n", n)
         low, high = self._spec.genotype_bounds
         return jax.random.uniform(
             key, (n, self._spec.genotype_size), jnp.float32, minval=low, maxval=high

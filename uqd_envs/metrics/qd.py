@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from uqd_envs import _validation
+from uqd_envs import validation
 
 __all__ = ["QDMetrics", "qd_metrics", "qd_score", "coverage", "max_fitness", "qd_score_loss"]
 
@@ -36,13 +36,13 @@ class QDMetrics(NamedTuple):
 
 
 def _fitness_and_occupancy(fitness: Any, occupancy: Any | None) -> tuple[jax.Array, jax.Array]:
-    fitness = _validation.as_float_array("fitness", fitness, ndim=1)
+    fitness = validation.as_float_array("fitness", fitness, ndim=1)
     inferred = occupancy is None
     if inferred:
         occupancy = fitness > -jnp.inf
     else:
-        occupancy = _validation.as_bool_mask("occupancy", occupancy, fitness.shape)
-    if not _validation.is_traced(fitness) and not _validation.is_traced(occupancy):
+        occupancy = validation.as_bool_mask("occupancy", occupancy, fitness.shape)
+    if not validation.is_traced(fitness) and not validation.is_traced(occupancy):
         # NaN is never "empty" (only -inf is), so with the occupancy inferred it is refused too
         filled = (occupancy | jnp.isnan(fitness)) if inferred else occupancy
         bad = jnp.flatnonzero(filled & ~jnp.isfinite(fitness))
@@ -69,7 +69,7 @@ def _check_offset(qd_offset: Any) -> float | jax.Array:
         qd_offset.dtype, jnp.integer
     ):
         raise TypeError(f"qd_offset must be a real number, got dtype {qd_offset.dtype}")
-    if not _validation.is_traced(qd_offset) and not bool(jnp.isfinite(qd_offset)):
+    if not validation.is_traced(qd_offset) and not bool(jnp.isfinite(qd_offset)):
         # a JAX scalar is checked as a Python number is (a traced one cannot be)
         raise ValueError(f"qd_offset must be finite, got {qd_offset!r}")
     return qd_offset

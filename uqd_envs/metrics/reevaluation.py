@@ -62,7 +62,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from uqd_envs import _validation, compiled, sharding
+from uqd_envs import compiled, sharding, validation
 from uqd_envs.archive import Archive
 from uqd_envs.evaluation import resampling_chunk
 from uqd_envs.metrics.estimates import filled_archive, first_keys, row_statistics, stored_archive
@@ -254,7 +254,7 @@ def _check_inputs(task, genotypes, fitness, occupancy, centroids):
     if not isinstance(task, Task):
         raise TypeError(f"task must be a uqd_envs Task, got {type(task).__name__}")
     spec = task.spec
-    genotypes = _validation.as_float_array("genotypes", genotypes)
+    genotypes = validation.as_float_array("genotypes", genotypes)
     if genotypes.ndim not in (2, 3) or genotypes.shape[-1] != spec.genotype_size:
         raise ValueError(
             f"genotypes must have shape (N, {spec.genotype_size}) or (N, depth, "
@@ -263,7 +263,7 @@ def _check_inputs(task, genotypes, fitness, occupancy, centroids):
     deep = genotypes.ndim == 3
     rows_shape = genotypes.shape[:-1]
     if fitness is not None:
-        fitness = _validation.as_float_array("fitness", fitness)
+        fitness = validation.as_float_array("fitness", fitness)
         if fitness.shape != rows_shape:
             raise ValueError(
                 f"fitness must have shape {rows_shape} (one value per genotype), got shape "
@@ -278,8 +278,8 @@ def _check_inputs(task, genotypes, fitness, occupancy, centroids):
             raise ValueError("pass occupancy (N,) or fitness (N,) so that empty rows are known")
         occupancy = fitness > -jnp.inf
     else:
-        occupancy = _validation.as_bool_mask("occupancy", occupancy, rows_shape)
-    centroids = _validation.as_centroids("centroids", centroids)
+        occupancy = validation.as_bool_mask("occupancy", occupancy, rows_shape)
+    centroids = validation.as_centroids("centroids", centroids)
     if centroids.shape[1] != spec.descriptor_size:
         raise ValueError(
             f"centroids must have shape (C, {spec.descriptor_size}) (descriptor_size of "
@@ -293,7 +293,7 @@ def _check_inputs(task, genotypes, fitness, occupancy, centroids):
         slot_fitness = jnp.where(occupancy, 0.0, -jnp.inf)
     else:
         slot_fitness = jnp.where(occupancy, fitness, -jnp.inf)
-    if not _validation.is_traced(genotypes):
+    if not validation.is_traced(genotypes):
         filled = np.asarray(occupancy)
         if not np.isfinite(np.asarray(genotypes)[filled]).all():
             raise ValueError("genotypes must not contain NaN or inf in filled rows (occupancy)")
@@ -306,7 +306,7 @@ def _stored_descriptors(descriptors, fitness, genotypes, centroids) -> np.ndarra
         return None
     if fitness is None:
         raise ValueError("descriptors need the stored fitness too (pass fitness)")
-    stored = np.asarray(_validation.as_float_array("descriptors", descriptors), np.float32)
+    stored = np.asarray(validation.as_float_array("descriptors", descriptors), np.float32)
     rows, depth = genotypes.shape[:2]
     size = centroids.shape[1]
     expected = (rows, size) if depth == 1 and stored.ndim == 2 else (rows, depth, size)
@@ -393,9 +393,9 @@ def reevaluate(
         host_fitness=np.asarray(archive.slot_fitness),
         stored_descriptors=_stored_descriptors(descriptors, fitness, archive.genotypes, centroids),
     )
-    key = _validation.as_key("key", key)
-    num_reevals = _validation.as_positive_int("num_reevals", num_reevals)
-    max_evaluations_per_chunk = _validation.as_positive_int(
+    key = validation.as_key("key", key)
+    num_reevals = validation.as_positive_int("num_reevals", num_reevals)
+    max_evaluations_per_chunk = validation.as_positive_int(
         "max_evaluations_per_chunk", max_evaluations_per_chunk
     )
     _check_options(task, statistic, selector, uncorrected, ground_truth)

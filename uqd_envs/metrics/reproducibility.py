@@ -28,7 +28,7 @@ from typing import Any, Literal, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from uqd_envs import _validation
+from uqd_envs import validation
 from uqd_envs.metrics.reevaluation import ReevaluationResult
 
 __all__ = [
@@ -94,7 +94,7 @@ def dispersion_archives(
 
 
 def _pool(dispersions: Any, occupancy: Any | None) -> tuple[jax.Array, jax.Array]:
-    dispersions = _validation.as_float_array("dispersions", dispersions, ndim=2)
+    dispersions = validation.as_float_array("dispersions", dispersions, ndim=2)
     if dispersions.shape[0] == 0:
         raise ValueError(
             "dispersions must hold at least one run (shape (R, C) with R >= 1), got shape "
@@ -103,8 +103,8 @@ def _pool(dispersions: Any, occupancy: Any | None) -> tuple[jax.Array, jax.Array
     if occupancy is None:
         occupancy = ~jnp.isnan(dispersions)
     else:
-        occupancy = _validation.as_bool_mask("occupancy", occupancy, dispersions.shape)
-    if not _validation.is_traced(dispersions):
+        occupancy = validation.as_bool_mask("occupancy", occupancy, dispersions.shape)
+    if not validation.is_traced(dispersions):
         filled = jnp.where(occupancy, dispersions, 0.0)
         if bool(jnp.any(~jnp.isfinite(filled))) or bool(jnp.any(filled < 0)):
             raise ValueError("dispersions must be finite and >= 0 in every filled cell (occupancy)")

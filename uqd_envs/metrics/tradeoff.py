@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from uqd_envs import _validation
+from uqd_envs import validation
 from uqd_envs.task import Task
 
 __all__ = ["low_noise_share", "mean_true_spread"]
@@ -28,7 +28,7 @@ __all__ = ["low_noise_share", "mean_true_spread"]
 def _true_spreads(task: Task, genotypes: Any, occupancy: Any | None) -> np.ndarray:
     if not isinstance(task, Task):
         raise TypeError(f"task must be a uqd_envs Task, got {type(task).__name__}")
-    genotypes = np.asarray(_validation.as_float_array("genotypes", genotypes), np.float32)
+    genotypes = np.asarray(validation.as_float_array("genotypes", genotypes), np.float32)
     if genotypes.ndim != 2 or genotypes.shape[1] != task.spec.genotype_size:
         raise ValueError(
             f"genotypes must have shape (N, {task.spec.genotype_size}), got {genotypes.shape}"
