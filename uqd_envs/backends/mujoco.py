@@ -36,7 +36,7 @@ import mujoco
 import mujoco.batch
 import numpy as np
 
-from uqd_envs import _validation
+from uqd_envs import validation
 from uqd_envs.backends._episode_scores import EpisodeScores
 
 __all__ = [
@@ -367,7 +367,7 @@ def run_episodes(
     batch = len(current)
     if current.ndim != 2 or batch == 0:
         raise ValueError(f"states must be (B, state_size) with B >= 1, got shape {current.shape}")
-    episode_length = _validation.as_positive_int("episode_length", episode_length)
+    episode_length = validation.as_positive_int("episode_length", episode_length)
     simulator.load(current)
     initial = current  # for the episodes that end at once
     rows = np.arange(batch, dtype=np.int32)  # the running simulations; a new array when one stops

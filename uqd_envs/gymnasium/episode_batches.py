@@ -29,7 +29,7 @@ from typing import ClassVar
 import numpy as np
 from gymnasium import spaces
 
-from uqd_envs import _validation, catalog
+from uqd_envs import catalog, validation
 from uqd_envs.noise import AdditiveGaussian, NoiseModel, NoNoise
 from uqd_envs.spec import TaskSpec
 
@@ -226,7 +226,7 @@ class _OneStepEpisodes(EpisodeBatch):
     """A reset of some rows draws them as new episodes (else as they were)."""
 
     def __init__(self, num: int, *, task_id: str, episode_length: int | None = None) -> None:
-        self.num = _validation.as_positive_int("num_envs", num)
+        self.num = validation.as_positive_int("num_envs", num)
         self.task_id = task_id
         if episode_length not in (None, 1):
             raise ValueError(

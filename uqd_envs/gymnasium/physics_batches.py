@@ -13,7 +13,7 @@ from typing import ClassVar
 import numpy as np
 from gymnasium import spaces
 
-from uqd_envs import _validation
+from uqd_envs import validation
 from uqd_envs.gymnasium.episode_batches import (
     EpisodeBatch,
     StepResult,
@@ -60,9 +60,9 @@ class PhysicsEpisodes(EpisodeBatch):
     ) -> None:
         from uqd_envs.backends import mujoco as mujoco_backend
 
-        self.num = _validation.as_positive_int("num_envs", num)
+        self.num = validation.as_positive_int("num_envs", num)
         if episode_length is not None:
-            episode_length = _validation.as_positive_int("episode_length", episode_length)
+            episode_length = validation.as_positive_int("episode_length", episode_length)
         self.deterministic = bool(deterministic)
         self.task_id = self.physics.task_ids[1 if self.deterministic else 0]
         spec = declared_spec(self.task_id)

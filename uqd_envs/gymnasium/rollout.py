@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from uqd_envs import _validation
+from uqd_envs import validation
 
 __all__ = ["genotype_policy", "rollout"]
 
@@ -131,7 +131,7 @@ def genotype_policy(task: Any, genotypes: Any) -> Policy:
     spec = _task_spec(task)
     single = np.ndim(genotypes) == 1
     batch = np.asarray(genotypes)[None] if single else genotypes
-    batch = np.asarray(_validation.as_genotypes("genotypes", batch, spec.genotype_size))
+    batch = np.asarray(validation.as_genotypes("genotypes", batch, spec.genotype_size))
     if spec.episode_length is None:  # a one-step task: the genotype is the action
 
         def build(genotypes):

@@ -51,7 +51,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from uqd_envs import _validation
+from uqd_envs import validation
 from uqd_envs.gymnasium import episode_batches, physics_batches
 from uqd_envs.gymnasium.envs import check_finite_actions, check_reset_options, clip_actions
 
@@ -137,11 +137,11 @@ class UncertainVectorEnv(VectorEnv):
         render_envs: int = 1,
         **options: Any,
     ) -> None:
-        self.num_envs = _validation.as_positive_int("num_envs", num_envs)
+        self.num_envs = validation.as_positive_int("num_envs", num_envs)
         mode = _autoreset_mode(autoreset_mode)
         if render_mode is not None and render_mode != "rgb_array":
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        render_envs = _validation.as_positive_int("render_envs", render_envs)
+        render_envs = validation.as_positive_int("render_envs", render_envs)
         if render_envs > self.num_envs:
             raise ValueError(
                 f"render_envs must be at most num_envs={self.num_envs}, got {render_envs}"

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from uqd_envs import _validation
+from uqd_envs import validation
 from uqd_envs.backends import brax as brax_backend
 from uqd_envs.policies import MLPPolicy
 from uqd_envs.spec import TaskSpec
@@ -68,7 +68,7 @@ def resolve_options(
     options: dict[str, object] = {}
     changes: dict[str, object] = {}
     if episode_length is not None:
-        episode_length = _validation.as_positive_int("episode_length", episode_length)
+        episode_length = validation.as_positive_int("episode_length", episode_length)
         if episode_length > MAX_EPISODE_LENGTH:
             raise ValueError(
                 f"episode_length must be at most {MAX_EPISODE_LENGTH:_} control steps, got "
@@ -77,7 +77,7 @@ def resolve_options(
             )
         options["episode_length"] = episode_length
         changes.update(bounds(episode_length))
-    on_mujoco = _validation.as_backend(backend, pipeline, threads) == "mujoco"
+    on_mujoco = validation.as_backend(backend, pipeline, threads) == "mujoco"
     if on_mujoco:
         options.update(backend="mujoco", threads=threads)
         # MuJoCo C steps each simulation alone, whatever the batch: bit for bit

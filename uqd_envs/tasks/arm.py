@@ -17,7 +17,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from uqd_envs import _validation
+from uqd_envs import validation
 from uqd_envs.noise import NoiseModel
 from uqd_envs.spec import TaskSpec
 from uqd_envs.task import Task
@@ -70,7 +70,7 @@ def make_arm(
     options: dict[str, object] = {}
     changes: dict[str, object] = {}
     if num_joints is not None:
-        num_joints = _validation.as_positive_int("num_joints", num_joints)
+        num_joints = validation.as_positive_int("num_joints", num_joints)
         if num_joints < 2:
             raise ValueError(f"num_joints must be at least 2, got {num_joints}")
         options["num_joints"] = changes["genotype_size"] = num_joints

@@ -19,7 +19,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from uqd_envs import _validation
+from uqd_envs import validation
 from uqd_envs.noise import NoiseModel
 from uqd_envs.spec import TaskSpec
 from uqd_envs.task import Task
@@ -148,7 +148,7 @@ def make_optimisation(
     changes: dict[str, object] = dict(options)
     function = "sphere" if spec.name.startswith("sphere") else "rastrigin"
     if num_dims is not None:
-        num_dims = _validation.as_positive_int("num_dims", num_dims)
+        num_dims = validation.as_positive_int("num_dims", num_dims)
         if num_dims < 2:
             raise ValueError(f"num_dims must be at least 2 (the descriptor's), got {num_dims}")
         options["num_dims"] = changes["genotype_size"] = num_dims
