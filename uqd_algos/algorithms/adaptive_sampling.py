@@ -63,18 +63,9 @@ import jax
 import jax.numpy as jnp
 
 from uqd_algos import containers
+from uqd_algos.algorithms import adaptive_sampling_state as machine
 from uqd_algos.algorithms import adaptive_sampling_steps as steps
-from uqd_algos.algorithms.adaptive_sampling_state import (
-    IDLE,
-    MEMBER,
-    NEW,
-    SETTLE,
-    SUBJECT,
-    AdaptivePlan,
-    AdaptiveState,
-    Subjects,
-    Undo,
-)
+from uqd_algos.algorithms.adaptive_sampling_state import AdaptivePlan, AdaptiveState
 from uqd_algos.containers import Candidates, CellStore
 from uqd_algos.core import Algorithm, Budget, Problem, Request, check_int, check_sampling_size
 from uqd_algos.modules import insertion, selection, variation
@@ -166,31 +157,6 @@ def initial_request(genotypes: jax.Array) -> Request:
     return Request(genotypes, jnp.ones(genotypes.shape[0], bool), None)
 
 
-def _empty_consideration(plan: AdaptivePlan) -> dict:
-    """The stack, the members' samples and the undo log, empty."""
-    capacity, logged, depth = plan.capacity, plan.logged, plan.depth
-    g, d = plan.genotype_size, plan.descriptor_size
-    return {
-        "subjects": Subjects(
-            genotypes=jnp.zeros((capacity, g), jnp.float32),
-            fitness=jnp.zeros(capacity, jnp.float32),
-            descriptors=jnp.zeros((capacity, d), jnp.float32),
-            counts=jnp.zeros(capacity, jnp.int32),
-            cells=jnp.full(capacity, plan.no_cell, jnp.int32),
-            stages=jnp.zeros(capacity, jnp.int32),
-            size=jnp.int32(0),
-        ),
-        "member": jnp.int32(0),
-        "member_fitness": jnp.zeros(depth, jnp.float32),
-        "member_descriptors": jnp.zeros((depth, d), jnp.float32),
-        "undo": Undo(
-            cells=jnp.full(logged, plan.no_cell, jnp.int32),
-            rows=containers.empty_store(logged, depth, g, d),
-            size=jnp.int32(0),
-        ),
-    }
-
-
 def init(
     plan: AdaptivePlan, key: jax.Array, lookup: CellLookup, request: Request, fitness, descriptors
 ) -> AdaptiveState:
@@ -204,7 +170,7 @@ def init(
     )
     used = jnp.sum(request.mask, dtype=jnp.int32)
     offspring = emit(plan, key, store)
-    empty = _empty_consideration(plan)
+    empty = machine.empty_consideration(plan)
     state = AdaptiveState(
         store=store,
         lookup=lookup,
@@ -214,7 +180,7 @@ def init(
         spent=jnp.int32(0),
         offspring=offspring,
         next_offspring=jnp.int32(0),
-        pending=jnp.int32(SETTLE),
+        pending=jnp.int32(machine.SETTLE),
         rollbacks=jnp.int32(0),
         dropped=jnp.int32(0),
         **empty,
@@ -228,7 +194,11 @@ def ask(plan: AdaptivePlan, key: jax.Array, state: AdaptiveState) -> Request:
     i = jnp.maximum(state.subjects.size - 1, 0)
     cell = jnp.minimum(state.subjects.cells[i], plan.num_cells - 1)
     genotype = jnp.select(
-        [state.pending == NEW, state.pending == SUBJECT, state.pending == MEMBER],
+        [
+            state.pending == machine.NEW,
+            state.pending == machine.SUBJECT,
+            state.pending == machine.MEMBER,
+        ],
         [
             state.offspring[jnp.minimum(state.next_offspring, plan.size - 1)],
             state.subjects.genotypes[i],
@@ -236,7 +206,7 @@ def ask(plan: AdaptivePlan, key: jax.Array, state: AdaptiveState) -> Request:
         ],
         jnp.zeros(plan.genotype_size, jnp.float32),
     )
-    mask = state.pending != IDLE
+    mask = state.pending != machine.IDLE
     return Request(genotype[None], mask[None], None)
 
 
@@ -252,7 +222,7 @@ def _next_generation(plan: AdaptivePlan, key: jax.Array, state: AdaptiveState) -
         spent=jnp.int32(0),
         offspring=emit(plan, key, state.store),
         next_offspring=jnp.int32(0),
-        pending=jnp.int32(SETTLE),
+        pending=jnp.int32(machine.SETTLE),
     )
     return steps.settle(plan, state)
 
@@ -264,14 +234,14 @@ def tell(
     fitness, descriptor = fitness[0], descriptors[0]
     used = jnp.sum(request.mask, dtype=jnp.int32)
     pending = state.pending
-    state = state._replace(pending=jnp.int32(SETTLE), spent=state.spent + used)
+    state = state._replace(pending=jnp.int32(machine.SETTLE), spent=state.spent + used)
     state = jax.lax.switch(
-        jnp.clip(pending - NEW, 0, 3),
+        jnp.clip(pending - machine.NEW, 0, 3),
         [
             lambda s: steps.new_offspring(plan, s, fitness, descriptor),
             lambda s: steps.subject_sample(s, fitness, descriptor),
             lambda s: steps.member_sample(plan, s, fitness, descriptor),
-            lambda s: s._replace(pending=jnp.int32(IDLE)),
+            lambda s: s._replace(pending=jnp.int32(machine.IDLE)),
         ],
         state,
     )

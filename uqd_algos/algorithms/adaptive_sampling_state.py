@@ -11,10 +11,12 @@ archive, the generation's offspring, the stack of solutions under consideration
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
+import jax.numpy as jnp
 
+from uqd_algos import containers
 from uqd_algos.containers import CellStore
 from uqd_envs.archive import CellLookup
 
@@ -30,6 +32,7 @@ __all__ = [
     "AdaptiveState",
     "Subjects",
     "Undo",
+    "empty_consideration",
 ]
 
 # what the next round evaluates
@@ -153,3 +156,28 @@ class AdaptiveState(NamedTuple):
     undo: Undo
     rollbacks: jax.Array
     dropped: jax.Array
+
+
+def empty_consideration(plan: AdaptivePlan) -> dict[str, Any]:
+    """The stack, the members' samples and the undo log, empty: fields of an AdaptiveState."""
+    capacity, logged, depth = plan.capacity, plan.logged, plan.depth
+    g, d = plan.genotype_size, plan.descriptor_size
+    return {
+        "subjects": Subjects(
+            genotypes=jnp.zeros((capacity, g), jnp.float32),
+            fitness=jnp.zeros(capacity, jnp.float32),
+            descriptors=jnp.zeros((capacity, d), jnp.float32),
+            counts=jnp.zeros(capacity, jnp.int32),
+            cells=jnp.full(capacity, plan.no_cell, jnp.int32),
+            stages=jnp.zeros(capacity, jnp.int32),
+            size=jnp.int32(0),
+        ),
+        "member": jnp.int32(0),
+        "member_fitness": jnp.zeros(depth, jnp.float32),
+        "member_descriptors": jnp.zeros((depth, d), jnp.float32),
+        "undo": Undo(
+            cells=jnp.full(logged, plan.no_cell, jnp.int32),
+            rows=containers.empty_store(logged, depth, g, d),
+            size=jnp.int32(0),
+        ),
+    }
