@@ -317,6 +317,23 @@ def _stored_descriptors(descriptors, fitness, genotypes, centroids) -> np.ndarra
     return stored.reshape(rows, depth, size)
 
 
+def _checked_source(task, genotypes, fitness, occupancy, centroids, descriptors) -> _Source:
+    """The archive's arrays, checked, as a :class:`_Source`."""
+    archive = _Source(*_check_inputs(task, genotypes, fitness, occupancy, centroids))
+    return archive._replace(
+        host_fitness=np.asarray(archive.slot_fitness),
+        stored_descriptors=_stored_descriptors(descriptors, fitness, archive.genotypes, centroids),
+    )
+
+
+def _checked_counts(key, num_reevals, max_evaluations_per_chunk) -> tuple[jax.Array, int, int]:
+    """The key (typed), ``M`` and the chunk bound, checked."""
+    key = validation.as_key("key", key)
+    num_reevals = validation.as_positive_int("num_reevals", num_reevals)
+    most = validation.as_positive_int("max_evaluations_per_chunk", max_evaluations_per_chunk)
+    return key, num_reevals, most
+
+
 def _check_options(task: Task, statistic, selector, uncorrected, ground_truth) -> None:
     if statistic not in ("median", "mean"):
         raise ValueError(f"statistic must be 'median' or 'mean', got {statistic!r}")
@@ -355,18 +372,14 @@ def reevaluate(
 
     Args:
         task: The task the archive was built on.
-        genotypes: float32 ``(N, G)`` one solution per row (for example per cell), or
-            ``(N, D, G)`` for a deep archive with ``D`` slots per row.
+        genotypes: float32 ``(N, G)`` one solution per row, or ``(N, D, G)`` with ``D`` slots.
         key: A single PRNG key for all re-evaluations.
         centroids: float32 ``(C, d)`` centroids of the corrected archive (the archive's own).
-        occupancy: bool ``(N,)`` (or ``(N, D)``) filled rows/slots; by default
-            ``fitness > -inf``.
+        occupancy: bool ``(N,)`` (or ``(N, D)``) filled rows/slots; by default ``fitness > -inf``.
         fitness: float32 ``(N,)`` or ``(N, D)`` stored fitness; required for deep archives (it
             ranks the slots), optional otherwise.
-        descriptors: Optional float32 ``(N, d)`` or ``(N, D, d)`` stored descriptors. With
-            ``fitness``, the result's ``uncorrected`` archive applies the same statistic to the
-            *stored* values of the same sampled slots (the like-for-like denominator of the
-            in-cell QD-Score loss; for a single-depth archive it is the archive itself).
+        descriptors: Optional float32 ``(N, d)`` or ``(N, D, d)`` stored descriptors: with
+            ``fitness``, they give the result's ``uncorrected`` archive (module docstring).
         num_reevals: ``M``, evaluations per row (512 in the paper).
         statistic: ``"median"`` (the paper) or ``"mean"``.
         selector: For deep archives, draws the slot of each sample (see :data:`Selector`);
@@ -378,28 +391,18 @@ def reevaluate(
             module docstring); needs a task with ``spec.has_ground_truth`` and no ``selector``.
 
     Returns:
-        A :class:`ReevaluationResult`. An archive with no filled row (or no row at all,
-        ``N = 0``) re-evaluates nothing and gives an empty corrected archive (every fitness
-        ``-inf``) and, for ``N = 0``, per-row results of ``N = 0`` rows.
+        A :class:`ReevaluationResult`; an archive with no filled row (or ``N = 0``) re-evaluates
+        nothing and gives an empty corrected archive (and, for ``N = 0``, rows of ``N = 0``).
 
     Raises:
         TypeError: If the task, an array dtype or the key is of the wrong kind.
-        ValueError: On a shape mismatch, NaN or inf genotypes in filled rows, an unknown statistic,
-            a missing fitness for a deep archive, a non-positive count, or ``ground_truth``
-            for a task without one or with a selector.
+        ValueError: On a shape mismatch, NaN or inf genotypes in filled rows, an unknown option, a
+            non-positive count, no fitness for a deep archive, or a ``ground_truth`` refused.
     """
-    archive = _Source(*_check_inputs(task, genotypes, fitness, occupancy, centroids))
-    archive = archive._replace(
-        host_fitness=np.asarray(archive.slot_fitness),
-        stored_descriptors=_stored_descriptors(descriptors, fitness, archive.genotypes, centroids),
-    )
-    key = validation.as_key("key", key)
-    num_reevals = validation.as_positive_int("num_reevals", num_reevals)
-    max_evaluations_per_chunk = validation.as_positive_int(
-        "max_evaluations_per_chunk", max_evaluations_per_chunk
-    )
+    archive = _checked_source(task, genotypes, fitness, occupancy, centroids, descriptors)
+    key, num_reevals, most = _checked_counts(key, num_reevals, max_evaluations_per_chunk)
     _check_options(task, statistic, selector, uncorrected, ground_truth)
-    chunks = _chunks(task, archive.host_fitness, num_reevals, max_evaluations_per_chunk)
+    chunks = _chunks(task, archive.host_fitness, num_reevals, most)
     chunk_keys, draw_root = _keys(key, archive.genotypes.shape[0], chunks)
     compiled.release_if_crowded()  # see uqd_envs.compiled
     if ground_truth:
