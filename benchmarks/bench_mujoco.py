@@ -44,7 +44,7 @@ from _common import machine, time_interleaved, write_results
 
 import uqd_envs
 from uqd_envs.backends import mujoco as mujoco_backend
-from uqd_envs.gymnasium_envs import episode_seeds
+from uqd_envs.gymnasium.envs import episode_seeds
 from uqd_envs.tasks.ant import ANT_POLICY
 from uqd_envs.tasks.hexapod import hexapod_targets
 from uqd_envs.tasks.walker import WALKER_POLICY

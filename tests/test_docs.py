@@ -40,10 +40,26 @@ def test_the_docs_have_the_promised_pages():
         "plugins.md",
         "ray.md",
         "gymnasium.md",
+        "architecture.md",
     } <= names
     for path in DOCS:
         languages = {lang for lang, _ in snippets(path)}
         assert languages <= {"python", "bash", "text"}, (path.name, languages)
+
+
+def test_the_architecture_page_names_modules_that_exist():
+    text = (ROOT / "docs" / "architecture.md").read_text()
+    paths = set(re.findall(r"`(uqd_(?:envs|algos)/[\w/]*\w(?:\.py)?)`", text))
+    assert len(paths) > 20, paths
+    missing = sorted(p for p in paths if not (ROOT / p).exists())
+    assert not missing, f"docs/architecture.md names modules that do not exist: {missing}"
+    # each package's modules of the tables, relative to their package
+    for package in ("uqd_envs", "uqd_algos"):
+        section = text.split(f"### `{package}`")[1].split("###")[0].split("## ")[0]
+        for row in re.findall(r"^\| (.+?) \|", section, flags=re.M)[2:]:
+            for name in re.findall(r"`([\w/]+)`", row):
+                module = ROOT / package / name.rstrip("/")
+                assert module.with_suffix(".py").exists() or module.is_dir(), (package, name)
 
 
 def test_the_task_catalogue_is_generated_from_the_registry(capsys):
@@ -72,7 +88,7 @@ GROUPS = {"ray.md": "ray", "tutorial-pyribs.md": PYRIBS_GROUP}
         if p.name in GROUPS
         else p.name
         for p in DOCS
-        if snippets(p)
+        if any(lang in ("python", "bash") for lang, _ in snippets(p))
     ],
 )
 def test_every_snippet_of_a_page_runs(page, tmp_path, monkeypatch, request):
@@ -203,7 +219,7 @@ def test_the_pyribs_tutorial_scheduler_repeats_its_run(request):
     asked = []
     for _ in range(2):
         problem = external.HostProblem(
-            task.spec, centroids, seed=0, batch_size=256, sampling_size=256
+            spec=task.spec, centroids=centroids, seed=0, batch_size=256, sampling_size=256
         )
         scheduler = namespace["cma_me"](problem)
         key = jax.random.key(1)

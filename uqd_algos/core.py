@@ -23,11 +23,11 @@ from collections.abc import Callable
 from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 import jax
-import numpy as np
 
 from uqd_algos.containers import CellStore
 from uqd_envs.archive import CellLookup
 from uqd_envs.metrics import Selector
+from uqd_envs.validation import check_int
 
 __all__ = [
     "Algorithm",
@@ -254,42 +254,3 @@ def check_sampling_size(name: str, sampling_size: int, reserved: int, per_offspr
             f"sampling_size is {smallest}"
         )
     return batch
-
-
-def check_int(
-    name: str,
-    value: Any,
-    *,
-    minimum: int = 1,
-    optional: bool = False,
-    type_error: type[Exception] = TypeError,
-) -> int | None:
-    """``value`` as an int ``>= minimum``, or an error naming it: the check of every count.
-
-    Python and NumPy integers are accepted and bools refused. Configs and the runner check
-    their counts with it; a config file's fields pass ``type_error=ValueError``, so that every
-    bad field is one ``ValueError`` there.
-
-    Args:
-        name: The argument's name, for the message.
-        value: The value given.
-        minimum: The smallest valid value.
-        optional: ``None`` is valid (and returned).
-        type_error: What a value that is not an integer raises.
-
-    Returns:
-        ``int(value)``, or ``None``.
-
-    Raises:
-        TypeError: If ``value`` is not an integer (or ``type_error``).
-        ValueError: If it is below ``minimum``.
-    """
-    if optional and value is None:
-        return None
-    need = "a positive int" if minimum == 1 else f"an int >= {minimum}"
-    need += " or None" if optional else ""
-    if isinstance(value, bool | np.bool_) or not isinstance(value, int | np.integer):
-        raise type_error(f"{name} must be {need}, got {type(value).__name__} {value!r}")
-    if value < minimum:
-        raise ValueError(f"{name} must be {need}, got {value!r}")
-    return int(value)

@@ -61,7 +61,7 @@ __all__ = [
 ]
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class HostProblem:
     """What an external algorithm's factory is given.
 

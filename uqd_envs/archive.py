@@ -68,9 +68,9 @@ def empty_archive(num_cells: int, genotype_size: int, descriptor_size: int) -> A
         genotype_size: Genes per genotype ``G``.
         descriptor_size: Descriptor dimension ``d``.
     """
-    num_cells = validation.as_positive_int("num_cells", num_cells)
-    genotype_size = validation.as_positive_int("genotype_size", genotype_size)
-    descriptor_size = validation.as_positive_int("descriptor_size", descriptor_size)
+    num_cells = validation.check_int("num_cells", num_cells)
+    genotype_size = validation.check_int("genotype_size", genotype_size)
+    descriptor_size = validation.check_int("descriptor_size", descriptor_size)
     return Archive(
         genotypes=jnp.zeros((num_cells, genotype_size), jnp.float32),
         fitness=jnp.full((num_cells,), -jnp.inf, jnp.float32),
@@ -151,7 +151,7 @@ def cell_lookup(
         raise ValueError(f"cell_lookup supports descriptor sizes up to 3, got {dims}")
     if buckets_per_dim is None:
         buckets_per_dim = 2 * int(np.ceil(num_cells ** (1.0 / dims)))
-    buckets_per_dim = validation.as_positive_int("buckets_per_dim", buckets_per_dim)
+    buckets_per_dim = validation.check_int("buckets_per_dim", buckets_per_dim)
     span = np.maximum(host.max(0) - host.min(0), 1e-6)
     low = host.min(0) - margin * span
     high = host.max(0) + margin * span

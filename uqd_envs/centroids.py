@@ -218,9 +218,9 @@ def cvt_centroids(
         ValueError: If ``num_samples < num_cells`` or the bounds are malformed.
     """
     key = validation.as_key("key", key)
-    num_cells = validation.as_positive_int("num_cells", num_cells)
-    num_samples = validation.as_positive_int("num_samples", num_samples)
-    max_iterations = validation.as_positive_int("max_iterations", max_iterations)
+    num_cells = validation.check_int("num_cells", num_cells)
+    num_samples = validation.check_int("num_samples", num_samples)
+    max_iterations = validation.check_int("max_iterations", max_iterations)
     if num_samples < num_cells:
         raise ValueError(
             f"num_samples must be >= num_cells ({num_cells}) to seed k-means, got {num_samples}"
@@ -270,7 +270,7 @@ def grid_centroids(shape: tuple[int, ...], *, descriptor_bounds: tuple[Any, Any]
     Returns:
         float32 ``(prod(shape), d)`` cell centres in row-major order.
     """
-    shape = tuple(validation.as_positive_int("shape", s) for s in shape)
+    shape = tuple(validation.check_int("shape", s) for s in shape)
     low, high = (jnp.asarray(side, jnp.float32) for side in descriptor_bounds)
     if low.shape != (len(shape),) or high.shape != (len(shape),):
         raise ValueError(

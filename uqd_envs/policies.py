@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from uqd_envs import _validation
+from uqd_envs import validation
 
 __all__ = ["MLPPolicy"]
 
@@ -45,7 +45,7 @@ class MLPPolicy:
         if len(sizes) < 2:
             raise ValueError(f"layer_sizes needs at least an input and an output, got {sizes!r}")
         for size in sizes:
-            _validation.as_positive_int("layer_sizes", size)
+            validation.check_int("layer_sizes", size)
         object.__setattr__(self, "layer_sizes", sizes)
 
     @property
@@ -140,8 +140,8 @@ class MLPPolicy:
 
     def init(self, key: jax.Array, n: int) -> jax.Array:
         """``n`` genotypes with lecun-uniform weights and zero biases, float32 ``(n, G)``."""
-        key = _validation.as_key("key", key)
-        n = _validation.as_positive_int("n", n)
+        key = validation.as_key("key", key)
+        n = validation.check_int("n", n)
         parts = []
         for layer_key, ((fan_in, fan_out), _) in zip(
             jax.random.split(key, len(self.shapes)), self.shapes, strict=True

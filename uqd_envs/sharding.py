@@ -67,7 +67,7 @@ def use_cpu_cores(count: int | None = None) -> int:
     """
     if count is None:
         count = os.cpu_count() or 1
-    count = validation.as_positive_int("count", count)
+    count = validation.check_int("count", count)
     if jax.config.jax_num_cpu_devices == count:
         return count
     try:

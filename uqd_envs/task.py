@@ -439,7 +439,7 @@ class Task:
             float32 ``(n, G)`` genotypes.
         """
         key = validation.as_key("key", key)
-        n = validation.as_positive_int("n", n)
+        n = validation.check_int("n", n)
         if self._init_fn is not None:
             return jnp.asarray(self._init_fn(key, n), jnp.float32)
         low, high = self._spec.init_bounds
@@ -460,7 +460,7 @@ class Task:
             float32 ``(n, G)`` genotypes.
         """
         key = validation.as_key("key", key)
-        n = validation.as_positive_int("n", n)
+        n = validation.check_int("n", n)
         low, high = self._spec.genotype_bounds
         return jax.random.uniform(
             key, (n, self._spec.genotype_size), jnp.float32, minval=low, maxval=high

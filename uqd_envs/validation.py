@@ -1,7 +1,8 @@
 """Input checks shared by the public entry points of both packages.
 
 :func:`check_int` is the one integer checker (counts, sizes): ``uqd_algos``' configs and runner
-check their counts with it, and :func:`as_positive_int` is its ``minimum=1`` case.
+check their counts with it (``uqd_algos.check_int`` is this function). :func:`as_positive_int`,
+its ``minimum=1`` case, is kept for code that imported it from the old private module.
 
 Every check raises ``TypeError`` (wrong kind or dtype) or ``ValueError`` (wrong shape, count or
 value) with a message that names the argument, what was expected and what was given. Value
@@ -254,5 +255,5 @@ def as_backend(backend: Any, pipeline: str, threads: Any) -> str:
     if threads is not None:
         if backend != "mujoco":
             raise ValueError(f"threads is a mujoco-backend option, got it with backend={backend!r}")
-        as_positive_int("threads", threads)
+        check_int("threads", threads)
     return backend

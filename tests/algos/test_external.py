@@ -114,7 +114,13 @@ def test_an_external_algorithm_that_asks_beyond_the_sampling_size_is_stopped():
 def test_an_external_archive_on_other_cells_is_refused():
     def own_cells(problem):
         return cma_me(
-            external.HostProblem(problem.spec, problem.centroids[::-1].copy(), problem.seed, 64, 64)
+            external.HostProblem(
+                spec=problem.spec,
+                centroids=problem.centroids[::-1].copy(),
+                seed=problem.seed,
+                batch_size=64,
+                sampling_size=64,
+            )
         )
 
     config = external.pyribs_algorithm("own-cells", own_cells)

@@ -60,4 +60,3 @@ def task_option(text: str) -> tuple[str, object]:
 def task_options(args: argparse.Namespace) -> dict[str, object]:
     """The ``--task-option`` pairs as a dict (the last of a repeated key wins)."""
     return dict(getattr(args, "task_option", None) or [])
-

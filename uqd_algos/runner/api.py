@@ -37,7 +37,7 @@ def state_template(
     checkpointable state (a pyribs scheduler: see :mod:`uqd_algos.external`).
     """
     key = validation.as_key("key", key)
-    num_cells = validation.as_positive_int("num_cells", num_cells)
+    num_cells = validation.check_int("num_cells", num_cells)
     if isinstance(algorithm, str):
         algorithm = make_config(algorithm)
     if isinstance(algorithm, ExternalConfig):

@@ -64,9 +64,9 @@ def checked_counts(generations, log_every, num_reevals, num_cells, key) -> Count
     """
     return Counts(
         generations=check_int("generations", generations, minimum=0),
-        log_every=validation.as_positive_int("log_every", log_every),
-        num_reevals=validation.as_positive_int("num_reevals", num_reevals),
-        num_cells=validation.as_positive_int("num_cells", num_cells),
+        log_every=validation.check_int("log_every", log_every),
+        num_reevals=validation.check_int("num_reevals", num_reevals),
+        num_cells=validation.check_int("num_cells", num_cells),
         key=validation.as_key("key", key),
     )
 

@@ -367,7 +367,7 @@ def run_episodes(
     batch = len(current)
     if current.ndim != 2 or batch == 0:
         raise ValueError(f"states must be (B, state_size) with B >= 1, got shape {current.shape}")
-    episode_length = validation.as_positive_int("episode_length", episode_length)
+    episode_length = validation.check_int("episode_length", episode_length)
     simulator.load(current)
     initial = current  # for the episodes that end at once
     rows = np.arange(batch, dtype=np.int32)  # the running simulations; a new array when one stops

@@ -226,7 +226,7 @@ class _OneStepEpisodes(EpisodeBatch):
     """A reset of some rows draws them as new episodes (else as they were)."""
 
     def __init__(self, num: int, *, task_id: str, episode_length: int | None = None) -> None:
-        self.num = validation.as_positive_int("num_envs", num)
+        self.num = validation.check_int("num_envs", num)
         self.task_id = task_id
         if episode_length not in (None, 1):
             raise ValueError(

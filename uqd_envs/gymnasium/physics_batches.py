@@ -60,9 +60,9 @@ class PhysicsEpisodes(EpisodeBatch):
     ) -> None:
         from uqd_envs.backends import mujoco as mujoco_backend
 
-        self.num = validation.as_positive_int("num_envs", num)
+        self.num = validation.check_int("num_envs", num)
         if episode_length is not None:
-            episode_length = validation.as_positive_int("episode_length", episode_length)
+            episode_length = validation.check_int("episode_length", episode_length)
         self.deterministic = bool(deterministic)
         self.task_id = self.physics.task_ids[1 if self.deterministic else 0]
         spec = declared_spec(self.task_id)

@@ -137,11 +137,11 @@ class UncertainVectorEnv(VectorEnv):
         render_envs: int = 1,
         **options: Any,
     ) -> None:
-        self.num_envs = validation.as_positive_int("num_envs", num_envs)
+        self.num_envs = validation.check_int("num_envs", num_envs)
         mode = _autoreset_mode(autoreset_mode)
         if render_mode is not None and render_mode != "rgb_array":
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        render_envs = validation.as_positive_int("render_envs", render_envs)
+        render_envs = validation.check_int("render_envs", render_envs)
         if render_envs > self.num_envs:
             raise ValueError(
                 f"render_envs must be at most num_envs={self.num_envs}, got {render_envs}"

@@ -329,8 +329,8 @@ def _checked_source(task, genotypes, fitness, occupancy, centroids, descriptors)
 def _checked_counts(key, num_reevals, max_evaluations_per_chunk) -> tuple[jax.Array, int, int]:
     """The key (typed), ``M`` and the chunk bound, checked."""
     key = validation.as_key("key", key)
-    num_reevals = validation.as_positive_int("num_reevals", num_reevals)
-    most = validation.as_positive_int("max_evaluations_per_chunk", max_evaluations_per_chunk)
+    num_reevals = validation.check_int("num_reevals", num_reevals)
+    most = validation.check_int("max_evaluations_per_chunk", max_evaluations_per_chunk)
     return key, num_reevals, most
 
 

@@ -68,7 +68,7 @@ def resolve_options(
     options: dict[str, object] = {}
     changes: dict[str, object] = {}
     if episode_length is not None:
-        episode_length = validation.as_positive_int("episode_length", episode_length)
+        episode_length = validation.check_int("episode_length", episode_length)
         if episode_length > MAX_EPISODE_LENGTH:
             raise ValueError(
                 f"episode_length must be at most {MAX_EPISODE_LENGTH:_} control steps, got "

@@ -70,7 +70,7 @@ def make_arm(
     options: dict[str, object] = {}
     changes: dict[str, object] = {}
     if num_joints is not None:
-        num_joints = validation.as_positive_int("num_joints", num_joints)
+        num_joints = validation.check_int("num_joints", num_joints)
         if num_joints < 2:
             raise ValueError(f"num_joints must be at least 2, got {num_joints}")
         options["num_joints"] = changes["genotype_size"] = num_joints

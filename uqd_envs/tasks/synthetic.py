@@ -148,7 +148,7 @@ def make_optimisation(
     changes: dict[str, object] = dict(options)
     function = "sphere" if spec.name.startswith("sphere") else "rastrigin"
     if num_dims is not None:
-        num_dims = validation.as_positive_int("num_dims", num_dims)
+        num_dims = validation.check_int("num_dims", num_dims)
         if num_dims < 2:
             raise ValueError(f"num_dims must be at least 2 (the descriptor's), got {num_dims}")
         options["num_dims"] = changes["genotype_size"] = num_dims
