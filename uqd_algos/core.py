@@ -210,13 +210,28 @@ def _unrunnable(
     refusal: str,
 ) -> str | None:
     """:func:`runnable` for a task of this ``preference``; ``refusal`` if it lacks one."""
+    outcome = budget_or_reason(config, preference, sampling_size, num_cells, refusal)
+    return outcome if isinstance(outcome, str) else None
+
+
+def budget_or_reason(
+    config: Any,
+    preference: tuple[float, float] | None,
+    sampling_size: int,
+    num_cells: int,
+    refusal: str,
+) -> Budget | str:
+    """The config's :class:`Budget` at ``S`` and ``C``, or why it cannot run (see :func:`runnable`).
+
+    The preference is checked first, then the budget (once: a builder takes the budget it
+    returns instead of asking the config again).
+    """
     if preference is None and getattr(config, "needs_task_preference", False):
         return refusal
     try:
-        config.budget(sampling_size, num_cells)
+        return config.budget(sampling_size, num_cells)
     except ValueError as error:
         return str(error)
-    return None
 
 
 def check_sampling_size_int(sampling_size: Any, minimum: int = 0) -> int:

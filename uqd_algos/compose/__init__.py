@@ -44,7 +44,7 @@ from uqd_algos.compose.composition import FINALS, INSERTIONS, ORDERINGS, Composi
 from uqd_algos.compose.insertion_rules import INSERTION_RULES
 from uqd_algos.compose.layouts import Layout
 from uqd_algos.compose.plan import Plan, make_plan
-from uqd_algos.core import Algorithm, Budget, Problem, _unrunnable, check_int
+from uqd_algos.core import Algorithm, Budget, Problem, budget_or_reason, check_int
 from uqd_algos.modules.variation import IsoLineSigmas
 
 __all__ = [
@@ -74,16 +74,15 @@ def build(config: Any, problem: Problem) -> Algorithm:
             neither it nor the task gives.
     """
     composition: Composition = config.composition
-    budget = config.budget(problem.sampling_size, problem.num_cells)  # raises for an undefined S
     refusal = (
         f"{config.name} needs a preference (delta_f, delta_r): the task declares none "
         "(TaskSpec.preference); give the algorithm its own (preference=...)"
     )
-    reason = _unrunnable(
+    budget = budget_or_reason(
         config, problem.preference, problem.sampling_size, problem.num_cells, refusal
     )
-    if reason is not None:
-        raise ValueError(reason)
+    if isinstance(budget, str):
+        raise ValueError(budget)
     plan = make_plan(composition, problem, budget)
     return Algorithm(
         name=config.name,
