@@ -25,7 +25,7 @@ import jax
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import machine, time_call, write_results
 
-from uqd_envs import archive
+from uqd_envs import archive, centroids
 
 try:  # optional: side-by-side figures
     from qdax.core.containers.mapelites_repertoire import compute_cvt_centroids
@@ -41,7 +41,7 @@ def bench_cells(num_cells: int, dims: int, repeats: int, num_samples: int) -> di
     bounds = ((0.0,) * dims, (1.0,) * dims)
 
     def ours():
-        archive._unit_cvt.cache_clear()  # a fresh computation, as in a new process
+        centroids._unit_cvt.cache_clear()  # a fresh computation, as in a new process
         archive.cvt_centroids(
             jax.random.key(0), num_cells, descriptor_bounds=bounds, num_samples=num_samples
         ).block_until_ready()
