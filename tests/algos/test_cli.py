@@ -521,3 +521,12 @@ def test_a_run_stopped_by_a_full_disk_says_in_one_line_what_it_kept_and_resumes(
     assert main([*_small_run(out), "--quiet"]) == 0
     assert "resuming" in capsys.readouterr().err
     assert pq.read_table(out / "rows.parquet").to_pydict()["generation"] == [0, 2, 4]
+
+
+def test_a_name_of_the_old_cli_module_says_where_it_went():
+    import uqd_algos.cli
+
+    with pytest.raises(AttributeError, match="archive_heatmaps"):
+        uqd_algos.cli.plot_corrected_archives  # noqa: B018
+    with pytest.raises(AttributeError, match="no attribute 'nothing'"):
+        uqd_algos.cli.nothing  # noqa: B018

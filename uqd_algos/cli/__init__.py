@@ -34,3 +34,21 @@ from uqd_algos.cli.entry import console, main
 from uqd_algos.cli.run import write_run
 
 __all__ = ["console", "main", "write_run"]
+
+_MOVED = {
+    "plot_corrected_archives": "uqd_algos.analysis.plots.archive_heatmaps",
+    "RUN_FILES": "uqd_algos.experiments.store.RUN_FILES",
+    "KEPT": "uqd_algos.cli.interrupts.KEPT",
+    "INTERRUPTED": "uqd_algos.cli.interrupts.INTERRUPTED",
+    "DEFAULT_TASK": "uqd_algos.cli.arguments.DEFAULT_TASK",
+    "CHECKPOINT": "uqd_algos.cli.run.CHECKPOINT",
+    "SPEC": "uqd_algos.cli.run.SPEC",
+    "RUN_RECORDS": "uqd_algos.cli.score.RUN_RECORDS",
+}
+
+
+def __getattr__(name: str):
+    """A name of the old ``cli.py`` module says where it went (the module became a package)."""
+    if name in _MOVED:
+        raise AttributeError(f"uqd_algos.cli.{name} moved: use {_MOVED[name]}")
+    raise AttributeError(f"module 'uqd_algos.cli' has no attribute {name!r}")
