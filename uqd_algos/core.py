@@ -199,18 +199,7 @@ def runnable(config: Any, spec: Any, sampling_size: int, num_cells: int = 1024) 
         TypeError: If ``sampling_size`` or ``num_cells`` is not an int (from the budget).
     """
     refusal = f"{config.name} needs a preference, which {spec.id} does not declare"
-    return _unrunnable(config, spec.preference, sampling_size, num_cells, refusal)
-
-
-def _unrunnable(
-    config: Any,
-    preference: tuple[float, float] | None,
-    sampling_size: int,
-    num_cells: int,
-    refusal: str,
-) -> str | None:
-    """:func:`runnable` for a task of this ``preference``; ``refusal`` if it lacks one."""
-    outcome = budget_or_reason(config, preference, sampling_size, num_cells, refusal)
+    outcome = budget_or_reason(config, spec.preference, sampling_size, num_cells, refusal)
     return outcome if isinstance(outcome, str) else None
 
 
